@@ -1,0 +1,30 @@
+# Primary config of `python -m pico_lab`. Groups: see README "Config groups".
+# `experiment` is deliberately absent from this list so that `+experiment=NAME` works.
+defaults:
+  - data: synthetic
+  - model: toy
+  - trainer: cpu
+  - logger: csv
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - _self_
+
+task: train            # train | test | list | bench | make_data | active | report | predict | export
+experiment_name: default
+seed: 0
+ckpt: null             # checkpoint path (task=test; resume for task=train)
+
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1.0e-3
+  weight_decay: 1.0e-4
+scheduler: null
+
+module:                # arguments of pico_lab.models.module.AnomalyModule besides the model
+  threshold_quantile: 0.99
+
+bench:
+  suites: []           # empty: every registered suite
+  repeats: 5

@@ -1,0 +1,10 @@
+# @package _global_
+# A few real training steps of the toy model on the in-memory synthetic data.
+defaults:
+  - override /data: synthetic
+  - override /model: toy
+
+experiment_name: smoke
+trainer:
+  max_epochs: 2
+  log_every_n_steps: 1

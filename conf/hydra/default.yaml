@@ -1,0 +1,14 @@
+# Single runs:  outputs/runs/<experiment>/<timestamp>/
+# Sweeps:       outputs/multirun/<experiment>/<timestamp>/<override_dirname>/
+run:
+  dir: ${paths.outputs_dir}/runs/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}
+sweep:
+  dir: ${paths.outputs_dir}/multirun/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}
+  subdir: ${hydra.job.override_dirname}
+job:
+  chdir: false
+  config:
+    override_dirname:
+      kv_sep: "="
+      item_sep: ","
+      exclude_keys: [hydra.sweep.dir, hydra.run.dir, paths.root_dir, paths.outputs_dir]

@@ -1,0 +1,2 @@
+_target_: pico_lab.models.toy.ReconstructionMSE
+weight: 1.0

@@ -1,0 +1,6 @@
+# Everything a run writes goes under output_dir (Hydra's run or job dir).
+root_dir: ${oc.env:PICO_LAB_ROOT,.}
+outputs_dir: ${paths.root_dir}/outputs
+data_dir: ${paths.root_dir}/data
+cache_dir: ${oc.env:PICO_LAB_CACHE,${oc.env:HOME}/.cache/pico_lab}
+output_dir: ${hydra:runtime.output_dir}

@@ -1,0 +1,1 @@
+_target_: pico_lab.models.stages.IdentityStage

@@ -1,0 +1,11 @@
+_target_: lightning.Trainer
+accelerator: cpu
+devices: 1
+max_epochs: 1
+max_steps: -1
+precision: 32-true
+deterministic: false
+log_every_n_steps: 10
+num_sanity_val_steps: 0
+enable_model_summary: false
+default_root_dir: ${paths.output_dir}

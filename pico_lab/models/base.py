@@ -1,0 +1,64 @@
+"""The model interface every ``model`` plugin implements (anomalib's torch-model side).
+
+A model is a pure ``nn.Module``: no Lightning, no optimiser. It maps a batch (named fields,
+:mod:`pico_lab.data.batch`) to outputs and holds a dict of named, weighted loss plugins.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor, nn
+
+
+class WeightedLoss(nn.Module):
+    """Base class of ``loss`` plugins: ``forward(outputs, batch, step) -> scalar`` times ``weight``."""
+
+    def __init__(self, weight: float = 1.0) -> None:
+        super().__init__()
+        self.weight = float(weight)
+
+    def forward(self, outputs: dict[str, Tensor], batch: dict, step: int) -> Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+
+class AnomalyModel(nn.Module):
+    """Interface: ``forward`` (training outputs), ``predict`` (maps/scores), ``compute_losses``.
+
+    ``predict`` returns ``anomaly_map`` (B, 1, H, W) at the input resolution, ``pred_score`` (B,)
+    and ``uncertainty`` (B,), the global reconstruction error used by active policies.
+    """
+
+    def __init__(self, losses: Mapping[str, WeightedLoss] | None = None) -> None:
+        super().__init__()
+        self.losses = nn.ModuleDict(dict(losses or {}))
+
+    def forward(self, batch: dict) -> dict[str, Tensor]:  # pragma: no cover
+        raise NotImplementedError
+
+    def predict(self, batch: dict) -> dict[str, Tensor]:  # pragma: no cover
+        raise NotImplementedError
+
+    def compute_losses(self, batch: dict, step: int) -> dict[str, Tensor]:
+        """Named, weighted loss terms; the LightningModule optimises their sum."""
+        if not self.losses:
+            raise ValueError(f"{type(self).__name__} has no losses configured; set model.losses in the config")
+        outputs = self(batch)
+        return {name: loss.weight * loss(outputs, batch, step) for name, loss in self.losses.items()}
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+
+def top_k_mean(maps: Tensor, fraction: float) -> Tensor:
+    """Mean of the top ``fraction`` of pixels per map (Dinomaly's score uses 1 %)."""
+    flat = maps.flatten(1)
+    k = max(1, int(round(flat.shape[1] * fraction)))
+    return flat.topk(k, dim=1).values.mean(dim=1)
+
+
+def check_finite(name: str, value: Tensor) -> Tensor:
+    if not torch.isfinite(value).all():
+        raise FloatingPointError(f"{name} is not finite")
+    return value

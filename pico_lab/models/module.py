@@ -1,0 +1,89 @@
+"""The generic LightningModule around any ``AnomalyModel`` (anomalib's lightning-model side).
+
+It owns only optimisation and loop plumbing: the optimiser and scheduler are Hydra partials,
+losses come from the model, evaluation lives in the evaluator callback. Hyper-parameters are
+stored as plain Python containers so checkpoints load with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import lightning as L
+import torch
+from torch import Tensor
+
+from pico_lab.data.batch import STRING_FIELDS
+from pico_lab.models.base import AnomalyModel
+
+
+class AnomalyModule(L.LightningModule):
+    """Train on the sum of the model's named losses; predict maps, scores and uncertainty.
+
+    ``threshold_quantile``: the image threshold is this quantile of the validation (normal-only)
+    scores, fixed at the end of each validation epoch and saved with the checkpoint — never
+    fitted on test data.
+    """
+
+    def __init__(
+        self,
+        model: AnomalyModel,
+        optimizer: Callable[..., torch.optim.Optimizer],
+        scheduler: Callable[..., Any] | None = None,
+        config: dict | None = None,
+        threshold_quantile: float = 0.99,
+    ) -> None:
+        super().__init__()
+        self.model = model
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.threshold_quantile = threshold_quantile
+        # Plain containers only: the resolved run config, never live objects.
+        self.save_hyperparameters({"config": config or {}, "threshold_quantile": threshold_quantile})
+        self.register_buffer("image_threshold", torch.tensor(float("nan")))
+        self._val_scores: list[Tensor] = []
+
+    def forward(self, batch: dict) -> dict[str, Tensor]:
+        return self.model.predict(batch)
+
+    def training_step(self, batch: dict, batch_idx: int) -> Tensor:
+        terms = self.model.compute_losses(batch, step=self.global_step)
+        for name, value in terms.items():
+            if not torch.isfinite(value):
+                raise FloatingPointError(
+                    f"loss {name!r} is {value.item()} at step {self.global_step} (epoch {self.current_epoch}); "
+                    "training stopped before writing a NaN checkpoint"
+                )
+            self.log(f"train/{name}", value.detach(), batch_size=len(batch["image"]))
+        total = torch.stack(list(terms.values())).sum()
+        self.log("train/loss", total.detach(), prog_bar=True, batch_size=len(batch["image"]))
+        return total
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        outputs = self.model.predict(batch)
+        self._val_scores.append(outputs["pred_score"].detach().float().cpu())
+        self.log("val/score", outputs["pred_score"].float().mean(), batch_size=len(batch["image"]))
+
+    def on_validation_epoch_end(self) -> None:
+        if self._val_scores:
+            scores = torch.cat(self._val_scores)
+            scores = self.all_gather(scores).flatten() if self.trainer.world_size > 1 else scores
+            self.image_threshold.fill_(torch.quantile(scores.float(), self.threshold_quantile).item())
+        self._val_scores.clear()
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict:
+        outputs = {k: v.detach().float() for k, v in self.model.predict(batch).items()}
+        outputs.update({k: batch[k] for k in ("label", "object_label", "mask") if k in batch})
+        outputs.update({k: batch[k] for k in STRING_FIELDS if k in batch})
+        return outputs
+
+    def predict_step(self, batch: dict, batch_idx: int) -> dict:
+        return self.test_step(batch, batch_idx)
+
+    def configure_optimizers(self) -> Any:
+        optimizer = self.optimizer_factory(self.model.trainable_parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

@@ -1,0 +1,1 @@
+"""Tasks dispatched by ``python -m pico_lab task=NAME``; each module registers its own."""

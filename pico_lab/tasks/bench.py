@@ -1,0 +1,55 @@
+"""``task=bench``: run registered benchmark suites, print and save JSON + Markdown."""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+
+import torch
+from omegaconf import DictConfig
+
+from pico_lab import registry
+from pico_lab.tasks.common import ConfigError, output_dir
+
+
+def machine_description() -> dict:
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def rows_to_markdown(rows: list[dict]) -> str:
+    columns: list[str] = []
+    for row in rows:
+        columns += [c for c in row if c not in columns]
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(str(row.get(c, "")) for c in columns) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+@registry.register("task", "bench")
+def bench(cfg: DictConfig) -> list[dict]:
+    """Run ``bench.suites`` (all registered suites when empty)."""
+    known = registry.names("bench")
+    wanted = list(cfg.bench.suites) or known
+    unknown = [s for s in wanted if s not in known]
+    if unknown:
+        raise ConfigError(f"bench.suites: unknown suite(s) {unknown}; known suites: {', '.join(known)}")
+    rows: list[dict] = []
+    for name in wanted:
+        start = time.perf_counter()
+        rows += registry.get("bench", name)(cfg)
+        print(f"suite {name}: {time.perf_counter() - start:.1f} s")
+    out = output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"machine": machine_description(), "rows": rows}
+    (out / "bench.json").write_text(json.dumps(result, indent=2))
+    markdown = rows_to_markdown(rows)
+    (out / "bench.md").write_text(f"Machine: {result['machine']}\n\n{markdown}\n")
+    print(markdown)
+    return rows

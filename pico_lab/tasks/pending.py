@@ -1,0 +1,27 @@
+"""Tasks that later issues build: each says so in one line instead of crashing."""
+
+from __future__ import annotations
+
+from omegaconf import DictConfig
+
+from pico_lab.registry import register
+
+PENDING = {
+    "make_data": "render the PiCo-Sim data set (issue #3)",
+    "active": "closed-loop active evaluation (issue #8)",
+    "report": "rebuild tables and figures from saved predictions (issue #9)",
+    "predict": "anomaly maps for new images (issue #9)",
+    "export": "ONNX export (issue #9)",
+}
+
+
+def _pending(name: str, what: str):
+    def task(cfg: DictConfig) -> None:
+        print(f"task={name} ({what}) is not built yet in this version of PiCo-Lab.")
+
+    task.__name__ = task.__qualname__ = f"pending_{name}"
+    return task
+
+
+for _name, _what in PENDING.items():
+    register("task", _name)(_pending(_name, _what))

@@ -1,0 +1,51 @@
+"""``task=train`` (fit, then test the last weights) and ``task=test`` (a checkpoint)."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from pico_lab.registry import register
+from pico_lab.tasks.common import ConfigError, build_module, build_trainer, find_evaluator, output_dir
+
+log = logging.getLogger(__name__)
+
+
+def _finish(cfg: DictConfig, trainer: L.Trainer) -> dict:
+    evaluator = find_evaluator(trainer)
+    metrics = evaluator.metrics if evaluator else {}
+    out = output_dir(cfg)
+    if not evaluator:  # still leave a metrics.json: the callback-metrics of the test loop
+        metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    log.info("outputs written to %s", out)
+    return metrics
+
+
+@register("task", "train")
+def train(cfg: DictConfig) -> dict:
+    """Fit the model on the datamodule's train split, then test it."""
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule = instantiate(cfg.data, _convert_="all")
+    module = build_module(cfg)
+    trainer = build_trainer(cfg)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt"))
+    trainer.test(module, datamodule=datamodule)
+    return _finish(cfg, trainer)
+
+
+@register("task", "test")
+def test(cfg: DictConfig) -> dict:
+    """Test the weights in ``ckpt=PATH`` on the datamodule's test split."""
+    if not cfg.get("ckpt"):
+        raise ConfigError("task=test needs ckpt=PATH (a checkpoint written by task=train)")
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule = instantiate(cfg.data, _convert_="all")
+    module = build_module(cfg)
+    trainer = build_trainer(cfg)
+    trainer.test(module, datamodule=datamodule, ckpt_path=cfg.ckpt, weights_only=True)
+    return _finish(cfg, trainer)
