@@ -28,10 +28,13 @@ def main(cfg: DictConfig):
         _remove_unstarted_run(cfg)
         sys.exit(f"error: task={cfg.task}: {err}")
     try:
-        return task(cfg)
+        result = task(cfg)
     except (ConfigError, registry.RegistryError) as err:
         _remove_unstarted_run(cfg)
         sys.exit(f"error: {err}")
+    if not getattr(task, "writes_outputs", True):
+        _remove_unstarted_run(cfg)
+    return result
 
 
 if __name__ == "__main__":

@@ -6,10 +6,15 @@ every config targets a registered plugin.
 
 from __future__ import annotations
 
+import copy
 from collections import defaultdict
+from collections.abc import Sequence
+from functools import lru_cache
 
 from hydra import compose, initialize_config_dir
+from hydra._internal.config_repository import ConfigRepository
 from hydra.core.global_hydra import GlobalHydra
+from hydra.core.object_type import ObjectType
 from omegaconf import OmegaConf
 
 from pico_lab import CONF_DIR
@@ -24,26 +29,34 @@ def _loader():
     return instance.config_loader()
 
 
-def group_options(group: str) -> list[str]:
-    return sorted(_loader().get_group_options(group))
+@lru_cache(maxsize=8)
+def _repository(searchpath: tuple[str, ...] = ()) -> ConfigRepository:
+    """The app's config repository plus extra ``hydra.searchpath`` entries (as a run sees them)."""
+    search_path = copy.deepcopy(_loader().get_search_path())
+    for entry in searchpath:
+        search_path.append(provider="hydra.searchpath", path=entry)
+    return ConfigRepository(config_search_path=search_path)
 
 
-def load_option(group: str, option: str) -> dict:
+def group_options(group: str, searchpath: Sequence[str] = ()) -> list[str]:
+    return sorted(_repository(tuple(searchpath)).get_group_options(group, results_filter=ObjectType.CONFIG))
+
+
+def load_option(group: str, option: str, searchpath: Sequence[str] = ()) -> dict:
     """The raw YAML of one group option (defaults lists not expanded)."""
-    repo = _loader().repository
-    config = repo.load_config(config_path=f"{group}/{option}")
+    config = _repository(tuple(searchpath)).load_config(config_path=f"{group}/{option}")
     if config is None:
         raise FileNotFoundError(f"no config {group}/{option}.yaml in the search path")
     return OmegaConf.to_container(config.config, resolve=False) or {}
 
 
-def config_targets() -> dict[str, list[str]]:
+def config_targets(searchpath: Sequence[str] = ()) -> dict[str, list[str]]:
     """Map each ``_target_`` named by a plugin config group option to ``group/option.yaml`` files."""
     targets: dict[str, list[str]] = defaultdict(list)
     for groups in CONFIG_GROUPS.values():
         for group in groups:
-            for option in group_options(group):
-                target = load_option(group, option).get("_target_")
+            for option in group_options(group, searchpath):
+                target = load_option(group, option, searchpath).get("_target_")
                 if target:
                     targets[target].append(f"{group}/{option}.yaml")
     return dict(targets)

@@ -1,4 +1,5 @@
 defaults:
+  - /stage/photometric@photometric: identity
   - /loss@losses.recon: mse
   - _self_
 

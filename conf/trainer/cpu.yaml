@@ -3,6 +3,11 @@ accelerator: cpu
 devices: 1
 max_epochs: 1
 max_steps: -1
+limit_train_batches: null
+limit_val_batches: null
+limit_test_batches: null
+val_check_interval: null
+gradient_clip_val: null
 precision: 32-true
 deterministic: false
 log_every_n_steps: 10

@@ -23,9 +23,16 @@ class ReconstructionMSE(WeightedLoss):
 class ToyAutoencoder(AnomalyModel):
     """Conv encoder (two stride-2 convs) and decoder; map = per-pixel squared error."""
 
-    def __init__(self, width: int = 8, score_fraction: float = 0.01, losses: Mapping[str, WeightedLoss] | None = None):
+    def __init__(
+        self,
+        width: int = 8,
+        score_fraction: float = 0.01,
+        photometric: nn.Module | None = None,
+        losses: Mapping[str, WeightedLoss] | None = None,
+    ) -> None:
         super().__init__(losses)
         self.score_fraction = score_fraction
+        self.photometric = photometric if photometric is not None else nn.Identity()
         self.encoder = nn.Sequential(
             nn.Conv2d(3, width, 3, stride=2, padding=1), nn.ReLU(), nn.Conv2d(width, width, 3, stride=2, padding=1)
         )
@@ -37,7 +44,7 @@ class ToyAutoencoder(AnomalyModel):
         )
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
-        image = batch["image"]
+        image = self.photometric(batch["image"])
         return {"input": image, "reconstruction": self.decoder(self.encoder(image))}
 
     def predict(self, batch: dict) -> dict[str, Tensor]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from pico_lab import registry
@@ -11,7 +12,8 @@ from pico_lab.configs import config_targets
 @registry.register("task", "list")
 def list_plugins(cfg: DictConfig | None = None) -> list[tuple[str, str, str]]:
     """Print and return (kind, name, config files) rows for every plugin kind."""
-    targets = config_targets()
+    searchpath = list(HydraConfig.get().searchpath) if HydraConfig.initialized() else []
+    targets = config_targets(searchpath)
     rows = []
     for entry in registry.entries():
         if entry.kind in registry.INTERNAL_KINDS:
@@ -25,3 +27,6 @@ def list_plugins(cfg: DictConfig | None = None) -> list[tuple[str, str, str]]:
     for kind, name, files in rows:
         print(f"{kind:<{width_kind}}  {name:<{width_name}}  {files}")
     return rows
+
+
+list_plugins.writes_outputs = False  # a listing leaves no run dir behind

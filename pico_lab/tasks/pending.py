@@ -20,6 +20,7 @@ def _pending(name: str, what: str):
         print(f"task={name} ({what}) is not built yet in this version of PiCo-Lab.")
 
     task.__name__ = task.__qualname__ = f"pending_{name}"
+    task.writes_outputs = False
     return task
 
 
