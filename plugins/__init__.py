@@ -1,0 +1,1 @@
+"""PiCo's own plugins: canonicalization stages, losses and active policies."""

@@ -40,6 +40,9 @@ class AnomalyModel(nn.Module):
     def predict(self, batch: dict) -> dict[str, Tensor]:  # pragma: no cover
         raise NotImplementedError
 
+    def prepare(self, train_batches) -> None:
+        """Called once before fitting with the training loader (e.g. to pre-train a stage)."""
+
     def compute_losses(self, batch: dict, step: int) -> dict[str, Tensor]:
         """Named, weighted loss terms; the LightningModule optimises their sum."""
         if not self.losses:

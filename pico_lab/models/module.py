@@ -47,6 +47,11 @@ class AnomalyModule(L.LightningModule):
     def forward(self, batch: dict) -> dict[str, Tensor]:
         return self.model.predict(batch)
 
+    def on_fit_start(self) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if datamodule is not None:
+            self.model.prepare(datamodule.train_dataloader())
+
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
         terms = self.model.compute_losses(batch, step=self.global_step)
         for name, value in terms.items():

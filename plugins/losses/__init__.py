@@ -1,0 +1,1 @@
+"""Loss plugins (``WeightedLoss`` subclasses) composed into a model's ``losses`` dict."""

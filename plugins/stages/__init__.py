@@ -1,0 +1,1 @@
+"""Canonicalization stages (paper §3.2–3.4): photometric (I), bottleneck (II), decoder (III)."""

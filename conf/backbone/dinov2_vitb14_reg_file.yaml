@@ -1,0 +1,19 @@
+# Dinomaly's published encoder: official DINOv2 ViT-B/14 with 4 registers (Apache-2.0), from a
+# local copy of dinov2_vitb14_reg4_pretrain.pth (download it where you have network; put it at
+# the path below or override backbone.path). Position embeddings are interpolated as
+# Dinomaly's encoder loader does (offset 0.1, no antialias).
+_target_: pico_lab.backbones.timm_file.TimmFile
+arch: vit_base_patch14_reg4_dinov2
+path: ${paths.cache_dir}/weights/dinov2_vitb14_reg4_pretrain.pth
+layers: [2, 3, 4, 5, 6, 7, 8, 9]
+sha256: null                 # fill in the sha256 of your copy to pin it
+precision: bf16
+state_dict_key: null
+strip_prefix: ""
+timm_filter: true
+model_kwargs: {}
+mean: null
+std: null
+pos_interpolation_offset: 0.1  # Dinomaly: offset 0.1, no antialias (official hub reg models: 0.0 + antialias)
+pos_interpolation_antialias: false
+name: dinov2_vitb14_reg4

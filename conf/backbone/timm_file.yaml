@@ -1,0 +1,21 @@
+# Any timm architecture with weights from a local file (strict load, optional sha256).
+# Set arch, path and layers, e.g.
+#   backbone=timm_file backbone.arch=vit_small_patch14_dinov2 \
+#     backbone.path=/weights/dinov2_vits14_pretrain.pth backbone.layers=[2,3,4,5,6,7,8,9]
+# ViTs (timm VisionTransformer) return patch tokens of blocks `layers`; other architectures
+# return feature maps of their feature_info levels `layers`.
+_target_: pico_lab.backbones.timm_file.TimmFile
+arch: ???
+path: ???
+layers: ???
+sha256: null                 # hex sha256 of the file; null skips the check
+precision: bf16
+state_dict_key: null         # e.g. "model" or "state_dict" when the file nests the weights
+strip_prefix: ""             # e.g. "module." for DDP checkpoints
+timm_filter: true            # apply timm's checkpoint_filter_fn (official DINOv2 -> timm names)
+model_kwargs: {}             # extra timm.create_model arguments
+mean: null                   # null: the architecture's timm pretrained_cfg
+std: null
+pos_interpolation_offset: 0.0
+pos_interpolation_antialias: false
+name: null

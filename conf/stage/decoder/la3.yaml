@@ -1,0 +1,9 @@
+_target_: plugins.stages.la3.LA3Decoder
+dim: 384
+depth: 8
+heads: 6
+mlp_ratio: 4.0
+qkv_bias: true
+eps: 1.0e-6
+clamp: 50.0
+gate_reduction: 4

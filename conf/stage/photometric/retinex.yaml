@@ -1,0 +1,13 @@
+_target_: plugins.stages.retinex.RetinexStage
+scale: 8
+width: 32
+eps: 1.0e-3
+frozen: true          # pre-train once, then freeze (the encoder feature cache applies)
+pretrain_steps: 200
+pretrain_lr: 1.0e-3
+loss:
+  _target_: plugins.losses.retinex.RetinexLoss
+  reconstruction: 1.0
+  smoothness: 0.1
+  exposure: 0.1
+  agreement: 1.0

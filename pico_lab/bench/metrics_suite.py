@@ -1,0 +1,82 @@
+"""Suite ``metrics``: exact vs legacy AUPRO on synthetic 256x256 maps (issue #5 performance).
+
+The maps are smooth noise plus a blurred bump of random strength on elliptical defect blobs that
+cover about 1.5 % of all pixels (about 60 % of the maps have 1–3 blobs), the regime of M2AD.
+Settings under ``bench.metrics`` (all optional): ``num_maps`` (2000), ``size`` (256),
+``seed`` (0), ``legacy`` (true), ``dtypes`` ([float32, float16]).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from omegaconf import DictConfig
+
+from pico_lab.metrics.aupro import aupro, aupro_legacy
+from pico_lab.registry import register
+
+
+def synthetic_maps(num_maps: int, size: int = 256, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(maps float32 (N, S, S), masks bool (N, S, S)): smooth noise with brighter defect blobs."""
+    gen = torch.Generator().manual_seed(seed)
+    noise = F.interpolate(torch.rand(num_maps, 1, size // 8, size // 8, generator=gen), size=size, mode="bicubic")
+    yy, xx = torch.meshgrid(torch.arange(size, dtype=torch.float32), torch.arange(size, dtype=torch.float32), indexing="ij")
+    masks = torch.zeros(num_maps, size, size, dtype=torch.bool)
+    signal = torch.zeros(num_maps, size, size)
+    defective = torch.rand(num_maps, generator=gen) < 0.6
+    scale = size / 256
+    for blob in range(3):
+        active = defective & ((blob == 0) | (torch.rand(num_maps, generator=gen) < 0.5))
+        cy, cx = (torch.rand(2, num_maps, 1, 1, generator=gen) * 0.7 + 0.15) * size
+        ry, rx = (torch.rand(2, num_maps, 1, 1, generator=gen) * 16 + 8) * scale
+        inside = ((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 <= 1.0
+        inside &= active[:, None, None]
+        strength = torch.rand(num_maps, 1, 1, generator=gen) * 0.8
+        masks |= inside
+        signal = torch.maximum(signal, inside.float() * strength)
+    kernel = torch.ones(1, 1, 9, 9) / 81.0
+    smooth = F.conv2d(signal[:, None], kernel, padding=4)[:, 0]
+    maps = (noise[:, 0] + smooth).numpy().astype(np.float32)
+    return maps, masks.numpy()
+
+
+def _timed(fn, *args) -> tuple[float | None, float]:
+    start = time.perf_counter()
+    value = fn(*args)
+    return value, time.perf_counter() - start
+
+
+@register("bench", "metrics")
+def metrics_suite(cfg: DictConfig) -> list[dict]:
+    """Seconds and values of exact AUPRO (per map dtype) and the 200-threshold legacy AUPRO."""
+    opts = cfg.bench.get("metrics") or {}
+    num_maps, size = int(opts.get("num_maps", 2000)), int(opts.get("size", 256))
+    maps, masks = synthetic_maps(num_maps, size, int(opts.get("seed", 0)))
+    context = {"maps": f"{num_maps}x{size}x{size}", "defect_pixels_%": round(100 * float(masks.mean()), 2)}
+    rows, exact32 = [], None
+    for dtype in list(opts.get("dtypes", ["float32", "float16"])):
+        typed = maps.astype(dtype)
+        value, seconds = _timed(aupro, typed, masks)
+        exact32 = value if dtype == "float32" else exact32
+        rows += [
+            {"suite": "metrics", "name": f"AUPRO exact ({dtype}) time", "value": round(seconds, 3), "unit": "s", **context},
+            {"suite": "metrics", "name": f"AUPRO exact ({dtype}) value", "value": round(value, 6), "unit": "", **context},
+        ]
+    if opts.get("legacy", True):
+        legacy, seconds = _timed(aupro_legacy, maps, masks)
+        rows += [
+            {"suite": "metrics", "name": "AUPRO legacy (200 thr) time", "value": round(seconds, 3), "unit": "s", **context},
+            {"suite": "metrics", "name": "AUPRO legacy (200 thr) value", "value": round(legacy, 6), "unit": "", **context},
+        ]
+        exact_time = next((r["value"] for r in rows if r["name"] == "AUPRO exact (float32) time"), None)
+        if exact32 is not None and exact_time:
+            rows += [
+                {"suite": "metrics", "name": "AUPRO legacy - exact (float32)", "value": round(legacy - exact32, 6),
+                 "unit": "", **context},
+                {"suite": "metrics", "name": "AUPRO speed-up exact vs legacy (float32)",
+                 "value": round(seconds / exact_time, 1), "unit": "x", **context},
+            ]
+    return rows

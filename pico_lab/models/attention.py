@@ -1,0 +1,100 @@
+"""Transformer decoder blocks shared by Dinomaly-style decoders (attention is a plugin argument).
+
+A block is the ViT block of Dinomaly's decoder (guojiajeremy/Dinomaly, ``models/vision_transformer.py``):
+pre-norm attention and MLP (ratio 4, GELU), both with residuals, LayerNorm eps 1e-8, qkv bias.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor, nn
+
+
+class Mlp(nn.Module):
+    def __init__(self, dim: int, hidden: int, drop: float = 0.0) -> None:
+        super().__init__()
+        self.fc1, self.act, self.fc2 = nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim)
+        self.drop = nn.Dropout(drop)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.drop(self.fc2(self.drop(self.act(self.fc1(x)))))
+
+
+class DecoderBlock(nn.Module):
+    """x + attn(norm(x)), then x + mlp(norm(x)); ``attention`` builds the token mixer."""
+
+    def __init__(
+        self,
+        dim: int,
+        attention: Callable[[int], nn.Module],
+        mlp_ratio: float = 4.0,
+        norm_eps: float = 1e-8,
+        drop: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim, eps=norm_eps)
+        self.attn = attention(dim)
+        self.norm2 = nn.LayerNorm(dim, eps=norm_eps)
+        self.mlp = Mlp(dim, int(dim * mlp_ratio), drop)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x + self.attn(self.norm1(x))
+        return x + self.mlp(self.norm2(x))
+
+
+class StackedDecoder(nn.Module):
+    """``depth`` decoder blocks; returns every block's output, deepest first (Dinomaly's order).
+
+    Dinomaly reverses the decoder outputs so that decoder output ``i`` reconstructs encoder layer
+    ``i``; the layer-group fusion then pairs them.
+    """
+
+    def __init__(self, dim: int, attention: Callable[[int], nn.Module], depth: int = 8, mlp_ratio: float = 4.0,
+                 norm_eps: float = 1e-8, drop: float = 0.0) -> None:
+        super().__init__()
+        self.dim = dim
+        self.blocks = nn.ModuleList(DecoderBlock(dim, attention, mlp_ratio, norm_eps, drop) for _ in range(depth))
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        outputs = []
+        for block in self.blocks:
+            x = block(x)
+            outputs.append(x)
+        return outputs[::-1]
+
+
+def init_weights(module: nn.Module, std: float = 0.01) -> None:
+    """Dinomaly's init: truncated normal (std 0.01) linear weights, zero biases, unit LayerNorms."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.trunc_normal_(m.weight, std=std, a=-2 * std, b=2 * std)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.LayerNorm):
+            nn.init.ones_(m.weight)
+            nn.init.zeros_(m.bias)
+
+
+def split_heads(x: Tensor, heads: int) -> Tensor:
+    b, n, c = x.shape
+    return x.reshape(b, n, heads, c // heads).transpose(1, 2)
+
+
+def merge_heads(x: Tensor) -> Tensor:
+    b, h, n, d = x.shape
+    return x.transpose(1, 2).reshape(b, n, h * d)
+
+
+def elu_feature_map(x: Tensor) -> Tensor:
+    """phi(x) = ELU(x) + 1 (Katharopoulos et al. 2020; Dinomaly's LinearAttention2; PiCo eq. LA3)."""
+    return torch.nn.functional.elu(x) + 1.0
+
+
+def linear_attention(q: Tensor, k: Tensor, v: Tensor, eps: float = 0.0) -> Tensor:
+    """phi(Q) (phi(K)^T V) / (phi(Q) (phi(K)^T 1) + eps) in O(N d^2); q, k, v are (B, H, N, d)."""
+    q, k = elu_feature_map(q), elu_feature_map(k)
+    kv = torch.einsum("bhnd,bhne->bhde", k, v)
+    normaliser = torch.einsum("bhnd,bhd->bhn", q, k.sum(dim=2)) + eps
+    return torch.einsum("bhnd,bhde->bhne", q, kv) / normaliser.unsqueeze(-1)

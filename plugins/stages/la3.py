@@ -1,0 +1,53 @@
+"""Stage III: the LA3 decoder — Light-Aware Linear Attention with Channel Attention Gating (paper §3.4).
+
+    Attention(Q, K, V) = Clamp( phi(Q)(phi(K)^T V) / (phi(Q)(phi(K)^T 1) + eps) ) ⊙ W_CAG,   phi = ELU + 1
+
+O(N d^2) in the number of tokens N. The paper leaves W_CAG and the clamp range open; here W_CAG is
+a squeeze-and-excitation gate over channels computed from the token-mean of the attention output
+(sigmoid of a C -> C/r -> C MLP), and the clamp bounds the attention output to [-clamp, clamp].
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import torch
+from torch import Tensor, nn
+
+from pico_lab.models.attention import StackedDecoder, init_weights, linear_attention, merge_heads, split_heads
+from pico_lab.registry import register
+
+
+class LA3Attention(nn.Module):
+    def __init__(self, dim: int, heads: int = 8, qkv_bias: bool = True, eps: float = 1e-6, clamp: float = 50.0,
+                 gate_reduction: int = 4) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"LA3: width {dim} is not divisible by heads={heads}")
+        self.heads, self.eps, self.clamp = heads, eps, clamp
+        self.qkv = nn.Linear(dim, dim * 3, bias=qkv_bias)
+        self.proj = nn.Linear(dim, dim)
+        self.gate = nn.Sequential(
+            nn.Linear(dim, dim // gate_reduction), nn.GELU(), nn.Linear(dim // gate_reduction, dim), nn.Sigmoid()
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        q, k, v = (split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1))
+        # The kernel sums are accumulated in fp32 even under bf16 autocast (N can be thousands).
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            out = linear_attention(q.float(), k.float(), v.float(), eps=self.eps)
+        out = merge_heads(out.clamp(-self.clamp, self.clamp)).to(x.dtype)
+        gate = self.gate(out.mean(dim=1, keepdim=True))  # W_CAG: (B, 1, C)
+        return self.proj(out * gate)
+
+
+@register("stage", "la3")
+class LA3Decoder(StackedDecoder):
+    """``depth`` pre-norm blocks whose token mixer is :class:`LA3Attention`."""
+
+    def __init__(self, dim: int = 384, depth: int = 8, heads: int = 8, mlp_ratio: float = 4.0, qkv_bias: bool = True,
+                 eps: float = 1e-6, clamp: float = 50.0, gate_reduction: int = 4, norm_eps: float = 1e-8) -> None:
+        attention = partial(LA3Attention, heads=heads, qkv_bias=qkv_bias, eps=eps, clamp=clamp,
+                            gate_reduction=gate_reduction)
+        super().__init__(dim, attention, depth=depth, mlp_ratio=mlp_ratio, norm_eps=norm_eps)
+        init_weights(self)

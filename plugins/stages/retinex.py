@@ -1,0 +1,91 @@
+"""Stage I: photometric canonicalization x_norm = I ⊘ (f_phi(I) + eps) (paper §3.2, eq. 3).
+
+f_phi predicts a smooth, positive, colour illumination field L: the image is average-pooled by
+``scale``, passed through a small CNN, mapped to (0, inf) by softplus and upsampled bilinearly, so L
+cannot carry texture finer than ``scale`` pixels. x_norm = clamp(I / (L + eps), 0, 1) stays finite
+for black, white and saturated images. The stage is either pre-trained alone on the training images
+with :class:`plugins.losses.retinex.RetinexLoss` and then frozen (default; the encoder feature cache
+then applies), or trained jointly with the rest of the model (``frozen=false`` plus the ``retinex``
+loss in the model's losses).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from pico_lab.registry import register
+from plugins.losses.retinex import RetinexLoss
+
+log = logging.getLogger(__name__)
+
+
+@register("stage", "retinex")
+class RetinexStage(nn.Module):
+    def __init__(self, scale: int = 8, width: int = 32, eps: float = 1e-3, frozen: bool = True,
+                 pretrain_steps: int = 200, pretrain_lr: float = 1e-3, loss: RetinexLoss | None = None) -> None:
+        super().__init__()
+        self.scale, self.eps, self.frozen = scale, eps, frozen
+        self.pretrain_steps, self.pretrain_lr = pretrain_steps, pretrain_lr
+        self.loss = loss if loss is not None else RetinexLoss()
+        self.net = nn.Sequential(
+            nn.Conv2d(3, width, 3, padding=1), nn.GELU(),
+            nn.Conv2d(width, width, 3, padding=2, dilation=2), nn.GELU(),
+            nn.Conv2d(width, width, 3, padding=4, dilation=4), nn.GELU(),
+            nn.Conv2d(width, 3, 1),
+        )
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.constant_(self.net[-1].bias, 0.5413)  # softplus(0.5413) = 1: start from L = 1 (identity)
+        self.register_buffer("pretrained", torch.tensor(False))
+        if frozen:
+            self.requires_grad_(False)
+
+    @property
+    def trainable(self) -> bool:
+        return not self.frozen
+
+    def illumination(self, image: Tensor) -> Tensor:
+        h, w = image.shape[-2:]
+        small = F.avg_pool2d(image, self.scale, ceil_mode=True)
+        return F.interpolate(F.softplus(self.net(small)), size=(h, w), mode="bilinear", align_corners=False)
+
+    def decompose(self, image: Tensor) -> tuple[Tensor, Tensor]:
+        """(L, R) with R = clamp(I / (L + eps), 0, 1)."""
+        light = self.illumination(image.float())
+        return light, (image.float() / (light + self.eps)).clamp(0.0, 1.0)
+
+    def forward(self, image: Tensor) -> Tensor:
+        return self.decompose(image)[1]
+
+    def pretrain(self, batches: Iterable[dict]) -> dict[str, float]:
+        """Fit f_phi alone for ``pretrain_steps`` on training batches, then freeze (if ``frozen``)."""
+        self.requires_grad_(True)
+        self.train()
+        optimizer = torch.optim.AdamW(self.net.parameters(), lr=self.pretrain_lr)
+        step, last = 0, {}
+        while step < self.pretrain_steps:
+            for batch in batches:
+                light, reflectance = self.decompose(batch["image"])
+                terms = self.loss.terms(batch["image"].float(), light, reflectance, batch)
+                loss = self.loss.combine(terms)
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(f"retinex pretraining loss is {loss.item()} at step {step}")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                last = {k: float(v.detach()) for k, v in terms.items()}
+                step += 1
+                if step >= self.pretrain_steps:
+                    break
+            if step == 0:
+                raise ValueError("retinex pretraining got no training batches")
+        self.pretrained.fill_(True)
+        if self.frozen:
+            self.requires_grad_(False)
+            self.eval()
+        log.info("Stage I pretrained for %d steps: %s", step, {k: round(v, 4) for k, v in last.items()})
+        return last

@@ -1,0 +1,239 @@
+"""Maths and shapes of PiCo's and Dinomaly's stage and loss plugins."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
+
+from baselines.dinomaly.stages import LinearAttention, LinearAttentionDecoder, NoisyBottleneckMLP
+from pico_lab.models.attention import elu_feature_map, linear_attention
+from pico_lab.models.pipeline import CanonicalizationPipeline
+from plugins.losses.cib import ConditionalInformationBottleneck, _GradientReversal
+from plugins.losses.dir import DisentangledInvarianceRegulariser
+from plugins.losses.global_cosine_hm import GlobalCosineHardMining
+from plugins.losses.retinex import quantize_8bit, render
+from plugins.stages.dual_bmlp import DualPathBottleneck, eca_kernel_size
+from plugins.stages.la3 import LA3Attention, LA3Decoder
+from plugins.stages.retinex import RetinexStage
+
+torch.manual_seed(0)
+
+
+def test_linear_attention_equals_explicit_quadratic_formula():
+    q, k, v = torch.randn(3, 2, 4, 10, 8, dtype=torch.float64).unbind(0)
+    attn = elu_feature_map(q) @ elu_feature_map(k).transpose(-1, -2)  # (B, H, N, N)
+    explicit = (attn @ v) / attn.sum(dim=-1, keepdim=True)
+    assert torch.allclose(linear_attention(q, k, v), explicit, atol=1e-10)
+
+
+@pytest.mark.parametrize("module", [LA3Attention(64, heads=4), LinearAttention(64, heads=4)])
+def test_attention_cost_grows_linearly_in_tokens(module):
+    def flops(n: int) -> int:
+        with FlopCounterMode(display=False) as counter:
+            module(torch.randn(1, n, 64))
+        return counter.get_total_flops()
+
+    ratio = flops(1024) / flops(256)
+    assert 3.5 < ratio < 4.5, f"4x tokens should cost ~4x FLOPs, got {ratio:.2f}x"
+
+    def softmax_flops(n: int) -> int:  # reference: explicit softmax attention, QK^T is N x N
+        x = torch.randn(1, 4, n, 16)
+        with FlopCounterMode(display=False) as counter:
+            torch.softmax(x @ x.transpose(-1, -2), dim=-1) @ x
+        return counter.get_total_flops()
+
+    assert softmax_flops(1024) / softmax_flops(256) > 6, "reference: softmax attention grows super-linearly"
+
+
+def test_la3_clamps_and_gates_and_stays_finite_on_extremes():
+    attn = LA3Attention(32, heads=4, clamp=0.5)
+    x = torch.randn(2, 16, 32) * 100
+    with torch.no_grad():
+        inner = linear_attention(*(t.reshape(2, 16, 4, 8).transpose(1, 2) for t in attn.qkv(x).chunk(3, -1)), eps=attn.eps)
+        assert inner.abs().max() > 0.5  # the clamp has work to do
+        out = attn(x)
+    assert out.shape == x.shape and torch.isfinite(out).all()
+    for value in (0.0, 1.0, 1e4):
+        assert torch.isfinite(attn(torch.full((1, 16, 32), value))).all()
+    gate = attn.gate(torch.randn(2, 1, 32))
+    assert gate.shape == (2, 1, 32) and (gate >= 0).all() and (gate <= 1).all()
+
+
+def test_decoders_return_depth_outputs_deepest_first():
+    for decoder in (LA3Decoder(dim=32, depth=3, heads=4), LinearAttentionDecoder(dim=32, depth=3, heads=4)):
+        x = torch.randn(2, 9, 32)
+        outs = decoder(x)
+        assert len(outs) == 3 and all(o.shape == x.shape for o in outs)
+        assert torch.allclose(outs[-1], decoder.blocks[0](x))  # reversed: last item is the first block
+
+
+def test_dual_bmlp_gate_paths_and_shapes():
+    assert eca_kernel_size(384) == 5 and eca_kernel_size(768) == 5 and eca_kernel_size(64) == 3
+    stage = DualPathBottleneck(dim=32, expansion=4, compression=4, dropout=0.2, drop_path=0.1).eval()
+    z = torch.randn(3, 10, 32)
+    g = stage.gate(z)
+    assert g.shape == (3, 1, 32) and ((g > 0) & (g < 1)).all()
+    h = stage.norm(z)
+    expected = g * stage.high(h) + (1 - g) * stage.low(h)
+    assert torch.allclose(stage(z), expected, atol=1e-6)
+    assert stage.high[0].out_features == 128 and stage.low[0].out_features == 8
+    stage.train()
+    assert not torch.allclose(stage(z), stage(z)), "dropout/drop-path must perturb in training"
+
+
+def test_noisy_bmlp_is_dinomalys_mlp_with_three_dropouts():
+    stage = NoisyBottleneckMLP(dim=16, dropout=0.2)
+    x = torch.randn(4, 5, 16)
+    stage.eval()
+    assert torch.allclose(stage(x), stage.fc2(F.gelu(stage.fc1(x))), atol=1e-6)
+    stage.train()
+    zeros = (stage(torch.ones(1000, 1, 16)) == 0).float().mean()
+    assert zeros > 0.15, "dropout after fc2 zeroes ~20 % of outputs"
+
+
+def test_global_cosine_value_ramp_and_easy_point_gradient_scaling():
+    loss = GlobalCosineHardMining(p_final=0.9, ramp_iters=1000, easy_factor=0.1)
+    assert loss.p_at(0) == 0 and loss.p_at(500) == pytest.approx(0.45) and loss.p_at(5000) == 0.9
+    enc = torch.randn(2, 50, 8)
+    dec0 = enc + 0.3 * torch.randn(2, 50, 8)
+    expected = (1 - F.cosine_similarity(enc.flatten(1), dec0.flatten(1))).mean()
+
+    def grad_at(step: int) -> tuple[torch.Tensor, torch.Tensor]:
+        dec = dec0.clone().requires_grad_(True)
+        value = loss({"encoder_groups": [enc], "decoder_groups": [dec]}, {}, step)
+        value.backward()
+        return value.detach(), dec.grad
+
+    v0, g0 = grad_at(0)  # p = 0: no mining
+    v1, g1 = grad_at(5000)  # p = 0.9: the 90 % easiest points get 0.1x gradient
+    assert torch.allclose(v0, expected) and torch.allclose(v1, expected)
+    point = 1 - F.cosine_similarity(enc, dec0, dim=-1)
+    threshold = point.flatten().topk(int(point.numel() * (1 - 0.9))).values[-1]  # as the official code
+    easy = point < threshold
+    assert torch.allclose(g1[easy], 0.1 * g0[easy], atol=1e-7)
+    assert torch.allclose(g1[~easy], g0[~easy], atol=1e-7)
+    assert easy.float().mean() == pytest.approx(0.9, abs=0.02)
+
+
+def _pair_batch():
+    return {
+        "category": ["c"] * 4,
+        "object": ["o1", "o1", "o1", "o2"],
+        "view": ["A000", "A000", "A030", "A000"],
+        "illumination": ["I01", "I02", "I01", "I01"],
+    }
+
+
+def test_dir_penalises_condition_changes_only_within_an_object():
+    loss = DisentangledInvarianceRegulariser(weight=0.1)
+    batch = _pair_batch()
+    z = torch.randn(1, 6, 8).repeat(4, 1, 1)
+    z[3] = torch.randn(6, 8)  # another object: never paired
+    assert loss({"latent": z}, batch, 0).item() == pytest.approx(0.0, abs=1e-6)
+    z2 = z.clone()
+    z2[1] = torch.randn(6, 8)  # same object+view, other light: token-wise term
+    assert loss({"latent": z2}, batch, 0).item() > 0.1
+    lonely = {k: v[3:] for k, v in batch.items()}
+    assert loss({"latent": z[3:]}, lonely, 0).item() == 0.0
+
+
+def test_cib_reverses_gradient_into_the_latent_and_trains_the_classifier():
+    x = torch.randn(4, 3, requires_grad=True)
+    _GradientReversal.apply(x, 2.0).sum().backward()
+    assert torch.allclose(x.grad, torch.full_like(x, -2.0))
+    loss = ConditionalInformationBottleneck(dim=8, hidden=16, num_views=12, view_step=30, num_illuminations=10)
+    z = torch.randn(4, 6, 8, requires_grad=True)
+    value = loss({"latent": z}, _pair_batch(), 0)
+    value.backward()
+    assert value.item() > 0 and loss.classifier[0].weight.grad is not None and z.grad is not None
+    bad = dict(_pair_batch(), view=["front"] * 4)
+    with pytest.raises(ValueError, match="cannot parse view/illumination"):
+        loss({"latent": z}, bad, 0)
+
+
+def test_retinex_forward_model_quantises_clips_and_division_is_finite():
+    x = torch.tensor([0.1001, 0.5, 0.9999], requires_grad=True)
+    q = quantize_8bit(x)
+    assert torch.allclose(q, torch.round(x * 255) / 255)
+    q.sum().backward()
+    assert torch.allclose(x.grad, torch.ones(3)), "straight-through gradient"
+    assert render(torch.tensor([0.9]), torch.tensor([2.0])).item() == 1.0  # clipped
+    stage = RetinexStage(frozen=True, pretrain_steps=0)
+    for value in (0.0, 1.0):
+        out = stage(torch.full((1, 3, 32, 32), value))
+        assert torch.isfinite(out).all() and (out >= 0).all() and (out <= 1).all()
+    saturated = torch.rand(1, 3, 32, 32) * 4  # over-range input
+    assert torch.isfinite(stage(saturated)).all()
+    assert not any(p.requires_grad for p in stage.parameters())
+
+
+def test_retinex_pretraining_makes_reflectance_illumination_invariant():
+    torch.manual_seed(1)
+    texture = 0.2 + 0.6 * torch.rand(4, 3, 32, 32)
+    ramp = torch.linspace(0.4, 1.2, 32).view(1, 1, 1, 32)
+    bright, dark = (texture * ramp).clamp(0, 1), (texture * 0.5 * ramp.flip(-1)).clamp(0, 1)
+    batch = {
+        "image": torch.cat([bright, dark]),
+        "category": ["c"] * 8,
+        "object": [f"o{i}" for i in range(4)] * 2,
+        "view": ["A000"] * 8,
+        "illumination": ["I01"] * 4 + ["I02"] * 4,
+    }
+    stage = RetinexStage(scale=8, width=16, pretrain_steps=150, pretrain_lr=3e-3)
+
+    def disagreement() -> float:
+        with torch.no_grad():
+            r = stage(batch["image"])
+        return (r[:4] - r[4:]).abs().mean().item()
+
+    before = disagreement()
+    stage.pretrain([batch])
+    after = disagreement()
+    assert bool(stage.pretrained) and not any(p.requires_grad for p in stage.parameters())
+    assert after < 0.5 * before, f"reflectance of the two lightings should agree better: {before:.3f} -> {after:.3f}"
+
+
+class _PatchBackbone(nn.Module):
+    """A small stand-in encoder for shape tests: 8 'layers' of patch tokens of width ``dim``."""
+
+    def __init__(self, dim: int = 32, patch: int = 8) -> None:
+        super().__init__()
+        self.patch, self.out_channels = patch, [dim] * 8
+        self.embed = nn.Conv2d(3, dim, patch, stride=patch)
+        self.requires_grad_(False)
+
+    def grid(self, h: int, w: int) -> tuple[int, int]:
+        return h // self.patch, w // self.patch
+
+    def forward(self, x):
+        tokens = self.embed(x).flatten(2).transpose(1, 2)
+        return [tokens * (i + 1) for i in range(8)]
+
+
+def test_pipeline_shapes_and_scorer():
+    model = CanonicalizationPipeline(
+        backbone=_PatchBackbone(), bottleneck=DualPathBottleneck(dim=32), decoder=LA3Decoder(dim=32, heads=4),
+        losses={"cosine": GlobalCosineHardMining()}, feature_cache=False,
+    ).eval()
+    batch = {"image": torch.rand(2, 3, 64, 64), "mask": torch.zeros(2, 1, 96, 96), "path": ["a", "b"]}
+    out = model.predict(batch)
+    assert out["anomaly_map"].shape == (2, 1, 96, 96)
+    assert out["pred_score"].shape == (2,) and out["uncertainty"].shape == (2,)
+    flat = out["anomaly_map"].flatten(1)
+    top = flat.topk(int(round(flat.shape[1] * 0.01)), dim=1).values.mean(1)
+    assert torch.allclose(out["pred_score"], top)
+    model.train()
+    losses = model.compute_losses(batch, step=0)
+    assert set(losses) == {"cosine"} and losses["cosine"].requires_grad
+
+
+def test_pipeline_rejects_stages_whose_shapes_do_not_fit():
+    with pytest.raises(ValueError, match=r"decoder width 64 \(all must be 32\)"):
+        CanonicalizationPipeline(backbone=_PatchBackbone(32), bottleneck=NoisyBottleneckMLP(dim=32),
+                                 decoder=LinearAttentionDecoder(dim=64, heads=4))
+    with pytest.raises(ValueError, match=r"bottleneck does not accept encoder tokens of shape \(1, 4, 32\)"):
+        CanonicalizationPipeline(backbone=_PatchBackbone(32), bottleneck=NoisyBottleneckMLP(dim=48),
+                                 decoder=LinearAttentionDecoder(dim=32, heads=4))
