@@ -6,3 +6,4 @@ layers: [2, 3, 4, 5, 6, 7, 8, 9]
 precision: bf16              # bf16 (autocast, outputs float32) | fp32
 cache_dir: ${paths.cache_dir}
 pos_interpolation_offset: 0.0  # 0: exact-size resize (Hugging Face / the ONNX graph); 0.1: official DINOv2
+pos_interpolation_antialias: false

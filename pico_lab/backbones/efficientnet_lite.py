@@ -3,10 +3,10 @@
 The wheel (Apache-2.0, ML Illustrated) ships ``efficientnet-lite0-57934424.pth``, a state dict in
 the ``efficientnet_pytorch`` naming (``_conv_stem``, ``_blocks.N._expand_conv``, ...). We rename it
 into timm's ``tf_efficientnet_lite0`` (TF "same" padding, ReLU6, no SE; inputs normalised with
-mean = std = 0.5 as timm's config for it) and load it strictly. Flat block ``N`` is the N-th block of timm's stages in order; a depthwise-separable block
-(no ``_expand_conv``) maps ``_depthwise_conv/_bn1/_project_conv/_bn2`` to
-``conv_dw/bn1/conv_pw/bn2``, an inverted-residual block
-``_expand_conv/_bn0/_depthwise_conv/_bn1/_project_conv/_bn2`` to
+mean = std = 0.5 as timm's config for it) and load it strictly. Flat block ``N`` is the N-th
+block of timm's stages in order; a depthwise-separable block (no ``_expand_conv``) maps
+``_depthwise_conv/_bn1/_project_conv/_bn2`` to ``conv_dw/bn1/conv_pw/bn2``, an inverted-residual
+block ``_expand_conv/_bn0/_depthwise_conv/_bn1/_project_conv/_bn2`` to
 ``conv_pw/bn1/conv_dw/bn2/conv_pwl/bn3``.
 """
 

@@ -161,6 +161,8 @@ class Dinov2ViTS14ImgFocus(FrozenBackbone):
         precision: str = "bf16",
         cache_dir: str | None = None,
         pos_interpolation_offset: float = 0.0,
+        pos_interpolation_antialias: bool = False,
     ) -> None:
-        encoder = ViTTokens(build_imgfocus_vit(cache_dir), layers, pos_interpolation_offset)
+        vit = build_imgfocus_vit(cache_dir)
+        encoder = ViTTokens(vit, layers, pos_interpolation_offset, pos_interpolation_antialias)
         super().__init__(encoder, "dinov2_vits14_imgfocus", IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD, precision)

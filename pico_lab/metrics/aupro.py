@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from pico_lab.metrics.curves import negative_quantile_bound, threshold_counts
+from pico_lab.metrics.curves import threshold_counts
 from pico_lab.metrics.errors import MetricInputError, check_finite, check_same_shape, warn_undefined
 
 
@@ -78,18 +78,15 @@ def aupro(
     if not 0.0 < fpr_limit <= 1.0:
         raise MetricInputError(f"{what}: fpr_limit must be in (0, 1], got {fpr_limit}")
     maps, masks = _prepare(maps, masks, what)
-    labels, num_regions = connected_regions(masks, connectivity)
+    defective = masks.reshape(len(masks), -1).any(axis=1)
+    labels, num_regions = connected_regions(masks[defective], connectivity)  # only maps with defects
     if num_regions == 0 or masks.all():
         warn_undefined(what, "no defect region" if num_regions == 0 else "no defect-free pixel")
         return None
-    flat_labels = labels.reshape(-1)
-    positive = flat_labels > 0
-    region_of_pixel = flat_labels[positive]
+    region_of_pixel = labels[masks[defective]]  # flat order of the positives of the whole stack
     area = np.bincount(region_of_pixel, minlength=num_regions + 1)
     weights = 1.0 / area[region_of_pixel]
-    flat_maps = maps.reshape(-1)
-    cut = negative_quantile_bound(flat_maps, positive, fpr_limit) if flat_maps.dtype != np.float16 else -np.inf
-    counts = threshold_counts(flat_maps, positive, weights=weights, min_threshold=cut)
+    counts = threshold_counts(maps.reshape(-1), masks.reshape(-1), weights=weights, neg_fraction=fpr_limit)
     # Two points per distinct defect score d: arriving at d (negatives > d; PRO of the previous
     # threshold) and after d's ties (negatives >= d; PRO including d). Horizontal segments between
     # them are exact, so this curve has the same area as the one over every distinct threshold.

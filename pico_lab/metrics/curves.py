@@ -7,12 +7,9 @@ of these metrics (between two positive values the TPR/PRO is constant, so the cu
 straight horizontal segment), which is what makes the computation cheap when positives are
 rare — e.g. the 1–2 % defective pixels of an AUPRO evaluation.
 
-Two exact back ends:
-
-- 16-bit floats (the float16 maps the evaluator stores): a histogram over the 65,536 bit
-  patterns, O(n), no sort at all.
-- anything else: one plain value sort (no argsort) of the samples at or above ``min_threshold``;
-  positives are few and are argsorted alone.
+Only the positives are argsorted; all samples get one plain value sort (numpy's radix sort for
+float16 is fast; for wider types only the scores above the false-positive-rate limit's cut are
+sorted when the caller integrates up to such a limit).
 """
 
 from __future__ import annotations
@@ -43,72 +40,31 @@ class ThresholdCounts:
         return np.diff(self.pos_ge, prepend=0)
 
 
-def order_keys_16bit(values: np.ndarray) -> np.ndarray:
-    """Map float16 values to uint16 keys whose integer order is the value order (-0.0 == +0.0)."""
-    bits = values.view(np.uint16)
-    bits = np.where(bits == 0x8000, np.uint16(0), bits)  # -0.0 and +0.0 are the same score
-    negative = (bits & 0x8000) != 0
-    return np.where(negative, ~bits, bits | np.uint16(0x8000)).astype(np.uint16, copy=False)
-
-
-def _keys_to_float16(keys: np.ndarray) -> np.ndarray:
-    keys = keys.astype(np.uint16)
-    positive = (keys & 0x8000) != 0
-    bits = np.where(positive, keys & np.uint16(0x7FFF), ~keys).astype(np.uint16)
-    return bits.view(np.float16)
-
-
 def threshold_counts(
     scores: np.ndarray,
     positive: np.ndarray,
     weights: np.ndarray | None = None,
-    min_threshold: float = -np.inf,
+    neg_fraction: float = 1.0,
 ) -> ThresholdCounts:
     """Exact counts at every distinct positive score (see module docstring).
 
     ``scores`` and ``positive`` are flattened and must have equal size; ``weights`` (optional)
     holds one non-negative weight per positive, in the order of ``scores[positive]``. With
-    ``min_threshold`` the sort back end may omit thresholds below it (their counts are not
-    needed by the caller); the histogram back end always returns all of them.
+    ``neg_fraction`` < 1 the caller needs the curve only up to that false-positive rate: thresholds
+    whose negative count exceeds it may then be omitted, but all counts returned are exact.
     """
     scores = np.asarray(scores).reshape(-1)
     positive = np.asarray(positive, dtype=bool).reshape(-1)
     if scores.size != positive.size:
         raise MetricInputError(f"scores ({scores.size} values) and labels ({positive.size} values) differ in size")
-    pos_values = scores[positive]
+    pos_values = scores[np.flatnonzero(positive)]
     if weights is None:
         weights = np.ones(pos_values.size, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64).reshape(-1)
     if weights.size != pos_values.size:
         raise MetricInputError(f"{weights.size} weights given for {pos_values.size} positives")
     num_pos, num_neg = int(pos_values.size), int(scores.size - pos_values.size)
-    if scores.dtype == np.float16:
-        return _histogram_counts(scores, positive, pos_values, weights, num_pos, num_neg)
-    return _sorted_counts(scores, pos_values, weights, num_pos, num_neg, min_threshold)
 
-
-def _histogram_counts(scores, positive, pos_values, weights, num_pos, num_neg) -> ThresholdCounts:
-    size = 1 << 16
-    all_hist = np.bincount(order_keys_16bit(scores), minlength=size)
-    pos_keys = order_keys_16bit(pos_values)
-    pos_hist = np.bincount(pos_keys, minlength=size)
-    pos_weight_hist = np.bincount(pos_keys, weights=weights, minlength=size)
-    neg_hist = all_hist - pos_hist
-    present = np.flatnonzero(pos_hist)[::-1]  # keys of positive values, descending
-    neg_ge_all = np.cumsum(neg_hist[::-1])[::-1]
-    return ThresholdCounts(
-        thresholds=_keys_to_float16(present),
-        pos_ge=np.cumsum(pos_hist[present]).astype(np.int64),
-        pos_weight_ge=np.cumsum(pos_weight_hist[present]),
-        neg_ge=neg_ge_all[present].astype(np.int64),
-        neg_gt=(neg_ge_all[present] - neg_hist[present]).astype(np.int64),
-        num_pos=num_pos,
-        num_neg=num_neg,
-        pos_weight_total=float(weights.sum()),
-    )
-
-
-def _sorted_counts(scores, pos_values, weights, num_pos, num_neg, min_threshold) -> ThresholdCounts:
     order = np.argsort(pos_values, kind="stable")
     pos_sorted, weight_sorted = pos_values[order], weights[order]
     # distinct positive values, ascending, with the positive count/weight at or above each
@@ -118,10 +74,11 @@ def _sorted_counts(scores, pos_values, weights, num_pos, num_neg, min_threshold)
     pos_weight_ge = weight_above[-1] - weight_above[first]
     pos_ge = num_pos - first
     pos_gt = num_pos - np.searchsorted(pos_sorted, distinct, side="right")
-    keep = distinct >= min_threshold
+
+    cut, selected = _top_of_range(scores, pos_sorted, num_neg, neg_fraction)
+    keep = distinct >= cut
     distinct, pos_ge, pos_gt, pos_weight_ge = distinct[keep], pos_ge[keep], pos_gt[keep], pos_weight_ge[keep]
-    selected = scores if not np.isfinite(min_threshold) else scores[scores >= min_threshold]
-    all_sorted = np.sort(selected)
+    all_sorted = np.sort(selected)  # a plain value sort; argsort of all samples is never needed
     all_ge = all_sorted.size - np.searchsorted(all_sorted, distinct, side="left")
     all_gt = all_sorted.size - np.searchsorted(all_sorted, distinct, side="right")
     return ThresholdCounts(
@@ -136,21 +93,21 @@ def _sorted_counts(scores, pos_values, weights, num_pos, num_neg, min_threshold)
     )
 
 
-def negative_quantile_bound(scores: np.ndarray, positive: np.ndarray, fraction: float, sample: int = 1 << 20) -> float:
-    """A score ``t`` with at least ``fraction`` of the negatives at or above it (exactly checked).
+def _top_of_range(
+    scores: np.ndarray, pos_sorted: np.ndarray, num_neg: int, neg_fraction: float, sample: int = 1 << 20
+) -> tuple[float, np.ndarray]:
+    """(cut, scores >= cut) with at least ``neg_fraction`` of the negatives at or above ``cut``.
 
-    Estimated from a strided sample with a safety margin, then verified by counting; falls back
-    to ``-inf`` (no cut) when the check fails. Used to sort only the top of the score range
-    when a curve is integrated up to a false-positive-rate limit.
+    The cut is estimated from a strided sample with a safety margin and then verified by exact
+    counting; without a worthwhile cut (small input, 16-bit values whose sort is a cheap radix
+    sort, or a failed check) it is ``-inf`` and every score is kept.
     """
-    scores = np.asarray(scores).reshape(-1)
-    positive = np.asarray(positive, dtype=bool).reshape(-1)
-    num_neg = scores.size - int(np.count_nonzero(positive))
-    if fraction >= 1.0 or num_neg == 0 or scores.size < 4 * sample:
-        return -np.inf
-    stride = scores.size // sample
-    level = max(0.0, 1.0 - min(1.0, 1.2 * fraction + 0.02))
-    guess = float(np.quantile(scores[::stride], level))
-    needed = int(np.ceil(fraction * num_neg))
-    negatives_above = int(np.count_nonzero(scores >= guess)) - int(np.count_nonzero(scores[positive] >= guess))
-    return guess if negatives_above >= needed else -np.inf
+    if neg_fraction >= 1.0 or num_neg == 0 or scores.size < 4 * sample or scores.dtype.itemsize <= 2:
+        return -np.inf, scores
+    level = max(0.0, 1.0 - min(1.0, 1.2 * neg_fraction + 0.02))
+    cut = float(np.quantile(scores[:: scores.size // sample], level))
+    selected = scores[scores >= cut]
+    pos_above = pos_sorted.size - int(np.searchsorted(pos_sorted, cut, side="left"))
+    if selected.size - pos_above >= int(np.ceil(neg_fraction * num_neg)):
+        return cut, selected
+    return -np.inf, scores

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.transforms.functional import gaussian_blur
 
+from pico_lab.backbones.cache import FeatureCache, cache_key
 from pico_lab.models.base import AnomalyModel, WeightedLoss, top_k_mean
 from pico_lab.registry import register
 
@@ -36,6 +37,39 @@ def gaussian_smooth(maps: Tensor, sigma: float) -> Tensor:
 def fuse(features: Sequence[Tensor], groups: Sequence[Sequence[int]]) -> list[Tensor]:
     """Mean of the listed layers for each group (Dinomaly's ``fuse_feature``)."""
     return [torch.stack([features[i] for i in group]).mean(dim=0) for group in groups]
+
+
+class FusedEncoder(nn.Module):
+    """The frozen encoder followed by layer fusion: returns ``[bottleneck input, *group means]``.
+
+    This is what the feature cache stores: fused tokens instead of every layer (ViT-S at 224 px:
+    3 x 256 x 384 values per image instead of 8 x ...). When the groups partition all layers into
+    equal sizes (Dinomaly's [[0..3], [4..7]]), the bottleneck input — the mean of all layers — is
+    the mean of the group means and is not stored.
+    """
+
+    def __init__(self, backbone: nn.Module, groups: Sequence[Sequence[int]]) -> None:
+        super().__init__()
+        self.backbone = backbone
+        self.groups = [list(g) for g in groups]
+        n = len(backbone.out_channels)
+        sizes = {len(g) for g in self.groups}
+        self.derive_input = sorted(i for g in self.groups for i in g) == list(range(n)) and len(sizes) == 1
+        # Attributes the feature cache uses to name its namespace.
+        self.name = f"{getattr(backbone, 'name', type(backbone).__name__)}-fused"
+        self.layers = [self.groups, getattr(backbone, "layers", None)]
+        self.precision = getattr(backbone, "precision", "fp32")
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        features = self.backbone(x)
+        groups = fuse(features, self.groups)
+        return groups if self.derive_input else [torch.stack(features).mean(dim=0), *groups]
+
+    def split(self, fused: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
+        """(bottleneck input, group means) from :meth:`forward`'s (possibly cached) output."""
+        if self.derive_input:
+            return torch.stack(fused).mean(dim=0), fused
+        return fused[0], fused[1:]
 
 
 @register("model", "pipeline")
@@ -63,17 +97,21 @@ class CanonicalizationPipeline(AnomalyModel):
     ) -> None:
         super().__init__(losses)
         self.photometric = photometric if photometric is not None else nn.Identity()
-        self.backbone = backbone
+        self.encoder_groups = [list(g) for g in encoder_groups]
+        self.encoder = FusedEncoder(backbone, self.encoder_groups)
         self.bottleneck = bottleneck
         self.decoder = decoder
-        self.encoder_groups = [list(g) for g in encoder_groups]
         self.decoder_groups = [list(g) for g in decoder_groups]
         self.score_fraction = score_fraction
         self.blur_sigma = blur_sigma
         self.use_feature_cache = feature_cache
         self.cache_storage = cache_storage
-        self._cache = None
         self._check_shapes()
+        self._cache: FeatureCache | None = None
+
+    @property
+    def backbone(self) -> nn.Module:
+        return self.encoder.backbone
 
     # -- construction-time checks ------------------------------------------------------------------
     def _check_shapes(self) -> None:
@@ -114,15 +152,15 @@ class CanonicalizationPipeline(AnomalyModel):
         if hasattr(stage, "pretrain") and stage.pretrain_steps > 0 and not bool(stage.pretrained):
             stage.pretrain(train_batches)
 
-    def encode(self, x_norm: Tensor, keys: Sequence[str] | None) -> list[Tensor]:
+    def encode(self, x_norm: Tensor, keys: Sequence[str] | None) -> tuple[Tensor, list[Tensor]]:
+        """(bottleneck input, encoder group means); cached for training images when Stage I is frozen."""
         cacheable = self.use_feature_cache and self.training and keys is not None and not self.photometric_trainable
         if not cacheable:
-            return self.backbone(x_norm)
+            return self.encoder.split(self.encoder(x_norm))
         if self._cache is None:
-            from pico_lab.backbones.cache import FeatureCache
-
-            self._cache = FeatureCache(self.backbone, storage=self.cache_storage)
-        return self._cache(x_norm, list(keys))
+            stage_state = {k: v.tolist() for k, v in self.photometric.state_dict().items()}
+            self._cache = FeatureCache(self.encoder, storage=self.cache_storage, key=cache_key(stage_state))
+        return self.encoder.split(self._cache(x_norm, list(keys)))
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
         image = batch["image"]
@@ -132,13 +170,11 @@ class CanonicalizationPipeline(AnomalyModel):
         else:
             x_norm = self.photometric(image)
         outputs["x_norm"] = x_norm
-        keys = batch.get("path")
-        features = self.encode(x_norm, keys)
-        fused = torch.stack(features).mean(dim=0)
+        fused, encoder_groups = self.encode(x_norm, batch.get("path"))
         latent = self.bottleneck(fused)
         decoded = self.decoder(latent)
         outputs["latent"] = latent
-        outputs["encoder_groups"] = fuse(features, self.encoder_groups)
+        outputs["encoder_groups"] = encoder_groups
         outputs["decoder_groups"] = fuse(decoded, self.decoder_groups)
         outputs["grid"] = self.backbone.grid(*image.shape[-2:])
         return outputs

@@ -5,8 +5,9 @@
 
 F_high expands C -> 4C -> C (fine detail), F_low compresses C -> C/r -> C (a low-rank bottleneck).
 The paper does not say where PreNorm and DropPath sit; here LayerNorm normalises the input of
-both paths (pre-norm) and DropPath drops a whole path per sample during training (stochastic
-depth over the two branches). As in Dinomaly's noisy bottleneck, dropout perturbs the input so
+both paths (pre-norm) and DropPath drops the expansion path F_high per sample during training
+(stochastic depth on the high-capacity branch; dropping both branches of a sample would zero z and
+make the decoder's LayerNorm degenerate, so the compression path always stays). As in Dinomaly's noisy bottleneck, dropout perturbs the input so
 the decoder cannot learn an identity map; there is no residual connection around the bottleneck.
 The ECA kernel size follows Wang et al. (2020): the odd integer nearest |log2(C)/gamma + b/gamma|.
 """
@@ -59,5 +60,5 @@ class DualPathBottleneck(nn.Module):
         h = self.drop(self.norm(z))
         g = self.gate(z)
         high = drop_path(self.high(h), self.drop_path, self.training)
-        low = drop_path(self.low(h), self.drop_path, self.training)
+        low = self.low(h)
         return g * high + (1 - g) * low

@@ -1,0 +1,105 @@
+"""Suite ``backbones``: frozen-encoder throughput (images/s) at 224 px, batch 8, fp32 and bf16.
+
+Rows for the two wheel backbones with their real weights (default layers, so the ViT stops after
+block 9 of 12; plus the full 12-block ViT-S for comparison with plain ViT-S/14 numbers) and, for
+the ``timm_file`` architectures the baselines publish with (DINOv2 ViT-B/14-reg4 for Dinomaly,
+WideResNet50-2 for RD++/MSFlow), the same wrapper around a randomly initialised timm model —
+their weight files are not on this machine and speed does not depend on weight values.
+Options (``+bench.KEY=...``): ``backbone_batch`` (8), ``backbone_image_size`` (224),
+``backbone_names`` (all rows' names), ``repeats`` (timed batches after one warm-up batch).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import timm
+import torch
+from omegaconf import DictConfig, OmegaConf
+from timm.models.vision_transformer import VisionTransformer
+
+from pico_lab.backbones.base import PRECISIONS, FrozenBackbone
+from pico_lab.backbones.cnn import CNNPyramid
+from pico_lab.backbones.vit import DINOMALY_LAYERS, ViTTokens
+from pico_lab.registry import register
+
+
+def _random_timm(arch: str, layers: list[int]) -> Callable[[str], FrozenBackbone]:
+    def build(precision: str) -> FrozenBackbone:
+        model = timm.create_model(arch, pretrained=False).eval()
+        cfg = model.pretrained_cfg
+        vit = isinstance(model, VisionTransformer)
+        encoder = ViTTokens(model, layers) if vit else CNNPyramid(model, layers)
+        return FrozenBackbone(encoder, f"timm_file:{arch}", cfg["mean"], cfg["std"], precision)
+
+    return build
+
+
+def _specs(cache_dir: str | None) -> dict[str, tuple[str, Callable[[str], FrozenBackbone]]]:
+    from pico_lab.backbones.efficientnet_lite import EfficientNetLite0
+    from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus
+
+    layers = list(DINOMALY_LAYERS)
+    return {
+        "dinov2_vits14_imgfocus": (
+            "wheel",
+            lambda p: Dinov2ViTS14ImgFocus(layers=layers, precision=p, cache_dir=cache_dir),
+        ),
+        "dinov2_vits14_imgfocus[12 blocks]": (
+            "wheel",
+            lambda p: Dinov2ViTS14ImgFocus(layers=[11], precision=p, cache_dir=cache_dir),
+        ),
+        "efficientnet_lite0": ("wheel", lambda p: EfficientNetLite0(layers=[1, 2, 3], precision=p)),
+        "timm_file:vit_base_patch14_reg4_dinov2": (
+            "random init (speed only)",
+            _random_timm("vit_base_patch14_reg4_dinov2", layers),
+        ),
+        "timm_file:wide_resnet50_2": ("random init (speed only)", _random_timm("wide_resnet50_2", [1, 2, 3])),
+    }
+
+
+def images_per_second(backbone: FrozenBackbone, images: torch.Tensor, repeats: int) -> float:
+    """Images/s of ``backbone(images)`` over ``repeats`` batches after one warm-up batch."""
+    with torch.inference_mode():
+        backbone(images)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            backbone(images)
+        seconds = time.perf_counter() - start
+    return images.shape[0] * repeats / seconds
+
+
+@register("bench", "backbones")
+def backbone_throughput(cfg: DictConfig) -> list[dict]:
+    repeats = max(1, int(OmegaConf.select(cfg, "bench.repeats", default=5)))
+    batch = int(OmegaConf.select(cfg, "bench.backbone_batch", default=8))
+    size = int(OmegaConf.select(cfg, "bench.backbone_image_size", default=224))
+    cache_dir = OmegaConf.select(cfg, "paths.cache_dir", default=None)
+    specs = _specs(cache_dir)
+    wanted = list(OmegaConf.select(cfg, "bench.backbone_names", default=None) or specs)
+    unknown = [n for n in wanted if n not in specs]
+    if unknown:
+        raise ValueError(f"bench.backbone_names: unknown {unknown}; known: {list(specs)}")
+    images = torch.rand(batch, 3, size, size, generator=torch.Generator().manual_seed(0))
+    rows = []
+    for name in wanted:
+        weights, build = specs[name]
+        for precision in PRECISIONS:
+            backbone = build(precision)
+            value = images_per_second(backbone, images, repeats)
+            rows.append(
+                {
+                    "suite": "backbones",
+                    "name": f"{name} {precision}",
+                    "value": round(value, 1),
+                    "unit": "img/s",
+                    "batch": batch,
+                    "image_size": size,
+                    "layers": str(backbone.layers),
+                    "weights": weights,
+                    "threads": torch.get_num_threads(),
+                }
+            )
+            del backbone
+    return rows
