@@ -2,6 +2,9 @@
 # `experiment` is deliberately absent from this list so that `+experiment=NAME` works.
 defaults:
   - data: synthetic
+  # uniform (paper §4.1) | official (each method's published schedule). Listed before `model`:
+  # Hydra resolves the defaults-list interpolation in protocol/official.yaml against later entries.
+  - protocol: uniform
   - model: toy
   - trainer: cpu
   - logger: csv
@@ -14,13 +17,6 @@ task: train            # train | test | list | bench | make_data | active | repo
 experiment_name: default
 seed: 0
 ckpt: null             # checkpoint path (task=test; resume for task=train)
-
-optimizer:
-  _target_: torch.optim.AdamW
-  _partial_: true
-  lr: 1.0e-3
-  weight_decay: 1.0e-4
-scheduler: null
 
 module:                # arguments of pico_lab.models.module.AnomalyModule besides the model
   threshold_quantile: 0.99

@@ -34,11 +34,10 @@ def synthetic_maps(num_maps: int, size: int = 256, seed: int = 0) -> tuple[np.nd
         ry, rx = (torch.rand(2, num_maps, 1, 1, generator=gen) * 16 + 8) * scale
         inside = ((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 <= 1.0
         inside &= active[:, None, None]
-        strength = torch.rand(num_maps, 1, 1, generator=gen) * 0.8
+        strength = torch.rand(num_maps, 1, 1, generator=gen) + 0.2
         masks |= inside
         signal = torch.maximum(signal, inside.float() * strength)
-    kernel = torch.ones(1, 1, 9, 9) / 81.0
-    smooth = F.conv2d(signal[:, None], kernel, padding=4)[:, 0]
+    smooth = F.avg_pool2d(signal[:, None], kernel_size=9, stride=1, padding=4, count_include_pad=False)[:, 0]
     maps = (noise[:, 0] + smooth).numpy().astype(np.float32)
     return maps, masks.numpy()
 

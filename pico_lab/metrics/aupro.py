@@ -27,19 +27,29 @@ from pico_lab.metrics.curves import threshold_counts
 from pico_lab.metrics.errors import MetricInputError, check_finite, check_same_shape, warn_undefined
 
 
-def connected_regions(masks: np.ndarray, connectivity: int = 2) -> tuple[np.ndarray, int]:
-    """Label the connected components of each (H, W) mask of an (N, H, W) stack.
+def region_ids(masks: np.ndarray, connectivity: int = 2) -> tuple[np.ndarray, int]:
+    """Connected-component id (1..R) of every defect pixel of an (N, H, W) mask stack.
 
-    Labels are unique across the whole stack (components never join across images).
-    ``connectivity`` follows scikit-image: 1 = 4-neighbourhood, 2 = 8-neighbourhood (the default of
-    both ``skimage.measure.label`` and MVTec's evaluation).
+    Returns the ids in the flat (row-major) order of ``masks[masks]`` and the number R of
+    regions; components never join across images. ``connectivity`` follows scikit-image:
+    1 = 4-neighbourhood, 2 = 8-neighbourhood (the default of ``skimage.measure.label``, used by
+    the official code, and of MVTec's evaluation). Each mask is labelled on its bounding box only.
     """
     if connectivity not in (1, 2):
         raise MetricInputError(f"connectivity must be 1 (4-neighbour) or 2 (8-neighbour), got {connectivity}")
-    structure = np.zeros((3, 3, 3), dtype=bool)
-    structure[1] = ndimage.generate_binary_structure(2, connectivity)
-    labels, num = ndimage.label(np.asarray(masks, dtype=bool), structure=structure)
-    return labels, int(num)
+    structure = ndimage.generate_binary_structure(2, connectivity)
+    masks = np.asarray(masks, dtype=bool)
+    rows, cols = masks.any(axis=2), masks.any(axis=1)
+    pieces, offset = [], 0
+    for i in np.flatnonzero(rows.any(axis=1)):
+        r = np.flatnonzero(rows[i])
+        c = np.flatnonzero(cols[i])
+        crop = masks[i, r[0] : r[-1] + 1, c[0] : c[-1] + 1]
+        labels, num = ndimage.label(crop, structure=structure)
+        pieces.append(labels[crop] + offset)  # row-major order inside the crop = order in the image
+        offset += num
+    ids = np.concatenate(pieces).astype(np.int64) if pieces else np.empty(0, dtype=np.int64)
+    return ids, offset
 
 
 def _prepare(maps: np.ndarray, masks: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -78,12 +88,10 @@ def aupro(
     if not 0.0 < fpr_limit <= 1.0:
         raise MetricInputError(f"{what}: fpr_limit must be in (0, 1], got {fpr_limit}")
     maps, masks = _prepare(maps, masks, what)
-    defective = masks.reshape(len(masks), -1).any(axis=1)
-    labels, num_regions = connected_regions(masks[defective], connectivity)  # only maps with defects
+    region_of_pixel, num_regions = region_ids(masks, connectivity)
     if num_regions == 0 or masks.all():
         warn_undefined(what, "no defect region" if num_regions == 0 else "no defect-free pixel")
         return None
-    region_of_pixel = labels[masks[defective]]  # flat order of the positives of the whole stack
     area = np.bincount(region_of_pixel, minlength=num_regions + 1)
     weights = 1.0 / area[region_of_pixel]
     counts = threshold_counts(maps.reshape(-1), masks.reshape(-1), weights=weights, neg_fraction=fpr_limit)
@@ -112,7 +120,7 @@ def aupro_legacy(
     maps, masks = _prepare(maps, masks, what)
     if maps.dtype == np.float16:
         maps = maps.astype(np.float32)
-    labels, num_regions = connected_regions(masks, connectivity)
+    region_of_pixel, num_regions = region_ids(masks, connectivity)
     if num_regions == 0 or masks.all():
         warn_undefined(what, "no defect region" if num_regions == 0 else "no defect-free pixel")
         return None
@@ -123,7 +131,6 @@ def aupro_legacy(
     delta = (hi - lo) / steps
     negatives = maps[~masks]
     positive_scores = maps[masks]
-    region_of_pixel = labels[masks]
     area = np.bincount(region_of_pixel, minlength=num_regions + 1)[1:]
     fprs, pros = [], []
     for threshold in np.arange(lo, hi, delta):

@@ -104,7 +104,7 @@ def _top_of_range(
     """
     if neg_fraction >= 1.0 or num_neg == 0 or scores.size < 4 * sample or scores.dtype.itemsize <= 2:
         return -np.inf, scores
-    level = max(0.0, 1.0 - min(1.0, 1.2 * neg_fraction + 0.02))
+    level = max(0.0, 1.0 - min(1.0, neg_fraction + 0.02))
     cut = float(np.quantile(scores[:: scores.size // sample], level))
     selected = scores[scores >= cut]
     pos_above = pos_sorted.size - int(np.searchsorted(pos_sorted, cut, side="left"))

@@ -32,7 +32,8 @@ class AnomalyModel(nn.Module):
 
     def __init__(self, losses: Mapping[str, WeightedLoss] | None = None) -> None:
         super().__init__()
-        self.losses = nn.ModuleDict(dict(losses or {}))
+        # A loss set to null in the config (e.g. ``model.losses.dir=null``) is switched off.
+        self.losses = nn.ModuleDict({k: v for k, v in (losses or {}).items() if v is not None})
 
     def forward(self, batch: dict) -> dict[str, Tensor]:  # pragma: no cover
         raise NotImplementedError

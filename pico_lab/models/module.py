@@ -33,12 +33,14 @@ class AnomalyModule(L.LightningModule):
         scheduler: Callable[..., Any] | None = None,
         config: dict | None = None,
         threshold_quantile: float = 0.99,
+        gradient_clip_norm: float | None = None,
     ) -> None:
         super().__init__()
         self.model = model
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.threshold_quantile = threshold_quantile
+        self.gradient_clip_norm = gradient_clip_norm
         # Plain containers only: the resolved run config, never live objects.
         self.save_hyperparameters({"config": config or {}, "threshold_quantile": threshold_quantile})
         self.register_buffer("image_threshold", torch.tensor(float("nan")))
@@ -86,9 +88,19 @@ class AnomalyModule(L.LightningModule):
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         return self.test_step(batch, batch_idx)
 
+    def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None) -> None:
+        """Clip by global norm when the protocol asks for it (Dinomaly: 0.1); trainer clipping also applies."""
+        if self.gradient_clip_norm:
+            torch.nn.utils.clip_grad_norm_(self.model.trainable_parameters(), self.gradient_clip_norm)
+        self.clip_gradients(optimizer, gradient_clip_val, gradient_clip_algorithm)
+
     def configure_optimizers(self) -> Any:
         optimizer = self.optimizer_factory(self.model.trainable_parameters())
         if self.scheduler_factory is None:
             return optimizer
-        scheduler = self.scheduler_factory(optimizer)
+        keywords = getattr(self.scheduler_factory, "keywords", {})
+        if "total_steps" in keywords and keywords["total_steps"] is None:
+            scheduler = self.scheduler_factory(optimizer, total_steps=int(self.trainer.estimated_stepping_batches))
+        else:
+            scheduler = self.scheduler_factory(optimizer)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
