@@ -1,16 +1,28 @@
-"""``python -m pico_lab [task=NAME] [overrides]``: compose the config and dispatch the task."""
+"""``python -m pico_lab [task=NAME] [overrides]``: compose the config and dispatch the task.
+
+In a sweep (``-m``) each job is fault-isolated: an exception is written to the job's
+``error.txt`` and the sweep goes on; a job dir that already holds ``metrics.json`` is skipped, so
+re-running a sweep into the same ``hydra.sweep.dir`` finishes only what is missing.
+"""
 
 from __future__ import annotations
 
+import json
+import logging
 import shutil
 import sys
+import traceback
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from pico_lab import CONF_DIR, registry
 from pico_lab.tasks.common import ConfigError
+
+log = logging.getLogger("pico_lab")
 
 
 def _remove_unstarted_run(cfg: DictConfig) -> None:
@@ -20,6 +32,10 @@ def _remove_unstarted_run(cfg: DictConfig) -> None:
         shutil.rmtree(out)
 
 
+def _in_sweep() -> bool:
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     try:
@@ -27,11 +43,27 @@ def main(cfg: DictConfig):
     except registry.RegistryError as err:
         _remove_unstarted_run(cfg)
         sys.exit(f"error: task={cfg.task}: {err}")
+    out = Path(cfg.paths.output_dir)
+    sweep = _in_sweep()
+    if sweep and (out / "metrics.json").is_file():
+        log.info("skipping finished job %s (metrics.json exists)", out.name)
+        return json.loads((out / "metrics.json").read_text())
+    (out / "error.txt").unlink(missing_ok=True)
     try:
         result = task(cfg)
     except (ConfigError, registry.RegistryError) as err:
+        if sweep:
+            (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
+            log.error("job %s failed: %s", out.name, err)
+            return None
         _remove_unstarted_run(cfg)
         sys.exit(f"error: {err}")
+    except Exception as err:
+        if not sweep:
+            raise
+        (out / "error.txt").write_text(traceback.format_exc() + f"\n{type(err).__name__}: {err}\n")
+        log.error("job %s failed (%s: %s); the sweep goes on", out.name, type(err).__name__, err)
+        return None
     if not getattr(task, "writes_outputs", True):
         _remove_unstarted_run(cfg)
     return result

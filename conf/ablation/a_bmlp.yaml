@@ -1,5 +1,5 @@
 # @package _global_
-# (a) baseline: Stage I + dual-path bMLP, Dinomaly's linear-attention decoder, no DIR.
+# Table 2 (a), baseline: Stage I + dual-path bMLP; Dinomaly's linear-attention decoder; no DIR.
 defaults:
   - override /stage/decoder@model.decoder: linear_attention
   - _self_

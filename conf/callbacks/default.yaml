@@ -7,6 +7,18 @@ model_checkpoint:
   save_top_k: 0
 progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
-evaluator:
+evaluator:              # metrics.json, metrics_per_class.{csv,md}, predictions/ (README "Evaluation")
   _target_: pico_lab.evaluation.evaluator.Evaluator
   output_dir: ${paths.output_dir}
+  sigma: 0.0             # Gaussian on maps before scoring; 0: models' scorers already smooth (sigma 4)
+  map_dtype: float16     # how predictions/maps.npy stores maps
+  pixel: true            # P-AUROC, AUPRO (fused views) and pixel-level metrics
+  legacy_aupro: true     # also M2AD's official 200-threshold AUPRO, to compare with published numbers
+  per_image: true        # image-/pixel-level metrics without view fusion
+  fpr_limit: 0.3         # AUPRO integration limit (normalised by it)
+  legacy_steps: 200
+  connectivity: 2        # defect regions: 2 = 8-neighbourhood (skimage/MVTec), 1 = 4-neighbourhood
+  object_reduction: mean # object score from image scores: mean | geometric
+  bootstrap_samples: 1000  # 95 % intervals: objects for O-AUROC, views for I-AUROC (0: off)
+  confidence: 0.95
+  seed: ${seed}

@@ -24,7 +24,7 @@ from torch import nn
 from pico_lab.backbones.base import FrozenBackbone
 from pico_lab.backbones.cnn import CNNPyramid
 from pico_lab.backbones.vit import ViTTokens
-from pico_lab.backbones.weights import WeightsError, load_checkpoint, load_strict, require_file, verify_sha256
+from pico_lab.backbones.weights import WeightsError, create_and_load, load_checkpoint, require_file, verify_sha256
 from pico_lab.registry import register
 
 
@@ -41,10 +41,8 @@ def build_timm_from_file(
     what = f"timm_file({arch})"
     file = require_file(path, what)
     verify_sha256(file, sha256, what)
-    try:
-        model = timm.create_model(arch, pretrained=False, **dict(model_kwargs or {}))
-    except RuntimeError as err:  # timm: "Unknown model (...)"
-        raise ValueError(f"{what}: {err}") from None
+    if not timm.is_model(arch):
+        raise ValueError(f"{what}: timm has no architecture {arch!r} (see timm.list_models())")
     state = load_checkpoint(file, what)
     if state_dict_key:
         if state_dict_key not in state or not isinstance(state[state_dict_key], Mapping):
@@ -53,11 +51,14 @@ def build_timm_from_file(
         state = dict(state[state_dict_key])
     if strip_prefix:
         state = {k[len(strip_prefix) :] if k.startswith(strip_prefix) else k: v for k, v in state.items()}
-    filter_fn = getattr(sys.modules[type(model).__module__], "checkpoint_filter_fn", None)
-    if timm_filter and filter_fn is not None:
-        state = filter_fn(state, model)
-    load_strict(model, state, str(file))
-    return model.eval()
+
+    def filtered(model: nn.Module) -> dict:
+        filter_fn = getattr(sys.modules[type(model).__module__], "checkpoint_filter_fn", None)
+        return filter_fn(state, model) if timm_filter and filter_fn is not None else state
+
+    return create_and_load(
+        lambda: timm.create_model(arch, pretrained=False, **dict(model_kwargs or {})), filtered, str(file)
+    )
 
 
 @register("backbone", "timm_file")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import metadata
 from pathlib import Path
 
@@ -97,18 +97,38 @@ def key_mismatch_message(missing: list[str], unexpected: list[str], source: str,
     )
 
 
-def load_strict(model: nn.Module, state_dict: Mapping[str, Tensor], source: str) -> None:
+def load_strict(model: nn.Module, state_dict: Mapping[str, Tensor], source: str, assign: bool = False) -> None:
     """``load_state_dict(strict=True)`` with a message listing the first missing/unexpected keys."""
     # strict=False only to collect the key lists ourselves; any missing/unexpected key still fails,
     # with PyTorch's own rules (e.g. BatchNorm tolerates an absent ``num_batches_tracked``).
     try:
-        result = model.load_state_dict(dict(state_dict), strict=False)
+        result = model.load_state_dict(dict(state_dict), strict=False, assign=assign)
     except RuntimeError as err:  # shape mismatches
         raise WeightsError(f"weights {source} do not fit {type(model).__name__}: {err}") from None
     if result.missing_keys or result.unexpected_keys:
         raise WeightsError(
             key_mismatch_message(list(result.missing_keys), list(result.unexpected_keys), source, type(model).__name__)
         )
+
+
+def create_and_load(
+    factory: Callable[[], nn.Module],
+    state_dict: Mapping[str, Tensor] | Callable[[nn.Module], Mapping[str, Tensor]],
+    source: str,
+) -> nn.Module:
+    """Build ``factory()`` on the meta device (no random init), then load ``state_dict`` strictly into it.
+
+    ``state_dict`` may be a function of the (meta) model, e.g. a checkpoint filter that reads its shapes.
+    A model that keeps tensors outside its state dict (non-persistent buffers) is rebuilt on the CPU.
+    """
+    with torch.device("meta"):
+        model = factory()
+    state = state_dict(model) if callable(state_dict) else state_dict
+    load_strict(model, state, source, assign=True)
+    if any(t.is_meta for t in (*model.parameters(), *model.buffers())):
+        model = factory()
+        load_strict(model, state, source)
+    return model.eval()
 
 
 def atomic_torch_save(obj: object, path: Path) -> None:

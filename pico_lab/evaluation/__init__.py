@@ -1,0 +1,1 @@
+"""Test-time evaluation: the evaluator callback, the predictions file format, per-class tables."""

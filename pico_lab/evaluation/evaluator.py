@@ -1,76 +1,150 @@
-"""The evaluator: a Lightning callback that gathers test predictions and writes metrics.
+"""The evaluator: a Lightning callback that saves every test prediction and writes the metrics.
 
-It reads the fields ``pred_score``, ``anomaly_map``, ``label``, ``object_label``, ``mask`` and the
-string fields of each test batch, keeps them on the CPU, and at the end of testing writes
-``metrics.json`` into the run directory. Raw scores go in unchanged (no sigmoid anywhere).
+During testing it streams each batch's outputs (``anomaly_map``, ``mask``, ``pred_score``,
+``uncertainty``, ``label``, ``object_label`` and the string fields) to
+``<output_dir>/predictions/`` (format: :mod:`pico_lab.evaluation.predictions`) — maps as float16
+on disk, never all in RAM. At the end it computes every metric of
+:func:`~pico_lab.metrics.suite.m2ad_suite` per class and as the class mean from those files and
+writes ``metrics.json`` plus ``metrics_per_class.csv`` / ``.md`` into ``output_dir``.
+Raw scores go in unchanged (no sigmoid anywhere). Decision metrics (accuracy, TPR, TNR) use the
+module's ``image_threshold`` (fixed on validation) when it is finite.
+
+Under DDP each rank writes ``predictions/shards/rank<r>/``; rank 0 merges them (dropping the
+distributed sampler's duplicates), computes and writes the metrics, and broadcasts them, so every
+rank's ``metrics`` is the same. This needs ``output_dir`` on a file system all ranks share (the
+case for one machine, and for Lightning's Hydra launcher, which gives every rank the same run dir).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
+import shutil
 from pathlib import Path
 
 import lightning as L
-import numpy as np
 import torch
-from sklearn.metrics import roc_auc_score
+
+from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
+from pico_lab.evaluation.predictions import PredictionWriter, load_predictions, merge_shards
+from pico_lab.evaluation.smoothing import gaussian_smooth
+from pico_lab.evaluation.tables import write_tables
 
 log = logging.getLogger(__name__)
-
-
-def _auroc_or_none(labels: np.ndarray, scores: np.ndarray, what: str) -> float | None:
-    if len(np.unique(labels)) < 2:
-        log.warning("%s: only one label value present; AUROC undefined, recorded as null", what)
-        return None
-    return float(roc_auc_score(labels, scores))
-
-
-def compute_metrics(predictions: dict[str, list]) -> dict:
-    """Per-class and mean image-level and object-level AUROC of gathered predictions."""
-    categories = np.asarray(predictions["category"])
-    scores = np.asarray(predictions["pred_score"], dtype=np.float64)
-    labels = np.asarray(predictions["label"])
-    object_labels = np.asarray(predictions["object_label"])
-    objects = np.asarray(predictions["object"])
-    per_class: dict[str, dict] = {}
-    for category in sorted(set(categories.tolist())):
-        sel = categories == category
-        obj_names = sorted(set(objects[sel].tolist()))
-        obj_scores = np.array([scores[sel & (objects == o)].mean() for o in obj_names])
-        obj_labels = np.array([object_labels[sel & (objects == o)].max() for o in obj_names])
-        per_class[category] = {
-            "O-AUROC": _auroc_or_none(obj_labels, obj_scores, f"{category} O-AUROC"),
-            "image-AUROC": _auroc_or_none(labels[sel], scores[sel], f"{category} image-AUROC"),
-        }
-    mean = {}
-    for key in ("O-AUROC", "image-AUROC"):
-        values = [m[key] for m in per_class.values() if m[key] is not None]
-        mean[key] = float(np.mean(values)) if values else None
-    return {"per_class": per_class, "mean": mean, "num_images": int(len(scores))}
+PREDICTIONS_DIR = "predictions"
 
 
 class Evaluator(L.Callback):
-    """Accumulate test outputs on CPU; compute and write ``metrics.json`` in ``output_dir``."""
+    """Save test predictions and write ``metrics.json`` + per-class tables in ``output_dir``.
 
-    def __init__(self, output_dir: str) -> None:
+    ``sigma`` > 0 smooths maps with a Gaussian before scoring (off by default: models already
+    smooth); ``map_dtype`` is how maps are stored (float16 by default); the remaining arguments are
+    those of :class:`~pico_lab.evaluation.evaluate.EvaluationSettings`.
+    """
+
+    def __init__(
+        self,
+        output_dir: str,
+        sigma: float = 0.0,
+        map_dtype: str = "float16",
+        pixel: bool = True,
+        legacy_aupro: bool = True,
+        per_image: bool = True,
+        fpr_limit: float = 0.3,
+        legacy_steps: int = 200,
+        connectivity: int = 2,
+        object_reduction: str = "mean",
+        bootstrap_samples: int = 1000,
+        confidence: float = 0.95,
+        seed: int = 0,
+    ) -> None:
         self.output_dir = Path(output_dir)
-        self.predictions: dict[str, list] = {}
+        self.sigma = float(sigma)
+        self.map_dtype = map_dtype
+        self.settings = EvaluationSettings(
+            pixel=pixel,
+            legacy_aupro=legacy_aupro,
+            per_image=per_image,
+            fpr_limit=fpr_limit,
+            legacy_steps=legacy_steps,
+            connectivity=connectivity,
+            object_reduction=object_reduction,
+            bootstrap_samples=bootstrap_samples,
+            confidence=confidence,
+            seed=seed,
+        )
         self.metrics: dict = {}
+        self._writer: PredictionWriter | None = None
+
+    @property
+    def predictions_dir(self) -> Path:
+        return self.output_dir / PREDICTIONS_DIR
+
+    def _shard_dir(self, rank: int) -> Path:
+        return self.predictions_dir / "shards" / f"rank{rank}"
 
     def on_test_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self.predictions = {}
+        self.metrics = {}
+        if trainer.is_global_zero and self.predictions_dir.exists():
+            shutil.rmtree(self.predictions_dir)  # a second trainer.test() in the same run replaces the first
+        trainer.strategy.barrier("evaluator-start")
+        target = self.predictions_dir if trainer.world_size == 1 else self._shard_dir(trainer.global_rank)
+        self._writer = PredictionWriter(target, map_dtype=self.map_dtype)
 
     def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
-        for key in ("pred_score", "uncertainty", "label", "object_label"):
-            self.predictions.setdefault(key, []).extend(torch.as_tensor(outputs[key]).cpu().tolist())
-        for key in ("category", "object", "view", "illumination", "path"):
-            self.predictions.setdefault(key, []).extend(outputs.get(key, [""] * len(outputs["pred_score"])))
+        if not isinstance(outputs, dict):
+            raise TypeError(f"the evaluator needs test_step to return a dict of outputs, got {type(outputs).__name__}")
+        if self.sigma > 0:
+            maps = outputs["anomaly_map"]
+            maps = maps.detach().cpu().float().numpy() if isinstance(maps, torch.Tensor) else maps
+            outputs = {**outputs, "anomaly_map": gaussian_smooth(maps[:, 0] if maps.ndim == 4 else maps, self.sigma)}
+        self._writer.append(outputs)
 
     def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self.metrics = compute_metrics(self.predictions)
-        self.output_dir.mkdir(parents=True, exist_ok=True)
-        (self.output_dir / "metrics.json").write_text(json.dumps(self.metrics, indent=2))
+        threshold = self._threshold(pl_module)
+        meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma}
+        self._writer.close(meta)
+        self._writer = None
+        trainer.strategy.barrier("evaluator-written")
+        outcome: tuple[str, object] = ("ok", None)
+        if trainer.is_global_zero:
+            try:
+                outcome = ("ok", self._evaluate(trainer.world_size, threshold))
+            except Exception as err:  # re-raised on every rank below, so no rank waits forever
+                outcome = ("error", f"{type(err).__name__}: {err}")
+        status, payload = trainer.strategy.broadcast(outcome, src=0)
+        if status == "error":
+            raise RuntimeError(f"evaluation failed on rank 0: {payload}")
+        self.metrics = payload
         for key, value in self.metrics["mean"].items():
             if value is not None:
-                pl_module.log(f"test/{key}", value)
+                pl_module.log(f"test/{key}", float(value), sync_dist=False, rank_zero_only=True)
+
+    @staticmethod
+    def _threshold(pl_module: L.LightningModule) -> float | None:
+        buffer = getattr(pl_module, "image_threshold", None)
+        if buffer is None:
+            return None
+        value = float(torch.as_tensor(buffer).float().item())
+        return value if math.isfinite(value) else None
+
+    def _evaluate(self, world_size: int, threshold: float | None) -> dict:
+        if world_size > 1:
+            shards = [self._shard_dir(r) for r in range(world_size)]
+            absent = [str(s) for s in shards if not s.is_dir()]
+            if absent:
+                raise FileNotFoundError(
+                    f"prediction shards {absent} not found: under DDP all ranks must share output_dir "
+                    f"{self.output_dir}"
+                )
+            dropped = merge_shards(shards, self.predictions_dir)
+            shutil.rmtree(self.predictions_dir / "shards", ignore_errors=True)
+            log.info("merged %d prediction shards (%d duplicate images dropped)", world_size, dropped)
+        metrics = evaluate_predictions(load_predictions(self.predictions_dir), self.settings, threshold)
+        metrics["predictions"] = PREDICTIONS_DIR
+        metrics["evaluator_sigma"] = self.sigma
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        (self.output_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        write_tables(metrics, self.output_dir)
+        return metrics

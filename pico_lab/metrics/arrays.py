@@ -7,8 +7,10 @@ of a :class:`~pico_lab.metrics.suite.MetricSuite`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -29,10 +31,10 @@ ARRAY_FIELDS = {
 
 @dataclass(frozen=True)
 class FusedViews:
-    """View-level predictions: one row per (object, view), fused over illuminations."""
+    """View-level predictions: one row per (object, view), fused over illuminations (``None``: not recorded)."""
 
-    score: np.ndarray
-    label: np.ndarray
+    score: np.ndarray | None
+    label: np.ndarray | None
     maps: np.ndarray | None
     masks: np.ndarray | None
 
@@ -57,6 +59,7 @@ class PredictionArrays:
         if len(set(sizes.values())) > 1:
             raise MetricInputError(f"prediction arrays differ in length: {sizes}")
         self.object_reduction = object_reduction
+        self._cache: dict = {}
 
     def __len__(self) -> int:
         return next((len(v) for v in self._arrays.values()), 0)
@@ -70,6 +73,12 @@ class PredictionArrays:
             raise MetricInputError(f"{reader} needs the field {name!r} ({ARRAY_FIELDS[name]}), which was not recorded")
         return self._arrays[name]
 
+    def cached(self, key: object, make: Callable[[], Any]) -> Any:
+        """``make()`` once per key (intermediate results shared by the metrics of a suite)."""
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
     @cached_property
     def objects(self) -> FusedObjects:
         groups = Groups.of(self.get("object_key", "object fusion"))
@@ -80,8 +89,8 @@ class PredictionArrays:
     @cached_property
     def views(self) -> FusedViews:
         groups = Groups.of(self.get("view_key", "view fusion"))
-        score = group_mean(self.get("score", "view fusion"), groups)
-        label = group_label(self.get("label", "view fusion"), groups)
+        score = group_mean(self._arrays["score"], groups) if self.has("score") else None
+        label = group_label(self._arrays["label"], groups) if self.has("label") else None
         maps = masks = None
         if self.has("anomaly_map") and self.has("mask"):
             maps, masks = group_maps(self._arrays["anomaly_map"], self._arrays["mask"], groups)

@@ -17,7 +17,7 @@ from pico_lab.metrics.base import PredictionMetric
 from pico_lab.metrics.bootstrap import bootstrap_auroc
 from pico_lab.metrics.decision import decision_metrics
 from pico_lab.metrics.errors import MetricInputError
-from pico_lab.metrics.ranking import STATISTICS
+from pico_lab.metrics.ranking import FROM_COUNTS, statistic
 
 LEVELS = {"object": "O", "view": "I", "image": "image"}
 STAT_NAMES = {"auroc": "AUROC", "ap": "AP", "f1max": "F1max"}
@@ -48,8 +48,8 @@ class ScoreMetric(PredictionMetric):
     ) -> None:
         if level not in LEVELS:
             raise MetricInputError(f"level must be one of {sorted(LEVELS)}, got {level!r}")
-        if statistic not in STATISTICS:
-            raise MetricInputError(f"statistic must be one of {sorted(STATISTICS)}, got {statistic!r}")
+        if statistic not in FROM_COUNTS:
+            raise MetricInputError(f"statistic must be one of {sorted(FROM_COUNTS)}, got {statistic!r}")
         if bootstrap_samples and statistic != "auroc":
             raise MetricInputError("bootstrap intervals are implemented for statistic='auroc' only")
         self.fields = LEVEL_FIELDS[level]
@@ -64,12 +64,13 @@ class ScoreMetric(PredictionMetric):
         if self.level == "object":
             return arrays.objects.score, arrays.objects.label
         if self.level == "view":
+            arrays.get("score", self.name), arrays.get("label", self.name)  # clear error if not recorded
             return arrays.views.score, arrays.views.label
         return arrays.get("score", self.name), arrays.get("label", self.name)
 
     def compute_from(self, arrays: PredictionArrays) -> dict[str, float | None]:
         scores, labels = self.level_scores(arrays)
-        result = {self.name: STATISTICS[self.statistic](scores, labels, what=self.name)}
+        result = {self.name: statistic(self.statistic, scores, labels, what=self.name)}
         self.replicates = {}
         if self.bootstrap_samples:
             interval = None

@@ -14,7 +14,7 @@ from pico_lab.metrics.aupro import aupro, aupro_legacy
 from pico_lab.metrics.base import PredictionMetric
 from pico_lab.metrics.errors import MetricInputError
 from pico_lab.metrics.image import STAT_NAMES
-from pico_lab.metrics.ranking import STATISTICS
+from pico_lab.metrics.ranking import FROM_COUNTS, ranking_counts
 
 
 def _maps_and_masks(arrays: PredictionArrays, fuse_views: bool, reader: str) -> tuple[np.ndarray, np.ndarray]:
@@ -30,16 +30,21 @@ class PixelMetric(PredictionMetric):
     """AUROC / AP / max-F1 over all pixels (of fused views, or of images)."""
 
     def __init__(self, statistic: str = "auroc", fuse_views: bool = True, name: str | None = None, **kwargs) -> None:
-        if statistic not in STATISTICS:
-            raise MetricInputError(f"statistic must be one of {sorted(STATISTICS)}, got {statistic!r}")
+        if statistic not in FROM_COUNTS:
+            raise MetricInputError(f"statistic must be one of {sorted(FROM_COUNTS)}, got {statistic!r}")
         self.fields = ("anomaly_map", "mask", "view") if fuse_views else ("anomaly_map", "mask")
         super().__init__(**kwargs)
         self.statistic, self.fuse_views = statistic, bool(fuse_views)
         self.name = name or f"{'P' if fuse_views else 'pixel'}-{STAT_NAMES[statistic]}"
 
     def compute_from(self, arrays: PredictionArrays) -> dict[str, float | None]:
-        maps, masks = _maps_and_masks(arrays, self.fuse_views, self.name)
-        return {self.name: STATISTICS[self.statistic](maps.reshape(-1), masks.reshape(-1), what=self.name)}
+        def counts():  # shared by the AUROC, AP and F1max members of a suite: one sort per level
+            maps, masks = _maps_and_masks(arrays, self.fuse_views, self.name)
+            level = "P-level (fused views)" if self.fuse_views else "pixel-level"
+            return ranking_counts(maps.reshape(-1), masks.reshape(-1), what=level)
+
+        shared = arrays.cached(("pixel-counts", self.fuse_views), counts)
+        return {self.name: None if shared is None else FROM_COUNTS[self.statistic](shared)}
 
 
 class PixelAUROC(PixelMetric):

@@ -21,7 +21,8 @@ from pico_lab.metrics.curves import ThresholdCounts, threshold_counts
 from pico_lab.metrics.errors import MetricInputError, check_binary, check_finite, warn_undefined
 
 
-def _counts(scores: np.ndarray, labels: np.ndarray, what: str) -> ThresholdCounts | None:
+def ranking_counts(scores: np.ndarray, labels: np.ndarray, what: str) -> ThresholdCounts | None:
+    """Validated :class:`ThresholdCounts` of raw scores vs 0/1 labels; ``None`` (warned) if one class only."""
     scores = np.asarray(scores)
     if scores.dtype.kind not in "fiub":
         raise MetricInputError(f"{what}: scores must be numeric, got dtype {scores.dtype}")
@@ -46,29 +47,41 @@ def auroc_from_counts(counts: ThresholdCounts) -> float:
     return twice / (2.0 * counts.num_pos * counts.num_neg)
 
 
-def auroc(scores: np.ndarray, labels: np.ndarray, what: str = "AUROC") -> float | None:
-    """ROC-AUC of raw ``scores`` against 0/1 ``labels``; ``None`` (with a warning) if undefined."""
-    counts = _counts(scores, labels, what)
-    return None if counts is None else auroc_from_counts(counts)
-
-
-def average_precision(scores: np.ndarray, labels: np.ndarray, what: str = "AP") -> float | None:
-    """Average precision (sklearn's step-wise definition) of raw scores."""
-    counts = _counts(scores, labels, what)
-    if counts is None:
-        return None
+def average_precision_from_counts(counts: ThresholdCounts) -> float:
+    """Average precision (sklearn's step-wise definition) from threshold counts."""
     tp = counts.pos_ge.astype(np.float64)
     precision = tp / (tp + counts.neg_ge)
     return float(np.dot(counts.pos_at, precision) / counts.num_pos)
 
 
-def max_f1(scores: np.ndarray, labels: np.ndarray, what: str = "F1max") -> float | None:
-    """Best F1 over all thresholds ``score >= t`` of raw scores."""
-    counts = _counts(scores, labels, what)
-    if counts is None:
-        return None
+def max_f1_from_counts(counts: ThresholdCounts) -> float:
+    """Best F1 over all thresholds ``score >= t`` from threshold counts."""
     tp = counts.pos_ge.astype(np.float64)
     return float(np.max(2.0 * tp / (tp + counts.neg_ge + counts.num_pos)))
 
 
-STATISTICS = {"auroc": auroc, "ap": average_precision, "f1max": max_f1}
+#: statistic name -> function of ThresholdCounts
+FROM_COUNTS = {"auroc": auroc_from_counts, "ap": average_precision_from_counts, "f1max": max_f1_from_counts}
+
+
+def statistic(name: str, scores: np.ndarray, labels: np.ndarray, what: str | None = None) -> float | None:
+    """``auroc`` / ``ap`` / ``f1max`` of raw scores; ``None`` (with a warning) if undefined."""
+    if name not in FROM_COUNTS:
+        raise MetricInputError(f"unknown statistic {name!r}; expected one of {sorted(FROM_COUNTS)}")
+    counts = ranking_counts(scores, labels, what or name)
+    return None if counts is None else FROM_COUNTS[name](counts)
+
+
+def auroc(scores: np.ndarray, labels: np.ndarray, what: str = "AUROC") -> float | None:
+    """ROC-AUC of raw ``scores`` against 0/1 ``labels``; ``None`` (with a warning) if undefined."""
+    return statistic("auroc", scores, labels, what)
+
+
+def average_precision(scores: np.ndarray, labels: np.ndarray, what: str = "AP") -> float | None:
+    """Average precision (sklearn's step-wise definition) of raw scores."""
+    return statistic("ap", scores, labels, what)
+
+
+def max_f1(scores: np.ndarray, labels: np.ndarray, what: str = "F1max") -> float | None:
+    """Best F1 over all thresholds ``score >= t`` of raw scores."""
+    return statistic("f1max", scores, labels, what)

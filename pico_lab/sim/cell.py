@@ -62,7 +62,7 @@ class CellConfig:
     """Geometry of the cell (metres, degrees) and render quality; all reachable from YAML."""
 
     image_size: int = 256
-    fovy_deg: float = 17.0
+    fovy_deg: float = 14.0
     camera_distance: float = 0.38
     camera_height: float = 0.06
     inspection_point: tuple[float, float, float] = (0.5, 0.0, 0.35)
@@ -165,10 +165,10 @@ def build_spec(template: ObjectTemplate, cfg: CellConfig) -> mujoco.MjSpec:
     p = np.asarray(cfg.inspection_point, float)
     backdrop = spec.add_material(name="backdrop", rgba=[*cfg.backdrop_rgb, 1.0], specular=0.05, shininess=0.1)
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.01], rgba=[0.3, 0.3, 0.32, 1],
-                   group=GROUP_FIXTURE)
+                   group=GROUP_FIXTURE, castshadow=False)
     world.add_geom(name="backdrop", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.45, 0.005, 0.4],
                    pos=[p[0], p[1] + cfg.backdrop_distance, p[2]], material=backdrop.name,
-                   group=GROUP_FIXTURE, contype=0, conaffinity=0)
+                   group=GROUP_FIXTURE, contype=0, conaffinity=0, castshadow=False)
 
     cam = cfg.camera_position()
     forward = (p - cam) / np.linalg.norm(p - cam)
@@ -252,6 +252,8 @@ class InspectionCell:
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
         self.index = self._index()
+        # the setters move these geoms relative to their body: MuJoCo must not shortcut them as "same frame"
+        self.model.geom_sameframe[self.index.part_geoms + self.defect_geoms + [self.index.stud_geom]] = 0
         self.instance: ObjectInstance | None = None
         self.home_q = np.array([-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
         self.gripper_qpos: np.ndarray | None = None

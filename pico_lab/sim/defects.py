@@ -199,24 +199,52 @@ class DefectSampler:
     def _crack(self, rng) -> Defect:
         return self._line(rng, "crack", self.cfg.crack_length_mm, self.cfg.crack_width_mm, 38.0)
 
+    def _sag(self, point: np.ndarray, normal: np.ndarray, frame: np.ndarray, r1: float, r2: float) -> float | None:
+        """How far the surface drops below the tangent plane over a patch's rim (None: it leaves the surface)."""
+        drops = []
+        for angle in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+            probe = point + frame[:, 0] * np.cos(angle) * r1 + frame[:, 1] * np.sin(angle) * r2
+            hit = self._ray(probe + normal * 0.004, -normal)
+            if hit is None or np.dot(hit[1], normal) < 0.6:
+                return None
+            drops.append(-np.dot(hit[0] - point, normal))
+        sag = max(0.0, float(max(drops)))
+        return sag if sag < 0.6 * min(r1, r2) and min(drops) > -0.001 else None
+
+    def _patch(self, rng, radii_mm: tuple[float, float], same: bool):
+        """A surface point, tangent frame, radii and sag for a patch that hugs the surface.
+
+        Radii shrink (to half the configured minimum at most) on thin parts such as the ring.
+        """
+        for attempt in range(self.cfg.max_tries):
+            point, normal, gid = self._surface_point(rng)
+            shrink = max(0.5, 0.93 ** attempt)
+            r1, r2 = rng.uniform(*radii_mm, size=2) * 1e-3 * shrink
+            if same:
+                r2 = r1
+            frame = frame_from_z(normal, rng.normal(size=3))
+            sag = self._sag(point, normal, frame, r1, r2)
+            if sag is not None:
+                return point, normal, gid, frame, r1, r2, sag
+        raise DefectPlacementError(f"no room for a {radii_mm} mm patch on a {self.cell.template.name}")
+
     def _stain(self, rng) -> Defect:
-        point, normal, gid = self._surface_point(rng)
-        r1, r2 = rng.uniform(*self.cfg.stain_radius_mm, size=2) * 1e-3
-        frame = frame_from_z(normal, rng.normal(size=3))
+        point, normal, gid, frame, r1, r2, sag = self._patch(rng, self.cfg.stain_radius_mm, same=False)
         palette = np.array([[0.28, 0.16, 0.07], [0.08, 0.08, 0.08], [0.5, 0.3, 0.1], [0.35, 0.4, 0.15]])
         color = 0.4 * self._host_color(gid) + 0.6 * palette[int(rng.integers(len(palette)))]
-        geom = SlotGeom("blob", np.array([r1, r2, 0.0005]), point + normal * 0.00015, mat_to_quat(frame), "stain")
+        # sunk by the sag so that its rim meets a curved surface; it rises 0.3 mm at the centre
+        half = 0.0003 + sag
+        geom = SlotGeom("blob", np.array([r1, r2, half]), point + normal * (0.0003 - half), mat_to_quat(frame), "stain")
         part = self.cell.instance.parts[self._part_of_geom[gid]].name
         return Defect("stain", point, normal, part, [geom], [], tuple(np.clip(color, 0, 1)), (0.05, 0.1),
                       {"radius_mm_a": r1 * 1e3, "radius_mm_b": r2 * 1e3})
 
     def _bump(self, rng) -> Defect:
-        point, normal, gid = self._surface_point(rng)
-        radius = rng.uniform(*self.cfg.bump_radius_mm) * 1e-3
+        point, normal, gid, frame, radius, _, sag = self._patch(rng, self.cfg.bump_radius_mm, same=True)
         height = rng.uniform(*self.cfg.bump_height_mm) * 1e-3
-        frame = frame_from_z(normal, rng.normal(size=3))
         part = self.cell.instance.parts[self._part_of_geom[gid]]
-        geom = SlotGeom("blob", np.array([radius, radius, height]), point, mat_to_quat(frame), part.material)
+        geom = SlotGeom("blob", np.array([radius, radius, height + sag]), point - normal * sag, mat_to_quat(frame),
+                        part.material)
         return Defect("bump", point, normal, part.name, [geom], [], (0, 0, 0), (0, 0),
                       {"radius_mm": radius * 1e3, "height_mm": height * 1e3})
 

@@ -34,6 +34,10 @@ def train(cfg: DictConfig) -> dict:
     module = build_module(cfg)
     trainer = build_trainer(cfg)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt"))
+    # Fix the image threshold on the validation split (normal train objects only), then save the
+    # final weights with it, so task=test / predict / active reuse exactly this threshold.
+    trainer.validate(module, datamodule=datamodule, verbose=False)
+    trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt")
     trainer.test(module, datamodule=datamodule)
     return _finish(cfg, trainer)
 

@@ -1,0 +1,36 @@
+# @package _global_
+# Paper Table 2 as one command: every `ablation` variant x 3 seeds at one fixed per-run budget,
+# then ablation.{md,csv,tex} (mean ± std over seeds) in the sweep dir.
+#   python -m pico_lab +experiment=ablation
+defaults:
+  - override /data: pico_sim
+  - override /model: pico
+  - _self_
+
+experiment_name: ablation
+trainer:
+  max_epochs: -1
+  max_steps: 400
+  precision: bf16-mixed
+
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      +ablation: a_bmlp,b_dir01,c_dir02,d_full,e_cib,f_no_stage1
+      seed: 0,1,2
+  callbacks:
+    table:
+      _target_: pico_lab.reports.sweep_table.SweepTable
+      name: ablation
+      row_key: ablation_variant
+      metrics: [O-AUROC, I-AUROC, AUPRO]
+      row_order: [a_bmlp, b_dir01, c_dir02, d_full, e_cib, f_no_stage1]
+      labels:
+        a_bmlp: (a) Stage I + bMLP
+        b_dir01: (b) + DIR α=0.1
+        c_dir02: (c) + DIR α=0.2
+        d_full: (d) + DIR α=0.1 + LA3 (full)
+        e_cib: (e) = (d) + CIB
+        f_no_stage1: (f) = (d) − Stage I
+      caption: "PiCo ablation (paper Table 2 layout); mean ± std over seeds"

@@ -1,0 +1,84 @@
+"""Suite ``training``: training samples/s of PiCo and Dinomaly with and without the feature cache.
+
+Same batch (8 images at 224 px), same precision (bf16 autocast for the trainable part, the encoder in
+its own bf16), one optimiser step per batch. With the cache, passes after the first should cost
+what a bottleneck + decoder step alone costs (the "decoder only" row: features precomputed).
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from pico_lab.registry import register
+
+
+def _batches(n_batches: int, batch_size: int, size: int) -> list[dict]:
+    generator = torch.Generator().manual_seed(0)
+    batches = []
+    for b in range(n_batches):
+        paths = [f"bench://{b}/{i}" for i in range(batch_size)]
+        batches.append({
+            "image": torch.rand(batch_size, 3, size, size, generator=generator),
+            "mask": torch.zeros(batch_size, 1, 256, 256),
+            "path": paths, "category": ["bench"] * batch_size, "object": [f"o{b}"] * batch_size,
+            "view": ["A000", "A030"] * (batch_size // 2), "illumination": ["I01"] * batch_size,
+        })
+    return batches
+
+
+def _epoch(model, optimizer, batches: list[dict], step_fn) -> float:
+    start = time.perf_counter()
+    for batch in batches:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            loss = sum(step_fn(model, batch).values())
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return sum(len(b["path"]) for b in batches) / (time.perf_counter() - start)
+
+
+def _decoder_only(model, batch):
+    """Losses from precomputed encoder features: the bottleneck + decoder step alone."""
+    fused, groups = batch["_features"]
+    latent = model.bottleneck(fused)
+    from pico_lab.models.pipeline import fuse
+
+    outputs = {"latent": latent, "encoder_groups": groups,
+               "decoder_groups": fuse(model.decoder(latent), model.decoder_groups)}
+    return {name: loss.weight * loss(outputs, batch, 0) for name, loss in model.losses.items()}
+
+
+@register("bench", "training")
+def training_throughput(cfg: DictConfig) -> list[dict]:
+    from pico_lab.configs import compose_config
+
+    n_batches, batch_size = int(cfg.bench.get("train_batches", 6)), 8
+    rows = []
+    for name in cfg.bench.get("train_models", ["pico", "dinomaly"]):
+        model_cfg = compose_config([f"model={name}", f"paths.output_dir={cfg.paths.output_dir}",
+                                    f"paths.cache_dir={cfg.paths.cache_dir}"]).model
+        model = instantiate(model_cfg, _convert_="all")
+        model.photometric.requires_grad_(False)  # as after Stage I pre-training: frozen
+        model.train()
+        optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
+        batches = _batches(n_batches, batch_size, 224)
+        _epoch(model, optimizer, batches[:1], lambda m, b: m.compute_losses(b, 0))  # warm-up
+        model.use_feature_cache = False
+        no_cache = _epoch(model, optimizer, batches, lambda m, b: m.compute_losses(b, 0))
+        model.use_feature_cache = True
+        first = _epoch(model, optimizer, batches, lambda m, b: m.compute_losses(b, 0))
+        cached = _epoch(model, optimizer, batches, lambda m, b: m.compute_losses(b, 0))
+        with torch.no_grad():
+            for b in batches:
+                b["_features"] = model.encoder.split(model.encoder(model.photometric(b["image"])))
+        alone = _epoch(model, optimizer, batches, _decoder_only)
+        for label, value in (("no cache", no_cache), ("cache, first epoch", first), ("cache, later epochs", cached),
+                             ("bottleneck + decoder alone", alone)):
+            rows.append({"suite": "training", "name": f"{name}: {label}", "value": round(value, 1), "unit": "samples/s"})
+        rows.append({"suite": "training", "name": f"{name}: cached / decoder-alone time per sample",
+                     "value": round(alone / cached, 3), "unit": "ratio (target ≤ 1.10)"})
+    return rows

@@ -1,0 +1,119 @@
+"""Per-class and class-mean metrics of a predictions directory (used by the evaluator and reports).
+
+For each class (``category``) the :func:`~pico_lab.metrics.suite.m2ad_suite` runs on that class's
+rows; the class mean averages every defined per-class value (classes where a metric is undefined
+are listed under ``undefined`` and left out of the mean, with a warning). The 95 % interval of a
+class mean comes from averaging the per-class bootstrap replicates (classes resampled
+independently).
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from pico_lab.evaluation.predictions import Predictions
+from pico_lab.metrics.bootstrap import percentile_interval
+from pico_lab.metrics.errors import UndefinedMetricWarning
+from pico_lab.metrics.keys import stable_key
+from pico_lab.metrics.suite import m2ad_suite
+
+log = logging.getLogger(__name__)
+PROTOCOL = (
+    "M2AD Synergy: O-AUROC on objects (mean of image scores), I-AUROC / P-AUROC / AUPRO on views fused over "
+    "illuminations (mean map and score, max mask); image-/pixel- metrics without fusion"
+)
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """Every choice of the evaluation protocol (defaults: DESIGN §4)."""
+
+    pixel: bool = True
+    legacy_aupro: bool = True
+    per_image: bool = True
+    fpr_limit: float = 0.3
+    legacy_steps: int = 200
+    connectivity: int = 2
+    object_reduction: str = "mean"
+    bootstrap_samples: int = 1000
+    confidence: float = 0.95
+    seed: int = 0
+
+
+def class_seed(seed: int, category: str) -> int:
+    """A per-class bootstrap seed that does not depend on class order."""
+    return stable_key(str(seed), category) & 0x7FFF_FFFF_FFFF_FFFF
+
+
+def _counts(arrays) -> dict:
+    objects, views = arrays.objects, arrays.views
+    return {
+        "images": len(arrays),
+        "anomalous_images": int(arrays.get("label", "counts").sum()),
+        "objects": int(objects.label.size),
+        "anomalous_objects": int(objects.label.sum()),
+        "views": int(views.label.size),
+        "anomalous_views": int(views.label.sum()),
+    }
+
+
+def evaluate_predictions(
+    predictions: Predictions, settings: EvaluationSettings | None = None, threshold: float | None = None
+) -> dict:
+    """The ``metrics.json`` content: per_class, mean, counts, undefined, threshold and settings."""
+    settings = settings or EvaluationSettings()
+    categories = predictions.table["category"].to_numpy()
+    per_class, counts, replicates = {}, {}, {}
+    for category in sorted(set(categories.tolist())):
+        rows = np.flatnonzero(categories == category)
+        arrays = predictions.arrays(rows, settings.object_reduction)
+        options = asdict(settings)
+        options["seed"] = class_seed(settings.seed, category)
+        suite = m2ad_suite(**options, threshold=threshold)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UndefinedMetricWarning)
+            per_class[category] = suite.compute_from(arrays)
+        for w in caught:
+            log.warning("class %s: %s", category, w.message)
+        counts[category] = _counts(arrays)
+        replicates[category] = suite.replicates
+    mean, undefined = mean_over_classes(per_class, replicates, settings.confidence)
+    return {
+        "protocol": PROTOCOL,
+        "per_class": per_class,
+        "mean": mean,
+        "undefined": undefined,
+        "counts": counts,
+        "num_images": int(len(predictions.table)),
+        "threshold": threshold,
+        "settings": asdict(settings),
+    }
+
+
+def mean_over_classes(
+    per_class: dict[str, dict], replicates: dict[str, dict], confidence: float = 0.95
+) -> tuple[dict, dict]:
+    """(class-mean of each metric, {metric: classes where it is undefined})."""
+    keys = list(dict.fromkeys(k for values in per_class.values() for k in values))
+    mean: dict[str, float | None] = {}
+    undefined: dict[str, list[str]] = {}
+    for key in keys:
+        if key.endswith(("_ci_low", "_ci_high")):
+            continue
+        defined = {c: v[key] for c, v in per_class.items() if v.get(key) is not None}
+        missing = sorted(set(per_class) - set(defined))
+        if missing:
+            undefined[key] = missing
+            log.warning("%s is undefined for class(es) %s; the mean leaves them out", key, missing)
+        mean[key] = float(np.mean(list(defined.values()))) if defined else None
+        if any(f"{key}_ci_low" in v for v in per_class.values()):
+            reps = [replicates[c][key] for c in defined if key in replicates.get(c, {})]
+            if reps and len(reps) == len(defined):
+                mean[f"{key}_ci_low"], mean[f"{key}_ci_high"] = percentile_interval(np.mean(reps, axis=0), confidence)
+            else:
+                mean[f"{key}_ci_low"] = mean[f"{key}_ci_high"] = None
+    return mean, undefined

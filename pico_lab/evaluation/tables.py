@@ -1,0 +1,50 @@
+"""Per-class metric tables (CSV with raw values, Markdown in percent) written with pandas."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+CSV_NAME, MARKDOWN_NAME = "metrics_per_class.csv", "metrics_per_class.md"
+NOT_PERCENT = ("threshold",)
+
+
+def metrics_frame(metrics: dict) -> pd.DataFrame:
+    """One row per class plus a ``mean`` row; one column per metric (CI bounds included)."""
+    rows = {**metrics["per_class"], "mean": metrics["mean"]}
+    frame = pd.DataFrame.from_dict(rows, orient="index")
+    frame.index.name = "class"
+    return frame
+
+
+def markdown_table(frame: pd.DataFrame, decimals: int = 1) -> str:
+    """Values in percent; a bootstrapped metric shows its interval as ``value [low, high]``."""
+    shown = pd.DataFrame(index=frame.index)
+    for column in frame.columns:
+        if column.endswith(("_ci_low", "_ci_high")):
+            continue
+        scale = 1.0 if column in NOT_PERCENT else 100.0
+
+        def fmt(value, scale=scale) -> str:
+            return "–" if pd.isna(value) else f"{value * scale:.{decimals}f}"
+
+        cells = frame[column].map(fmt)
+        low, high = f"{column}_ci_low", f"{column}_ci_high"
+        if low in frame.columns:
+            bounds = frame[low].map(fmt) + ", " + frame[high].map(fmt)
+            cells = cells + " [" + bounds + "]"
+            cells[frame[low].isna()] = frame[column].map(fmt)[frame[low].isna()]
+        shown[column] = cells
+    return shown.to_markdown(disable_numparse=True)
+
+
+def write_tables(metrics: dict, directory: str | Path) -> tuple[Path, Path]:
+    """Write ``metrics_per_class.csv`` (raw values) and ``metrics_per_class.md`` (percent)."""
+    directory = Path(directory)
+    frame = metrics_frame(metrics)
+    csv_path, md_path = directory / CSV_NAME, directory / MARKDOWN_NAME
+    frame.to_csv(csv_path)
+    note = "Values in %; brackets: 95 % bootstrap interval (objects for O-AUROC, views for I-AUROC)."
+    md_path.write_text(f"{note}\n\n{markdown_table(frame)}\n")
+    return csv_path, md_path

@@ -1,0 +1,27 @@
+"""Write one table as Markdown, CSV and LaTeX (booktabs), the format of the paper's tables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+
+def write_table(frame: pd.DataFrame, directory: Path, name: str, caption: str = "") -> list[Path]:
+    """``name.md``, ``name.csv`` and ``name.tex`` in ``directory``; returns the paths."""
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = [directory / f"{name}.md", directory / f"{name}.csv", directory / f"{name}.tex"]
+    paths[0].write_text((f"{caption}\n\n" if caption else "") + frame.to_markdown(index=False) + "\n")
+    frame.to_csv(paths[1], index=False)
+    latex = frame.style.hide(axis="index").to_latex(hrules=True, column_format="l" + "c" * (frame.shape[1] - 1))
+    if caption:
+        latex = f"% {caption}\n{latex}"
+    paths[2].write_text(latex.replace("±", r"$\pm$").replace("%", r"\%").replace(r"\% ", "% ", 1))
+    return paths
+
+
+def mean_std(values: list[float], scale: float = 100.0, digits: int = 1) -> str:
+    """'mean ± std' of a list (std over seeds, ddof=1; '±0.0' for a single value), scaled to percent."""
+    series = pd.Series(values, dtype=float) * scale
+    std = series.std(ddof=1) if len(series) > 1 else 0.0
+    return f"{series.mean():.{digits}f} ± {std:.{digits}f}"

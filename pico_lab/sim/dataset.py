@@ -1,0 +1,363 @@
+"""Render the PiCo-Sim data set in M2AD's on-disk layout.
+
+Layout (the same one the M2AD reader reads)::
+
+    <root>/<Class>/Good/<object>/A000_I01.png        one image per (view, illumination)
+    <root>/<Class>/NG/<object>/A000_I01.png
+    <root>/<Class>/GT/<object>/A000_mask.png         one mask per view of an NG object (0/255);
+                                                      empty where the view does not see the defect
+    <root>/manifest.json                             seed, config, hash, per-file sha256, metadata
+    <root>/config.json                               written first: which config this directory holds
+    <root>/_contact_sheets/<Class>.png               views x illuminations of a normal and an NG object
+    <root>/.progress/<Class>__<object>.json          per-object completion records (resume)
+
+Determinism: every object draws from its own ``numpy`` generator seeded by (seed, class, status,
+index), so objects do not depend on the order or on an interrupted earlier run; rendering and PNG
+encoding are deterministic on a given machine and MuJoCo/Mesa version (same bytes twice). Resume:
+an object counts as done only when its record exists (written after all its files); files are
+written atomically (:mod:`pico_lab.data.writer`).
+
+Rendering teleports the arm to the IK solution of each view (see :mod:`pico_lab.sim.motion` for
+why that equals the settled physical pose and for the physics-driven move used by issue #8).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+import zlib
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pico_lab.data.writer import remove_stale_temp, write_json_atomic, write_png_atomic
+
+log = logging.getLogger(__name__)
+
+GENERATOR_VERSION = 1
+M2AD_VIEWS = tuple(range(0, 360, 30))
+SMALL_CATEGORIES = ("Cube", "Dice", "Ring", "Tube", "Holder", "Car")
+
+
+def _defaults_of(cls) -> dict:
+    return {f.name: (f.default if f.default is not dataclasses.MISSING else f.default_factory()) for f in
+            dataclasses.fields(cls)}
+
+
+@dataclass(frozen=True)
+class SimDatasetConfig:
+    """Everything that decides the rendered bytes (and so the config hash). Angles in degrees."""
+
+    name: str = "small"
+    categories: tuple[str, ...] = SMALL_CATEGORIES
+    good_objects: int = 30
+    ng_objects: int = 18
+    views: tuple[int, ...] = (0, 60, 120, 180, 240, 300)
+    illuminations: tuple[str, ...] = ("I01", "I04", "I07", "I10")
+    seed: int = 0
+    image_size: int = 256
+    shadow_size: int = 1024
+    view_tilt_deg: float = 1.5  # per-view jitter of the arm pose on top of the object's grasp tilt
+    scale_jitter: float = 0.06
+    color_jitter: float = 0.08
+    grasp_yaw_deg: float = 6.0
+    grasp_tilt_deg: float = 4.0
+    min_mask_pixels: int = 12  # a view showing fewer defect pixels gets an empty mask
+    min_visible_pixels: int = 60  # an NG object's defect must show this many pixels in its best view
+    defect_retries: int = 8
+    png_compression: int = 1
+    gl_backend: str = "egl"
+    defects: dict = field(default_factory=dict)  # overrides of pico_lab.sim.defects.DefectConfig
+    cell: dict = field(default_factory=dict)  # overrides of pico_lab.sim.cell.CellConfig
+
+    def __post_init__(self) -> None:
+        from pico_lab.sim.lights import LIGHT_RIGS
+        from pico_lab.sim.objects import CATEGORIES
+
+        problems = []
+        unknown = [c for c in self.categories if c not in CATEGORIES]
+        if unknown:
+            problems.append(f"categories {unknown} unknown (known: {', '.join(CATEGORIES)})")
+        bad_views = [v for v in self.views if v not in M2AD_VIEWS]
+        if bad_views:
+            problems.append(f"views {bad_views} must be M2AD turntable angles {list(M2AD_VIEWS)}")
+        bad_rigs = [r for r in self.illuminations if r not in LIGHT_RIGS]
+        if bad_rigs:
+            problems.append(f"illuminations {bad_rigs} unknown (known: {', '.join(LIGHT_RIGS)})")
+        if self.good_objects < 1 or self.ng_objects < 0:
+            problems.append("good_objects must be >= 1 and ng_objects >= 0")
+        for name, group in (("views", self.views), ("illuminations", self.illuminations),
+                            ("categories", self.categories)):
+            if len(set(group)) != len(group) or not group:
+                problems.append(f"{name} must be a non-empty list without repeats, got {list(group)}")
+        if problems:
+            raise ValueError("data.sim: " + "; ".join(problems))
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any] | None) -> SimDatasetConfig:
+        """Build from a plain (YAML) dict; unknown keys are an error that lists the known ones."""
+        values = dict(values or {})
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"data.sim: unknown key(s) {unknown}; known keys: {', '.join(sorted(known))}")
+        from pico_lab.sim.cell import CellConfig
+        from pico_lab.sim.defects import DefectConfig
+
+        for key, sub in (("defects", DefectConfig), ("cell", CellConfig)):
+            extra = sorted(set(values.get(key) or {}) - set(_defaults_of(sub)))
+            if extra:
+                raise ValueError(f"data.sim.{key}: unknown key(s) {extra}; known: {', '.join(_defaults_of(sub))}")
+        for key in ("categories", "views", "illuminations"):
+            if key in values:
+                values[key] = tuple(values[key])
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def config_hash(self) -> str:
+        """sha256 of the canonical JSON of the config and the generator version."""
+        payload = json.dumps({"config": self.to_dict(), "generator_version": GENERATOR_VERSION}, sort_keys=True)
+        return hashlib.sha256(payload.encode()).hexdigest()
+
+    def directory_name(self) -> str:
+        return f"pico_sim_{self.name}_{self.config_hash()[:10]}"
+
+    def cell_config(self):
+        from pico_lab.sim.cell import CellConfig
+
+        values = {"image_size": self.image_size, "shadow_size": self.shadow_size, "rigs": tuple(self.illuminations)}
+        values.update({k: tuple(v) if isinstance(v, list) else v for k, v in self.cell.items()})
+        return CellConfig(**values)
+
+    def defect_config(self):
+        from pico_lab.sim.defects import DefectConfig
+
+        return DefectConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.defects.items()})
+
+    def object_plan(self, category: str) -> list[tuple[str, str, int]]:
+        """(object name, status, index): Good objects 000.., then NG objects numbered after them."""
+        plan = [(f"{i:03d}", "Good", i) for i in range(self.good_objects)]
+        plan += [(f"{self.good_objects + j:03d}", "NG", j) for j in range(self.ng_objects)]
+        return plan
+
+
+def object_rng(seed: int, category: str, status: str, index: int) -> np.random.Generator:
+    """The object's own generator: independent of render order and of other categories."""
+    key = (zlib.crc32(category.encode()), 0 if status == "Good" else 1, index)
+    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=key))
+
+
+def view_name(angle: int) -> str:
+    return f"A{angle:03d}"
+
+
+class IncompleteDataset(RuntimeError):
+    """The directory holds a different config than the one asked for."""
+
+
+@dataclass
+class _ClassRenderer:
+    """Everything that renders one category (compiled once, reused for all its objects)."""
+
+    cell: Any
+    renderer: Any
+    ik: Any
+    sampler: Any
+
+
+def _open_category(category: str, cfg: SimDatasetConfig, gl) -> _ClassRenderer:
+    from pico_lab.sim.cell import InspectionCell
+    from pico_lab.sim.defects import DefectSampler
+    from pico_lab.sim.ik import ArmIK
+    from pico_lab.sim.objects import template
+    from pico_lab.sim.render import CellRenderer
+
+    cell = InspectionCell(template(category), cfg.cell_config())
+    cell.settle_gripper()
+    renderer = CellRenderer(cell, backend=cfg.gl_backend, gl_context=gl)
+    return _ClassRenderer(cell, renderer, ArmIK(cell), DefectSampler(cell, cfg.defect_config()))
+
+
+def _render_object(
+    cr: _ClassRenderer, cfg: SimDatasetConfig, root: Path, category: str, name: str, status: str, index: int,
+    pool: ThreadPoolExecutor,
+) -> dict:
+    from pico_lab.sim.defects import DefectPlacementError, apply_defects
+    from pico_lab.sim.lights import LIGHT_RIGS
+    from pico_lab.sim.objects import template
+
+    rng = object_rng(cfg.seed, category, status, index)
+    obj = template(category).instance(
+        rng, cfg.scale_jitter, cfg.color_jitter, cfg.grasp_yaw_deg, cfg.grasp_tilt_deg
+    )
+    cell, renderer = cr.cell, cr.renderer
+    cell.apply_object(obj)
+    renderer.upload_textures()
+    base_tilt = np.degrees(obj.grasp_tilt)
+    tilts = [tuple(float(t) for t in base_tilt + rng.normal(0.0, cfg.view_tilt_deg, size=2)) for _ in cfg.views]
+    qs = [cr.ik.solve_view(angle, tilt) for angle, tilt in zip(cfg.views, tilts)]
+
+    masks: list[np.ndarray] = []
+    defect = None
+    if status == "NG":
+        for _attempt in range(cfg.defect_retries):
+            cell.set_arm_qpos(qs[0])
+            try:
+                defect = cr.sampler.sample(rng)
+            except DefectPlacementError:
+                continue
+            apply_defects(cell, [defect])
+            masks = []
+            for q in qs:
+                cell.set_arm_qpos(q)
+                mask = renderer.defect_mask()
+                if mask.sum() < cfg.min_mask_pixels:
+                    mask[:] = False
+                masks.append(mask)
+            if max(int(m.sum()) for m in masks) >= cfg.min_visible_pixels:
+                break
+        else:
+            raise RuntimeError(
+                f"{category}/NG/{name}: no visible defect after {cfg.defect_retries} tries "
+                f"(min_visible_pixels={cfg.min_visible_pixels})"
+            )
+
+    status_dir = root / category / status / name
+    futures: dict[str, Any] = {}
+    views_meta = []
+    for k, (angle, q, tilt) in enumerate(zip(cfg.views, qs, tilts)):
+        cell.set_arm_qpos(q)
+        for rig in cfg.illuminations:
+            cell.set_rig(rig)
+            image = renderer.rgb()
+            rel = f"{category}/{status}/{name}/{view_name(angle)}_{rig}.png"
+            futures[rel] = pool.submit(write_png_atomic, status_dir / f"{view_name(angle)}_{rig}.png", image,
+                                       cfg.png_compression)
+        meta = {"view": view_name(angle), "angle_deg": angle, "tilt_deg": [round(t, 4) for t in tilt],
+                "arm_q": [round(float(v), 6) for v in q]}
+        if status == "NG":
+            rel = f"{category}/GT/{name}/{view_name(angle)}_mask.png"
+            mask_image = masks[k].astype(np.uint8) * 255
+            futures[rel] = pool.submit(write_png_atomic, root / rel, mask_image, cfg.png_compression)
+            meta["mask_pixels"] = int(masks[k].sum())
+        views_meta.append(meta)
+    files = {rel: future.result() for rel, future in futures.items()}
+    return {
+        "category": category,
+        "object": name,
+        "status": status,
+        "index": index,
+        "object_anomaly": int(status == "NG"),
+        "instance": obj.metadata(),
+        "defect": defect.metadata() if defect is not None else None,
+        "views": views_meta,
+        "illuminations": {rig: LIGHT_RIGS[rig].description for rig in cfg.illuminations},
+        "files": files,
+    }
+
+
+def _progress_path(root: Path, category: str, name: str) -> Path:
+    return root / ".progress" / f"{category}__{name}.json"
+
+
+def generate(
+    cfg: SimDatasetConfig, root: Path, on_object: Callable[[dict], None] | None = None
+) -> dict:
+    """Render (or finish rendering) the set into ``root``; returns the manifest. Idempotent."""
+    root = Path(root)
+    manifest_path = root / "manifest.json"
+    config_path = root / "config.json"
+    wanted = {"config": cfg.to_dict(), "config_hash": cfg.config_hash(), "generator_version": GENERATOR_VERSION}
+    if config_path.exists():
+        held = json.loads(config_path.read_text())
+        if held.get("config_hash") != wanted["config_hash"]:
+            raise IncompleteDataset(
+                f"{root} holds PiCo-Sim config {held.get('config_hash', '?')[:10]}, not {wanted['config_hash'][:10]}; "
+                "use another directory or delete this one"
+            )
+        if manifest_path.exists():
+            return json.loads(manifest_path.read_text())
+    root.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(config_path, wanted)
+    stale = remove_stale_temp(root)
+    if stale:
+        log.info("removed %d half-written files from an interrupted run", stale)
+
+    from pico_lab.sim.contact_sheet import write_contact_sheet
+    from pico_lab.sim.render import make_gl_context
+
+    gl = make_gl_context(cfg.gl_backend, cfg.image_size, cfg.image_size)
+    records: list[dict] = []
+    start = time.perf_counter()
+    rendered = 0
+    try:
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for category in cfg.categories:
+                plan = cfg.object_plan(category)
+                todo = [p for p in plan if not _progress_path(root, category, p[0]).exists()]
+                if todo:
+                    cr = _open_category(category, cfg, gl)
+                    try:
+                        for name, status, index in todo:
+                            record = _render_object(cr, cfg, root, category, name, status, index, pool)
+                            write_json_atomic(_progress_path(root, category, name), record)
+                            rendered += 1
+                            if on_object is not None:
+                                on_object(record)
+                    finally:
+                        cr.renderer.close()
+                category_records = [json.loads(_progress_path(root, category, p[0]).read_text()) for p in plan]
+                records += category_records
+                write_contact_sheet(root, category, category_records, cfg)
+    finally:
+        gl.free()
+    seconds = time.perf_counter() - start
+    files = {rel: sha for r in records for rel, sha in r["files"].items()}
+    manifest = dict(wanted)
+    manifest.update(
+        {
+            "format": "M2AD",
+            "seed": cfg.seed,
+            "categories": {c: {"Good": cfg.good_objects, "NG": cfg.ng_objects} for c in cfg.categories},
+            "views": [view_name(v) for v in cfg.views],
+            "illuminations": list(cfg.illuminations),
+            "objects": [{k: v for k, v in r.items() if k != "files"} for r in records],
+            "files": dict(sorted(files.items())),
+            "num_images": sum(1 for rel in files if "/GT/" not in rel),
+            "render_seconds_last_run": round(seconds, 2),
+            "objects_rendered_last_run": rendered,
+        }
+    )
+    software = _software_versions()
+    manifest["software"] = software
+    write_json_atomic(manifest_path, manifest)
+    return manifest
+
+
+def _software_versions() -> dict:
+    import cv2
+    import mujoco
+
+    return {"mujoco": mujoco.__version__, "opencv": cv2.__version__, "numpy": np.__version__}
+
+
+def ensure_dataset(cfg: SimDatasetConfig, data_dir: Path) -> Path:
+    """The set's directory under ``data_dir``, rendering (or finishing) it first if needed."""
+    root = Path(data_dir) / cfg.directory_name()
+    manifest = root / "manifest.json"
+    if manifest.exists():
+        held = json.loads(manifest.read_text())
+        if held.get("config_hash") == cfg.config_hash():
+            return root
+    log.info("rendering PiCo-Sim %r into %s (cached there for later runs)", cfg.name, root)
+    generate(cfg, root)
+    return root

@@ -1,0 +1,27 @@
+"""``+experiment=ablation`` runs its own grid and writes the three table files (tiny overrides)."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+TINY_PICO = [
+    "data=synthetic", "data.image_size=28", "data.train_objects=2", "data.test_objects=2", "data.views=4",
+    "trainer.max_steps=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=2",
+    "model.photometric.pretrain_steps=2", "hydra.sweeper.params.seed=0,1",
+]
+
+
+def test_ablation_grid_writes_tables(cli, tmp_path):
+    sweep = tmp_path / "sweep"
+    result = cli("+experiment=ablation", *TINY_PICO, f"hydra.sweep.dir={sweep}", f"paths.root_dir={tmp_path}",
+                 timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    for suffix in ("md", "csv", "tex"):
+        assert (sweep / f"ablation.{suffix}").is_file(), suffix
+    table = pd.read_csv(sweep / "ablation.csv")
+    assert len(table) == 6 and table["variant"].iloc[3].startswith("(d)")
+    assert (table["runs"] == "2/2").all(), table["runs"].tolist()
+    assert table["O-AUROC"].str.contains("±").all()
+    assert r"\toprule" in (sweep / "ablation.tex").read_text()
+    jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
+    assert len(jobs) == 12 and all("+ablation=" in j and "seed=" in j for j in jobs)

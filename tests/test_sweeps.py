@@ -1,0 +1,32 @@
+"""Fault-isolated sweeps: a failing job is recorded, the others finish, a re-run skips finished jobs."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+TABLE = [
+    "+hydra.callbacks.table._target_=pico_lab.reports.sweep_table.SweepTable",
+    "+hydra.callbacks.table.name=widths",
+    "+hydra.callbacks.table.row_key=model.width",
+    "+hydra.callbacks.table.metrics=[O-AUROC]",
+]
+
+
+def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
+    sweep = tmp_path / "sweep"
+    args = ["-m", "+experiment=smoke", "model.width=8,-1", *TABLE,
+            f"hydra.sweep.dir={sweep}", f"paths.root_dir={tmp_path}"]
+    first = cli(*args)
+    assert first.returncode != 0 and "1 job(s) failed" in first.stderr
+    ok_job, bad_job = sweep / "+experiment=smoke,model.width=8", sweep / "+experiment=smoke,model.width=-1"
+    assert (ok_job / "metrics.json").is_file() and not (bad_job / "metrics.json").exists()
+    assert "width" in (bad_job / "error.txt").read_text() or "Error" in (bad_job / "error.txt").read_text()
+    table = pd.read_csv(sweep / "widths.csv").set_index("variant")
+    assert table.loc[-1, "O-AUROC"] == "failed" and "±" in table.loc[8, "O-AUROC"]
+    assert "FAILED" in (sweep / "sweep_summary.md").read_text()
+
+    stamp = (ok_job / "metrics.json").stat().st_mtime_ns
+    second = cli(*args)
+    assert "skipping finished job +experiment=smoke,model.width=8" in second.stdout + second.stderr
+    assert (ok_job / "metrics.json").stat().st_mtime_ns == stamp
+    assert (bad_job / "error.txt").is_file(), "the failing job ran again and failed again"
