@@ -16,7 +16,9 @@ defaults:
 task: train            # train | test | list | bench | make_data | active | report | predict | export
 experiment_name: default
 seed: 0
-ckpt: null             # checkpoint path (task=test; resume for task=train)
+ckpt: null             # checkpoint path (task=test | predict | export | active; resume for task=train)
+input: null            # task=predict: an image file or a folder of images
+run: null              # task=report: a run or sweep directory
 
 module:                # arguments of pico_lab.models.module.AnomalyModule besides the model
   threshold_quantile: 0.99

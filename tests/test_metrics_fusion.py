@@ -27,7 +27,7 @@ def hand_batch() -> dict:
     n = len(rows)
     maps = torch.zeros(n, 1, 4, 4)
     masks = torch.zeros(n, 1, 4, 4)
-    for k, (obj, view, illum, label, score) in enumerate(rows):
+    for k, (_, _, _, label, score) in enumerate(rows):
         maps[k, 0, 1, 1] = score  # one informative pixel per image
         if label:
             masks[k, 0, 1, 1] = 1.0
@@ -71,7 +71,8 @@ def test_view_scores_fuse_over_illuminations():
     metric.update(hand_batch())
     views = metric.arrays().views
     # by hand: 0.2, 0.4 | 0.6 (defect), 0.1 | 0.5, 0.2 — the defective view tops every normal one
-    assert sorted(zip(views.score.round(12), views.label)) == [(0.1, 0), (0.2, 0), (0.2, 0), (0.4, 0), (0.5, 0), (0.6, 1)]
+    expected_views = [(0.1, 0), (0.2, 0), (0.2, 0), (0.4, 0), (0.5, 0), (0.6, 1)]
+    assert sorted(zip(views.score.round(12), views.label)) == expected_views
     assert metric.compute() == {"I-AUROC": 1.0}
     # without fusion the per-image AUROC is lower (the 0.3 image of the defective view ties and loses):
     per_image = ScoreMetric("image", "auroc")

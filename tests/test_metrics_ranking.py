@@ -24,7 +24,7 @@ def sklearn_max_f1(labels: np.ndarray, scores: np.ndarray) -> float:
 @pytest.mark.parametrize("ties", [False, True])
 def test_matches_sklearn_on_random_and_tied_scores(dtype, ties):
     rng = np.random.default_rng(7)
-    for trial in range(20):
+    for _ in range(20):
         n = int(rng.integers(5, 400))
         labels = rng.integers(0, 2, n)
         labels[:2] = [0, 1]

@@ -223,7 +223,7 @@ def test_pipeline_shapes_and_scorer():
     assert out["anomaly_map"].shape == (2, 1, 96, 96)
     assert out["pred_score"].shape == (2,) and out["uncertainty"].shape == (2,)
     flat = out["anomaly_map"].flatten(1)
-    top = flat.topk(int(round(flat.shape[1] * 0.01)), dim=1).values.mean(1)
+    top = flat.topk(int(flat.shape[1] * 0.01 + 0.5), dim=1).values.mean(1)
     assert torch.allclose(out["pred_score"], top)
     model.train()
     losses = model.compute_losses(batch, step=0)

@@ -16,4 +16,5 @@ mean: null
 std: null
 pos_interpolation_offset: 0.1  # Dinomaly: offset 0.1, no antialias (official hub reg models: 0.0 + antialias)
 pos_interpolation_antialias: false
+channels_last: true           # CNNs only: NHWC convolutions (faster on CPU)
 name: dinov2_vitb14_reg4

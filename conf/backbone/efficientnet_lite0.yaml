@@ -4,3 +4,4 @@
 _target_: pico_lab.backbones.efficientnet_lite.EfficientNetLite0
 layers: [1, 2, 3]
 precision: bf16
+channels_last: true          # NHWC convolutions (about 1.4x faster on CPU); outputs are NCHW

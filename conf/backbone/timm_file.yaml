@@ -1,7 +1,7 @@
 # Any timm architecture with weights from a local file (strict load, optional sha256).
-# Set arch, path and layers, e.g.
-#   backbone=timm_file backbone.arch=vit_small_patch14_dinov2 \
-#     backbone.path=/weights/dinov2_vits14_pretrain.pth backbone.layers=[2,3,4,5,6,7,8,9]
+# Set arch, path and layers, e.g. for a model whose defaults pick /backbone@backbone:
+#   backbone@model.backbone=timm_file model.backbone.arch=vit_small_patch14_dinov2 \
+#     model.backbone.path=path/to/dinov2_vits14_pretrain.pth model.backbone.layers=[2,3,4,5,6,7,8,9]
 # ViTs (timm VisionTransformer) return patch tokens of blocks `layers`; other architectures
 # return feature maps of their feature_info levels `layers`.
 _target_: pico_lab.backbones.timm_file.TimmFile
@@ -18,4 +18,5 @@ mean: null                   # null: the architecture's timm pretrained_cfg
 std: null
 pos_interpolation_offset: 0.0
 pos_interpolation_antialias: false
+channels_last: true           # CNNs only: NHWC convolutions (faster on CPU)
 name: null

@@ -15,4 +15,5 @@ mean: null
 std: null
 pos_interpolation_offset: 0.0
 pos_interpolation_antialias: false
+channels_last: true           # CNNs only: NHWC convolutions (faster on CPU)
 name: wide_resnet50_2

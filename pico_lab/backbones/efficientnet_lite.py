@@ -81,8 +81,10 @@ def build_efficientnet_lite0() -> nn.Module:
 class EfficientNetLite0(FrozenBackbone):
     """EfficientNet-Lite0 pyramid; ``layers`` index strides (2, 4, 8, 16, 32); default [1, 2, 3]: 24/40/112 ch."""
 
-    def __init__(self, layers: Sequence[int] = (1, 2, 3), precision: str = "bf16") -> None:
+    def __init__(self, layers: Sequence[int] = (1, 2, 3), precision: str = "bf16", channels_last: bool = True) -> None:
         check_layers(layers, LEVELS, "efficientnet_lite0")  # before loading any weights
         model = build_efficientnet_lite0()
         cfg = model.pretrained_cfg
-        super().__init__(CNNPyramid(model, layers), "efficientnet_lite0", cfg["mean"], cfg["std"], precision)
+        super().__init__(
+            CNNPyramid(model, layers, channels_last), "efficientnet_lite0", cfg["mean"], cfg["std"], precision
+        )

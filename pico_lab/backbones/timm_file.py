@@ -65,7 +65,8 @@ def build_timm_from_file(
 class TimmFile(FrozenBackbone):
     """A timm model from a local weights file; ``kind`` is "vit" for ViTs, "cnn" (feature maps) otherwise.
 
-    ``mean``/``std`` default to the architecture's timm ``pretrained_cfg``.
+    ``mean``/``std`` default to the architecture's timm ``pretrained_cfg``; ``pos_interpolation_*`` apply to
+    ViTs, ``channels_last`` to CNNs.
     """
 
     def __init__(
@@ -83,13 +84,14 @@ class TimmFile(FrozenBackbone):
         std: Sequence[float] | None = None,
         pos_interpolation_offset: float = 0.0,
         pos_interpolation_antialias: bool = False,
+        channels_last: bool = True,
         name: str | None = None,
     ) -> None:
         model = build_timm_from_file(arch, path, sha256, state_dict_key, strip_prefix, timm_filter, model_kwargs)
         if isinstance(model, VisionTransformer):
             encoder: nn.Module = ViTTokens(model, layers, pos_interpolation_offset, pos_interpolation_antialias)
         else:
-            encoder = CNNPyramid(model, layers)
+            encoder = CNNPyramid(model, layers, channels_last)
         cfg = model.pretrained_cfg
         super().__init__(
             encoder,

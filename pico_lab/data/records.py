@@ -76,15 +76,16 @@ class ImageDataset(Dataset):
 
     def load(self, record: SampleRecord) -> dict:
         image = resize_image(read_rgb(record.path), self.image_size)
-        tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
+        # numpy, not torch ops: torch's intra-op thread pool makes tiny ops slow in the main process
+        tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1), dtype=np.float32) * np.float32(1 / 255))
         h, w = self.mask_size
         if record.mask_path:
             mask = read_mask(record.mask_path).astype(np.uint8)
             if mask.shape != (h, w):
                 mask = cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST)
-            mask_tensor = torch.from_numpy(mask).float()[None]
+            mask_tensor = torch.from_numpy(mask.astype(np.float32)[None])
         else:
-            mask_tensor = torch.zeros(1, h, w)
+            mask_tensor = torch.from_numpy(np.zeros((1, h, w), np.float32))
         return {
             "image": tensor,
             "mask": mask_tensor,

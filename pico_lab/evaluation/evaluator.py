@@ -119,7 +119,13 @@ class Evaluator(L.Callback):
         self.metrics = payload
         for key, value in self.metrics["mean"].items():
             if value is not None:
-                pl_module.log(f"test/{key}", float(value), sync_dist=False, rank_zero_only=True)
+                # identical on every rank (broadcast above), so the cross-rank mean changes nothing
+                pl_module.log(f"test/{key}", float(value), sync_dist=trainer.world_size > 1)
+
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        if self._writer is not None:
+            self._writer.discard()
+            self._writer = None
 
     @staticmethod
     def _threshold(pl_module: L.LightningModule) -> float | None:
@@ -135,8 +141,7 @@ class Evaluator(L.Callback):
             absent = [str(s) for s in shards if not s.is_dir()]
             if absent:
                 raise FileNotFoundError(
-                    f"prediction shards {absent} not found: under DDP all ranks must share output_dir "
-                    f"{self.output_dir}"
+                    f"prediction shards {absent} not found: under DDP all ranks must share output_dir {self.output_dir}"
                 )
             dropped = merge_shards(shards, self.predictions_dir)
             shutil.rmtree(self.predictions_dir / "shards", ignore_errors=True)

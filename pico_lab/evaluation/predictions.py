@@ -121,6 +121,12 @@ class PredictionWriter:
         self.records["pred_score"] += scores.tolist()
         self.records["uncertainty"] += uncertainty.astype(np.float64).tolist()
 
+    def discard(self) -> None:
+        """Close the open array files after a failed run (what was written stays, unfinalised)."""
+        for stream in (self._maps, self._masks):
+            if stream is not None:
+                stream.close()
+
     def close(self, meta: Mapping | None = None) -> Path:
         """Write ``predictions.csv`` and ``meta.json``; returns the directory."""
         self.directory.mkdir(parents=True, exist_ok=True)

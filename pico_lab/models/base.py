@@ -58,7 +58,7 @@ class AnomalyModel(nn.Module):
 def top_k_mean(maps: Tensor, fraction: float) -> Tensor:
     """Mean of the top ``fraction`` of pixels per map (Dinomaly's score uses 1 %)."""
     flat = maps.flatten(1)
-    k = max(1, int(round(flat.shape[1] * fraction)))
+    k = max(1, int(flat.shape[1] * fraction + 0.5))
     return flat.topk(k, dim=1).values.mean(dim=1)
 
 

@@ -7,11 +7,8 @@ from omegaconf import DictConfig
 from pico_lab.registry import register
 
 PENDING = {
-    "make_data": "render the PiCo-Sim data set (issue #3)",
     "active": "closed-loop active evaluation (issue #8)",
     "report": "rebuild tables and figures from saved predictions (issue #9)",
-    "predict": "anomaly maps for new images (issue #9)",
-    "export": "ONNX export (issue #9)",
 }
 
 

@@ -1,0 +1,14 @@
+# MVTec-AD-style folders: <root>/<category>/{train/good, test/<defect>, ground_truth/<defect>}.
+_target_: pico_lab.data.folder.FolderDataModule
+root: ???
+categories: null
+image_size: 256
+mask_size: 256
+batch_size: 16
+eval_batch_size: null
+num_workers: 2
+pin_memory: false
+val_fraction: 0.1
+val_seed: 0
+verify: header
+on_error: raise

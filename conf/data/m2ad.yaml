@@ -1,0 +1,20 @@
+# Any M2AD-layout root (the real benchmark: python -m pico_lab data=m2ad data.root=/data/M2AD_256).
+_target_: pico_lab.data.m2ad.M2ADDataModule
+root: ???               # <root>/<Class>/{Good,NG,GT}/<object>/A000_I01.png
+categories: null        # null = every class directory (unified); [Cube] = class-separated
+views: null             # e.g. [A000, A030]
+illuminations: null     # e.g. [I01, I05]
+image_size: 256
+mask_size: 256
+batch_size: 16
+eval_batch_size: null
+num_workers: 2
+pin_memory: false
+val_fraction: 0.1
+val_seed: 0
+pairs: null             # null | illumination | view | mixed
+train_ratio: 0.6
+split_seed: 42
+verify: header          # none | header | full
+require_masks: false    # true: an NG view without a mask file is an error (M2AD's rule: normal image)
+on_error: raise         # raise | skip

@@ -1,0 +1,26 @@
+# PiCo-Sim, the embedded default data set: rendered on first use (MuJoCo, CPU) into
+# ${paths.data_dir}/pico_sim_<name>_<confighash>/ in M2AD layout, then read with the M2AD reader.
+# Size presets: data/sim=small (default) | data/sim=full.
+defaults:
+  - sim: small
+  - _self_
+
+_target_: pico_lab.data.pico_sim.PicoSimDataModule
+data_dir: ${paths.data_dir}
+categories: null        # null = every class of the set (unified); [Cube] = class-separated
+views: null             # e.g. [A000, A060] to use a subset
+illuminations: null     # e.g. [I01]
+image_size: 256         # model input size (224 for ViTs, 256 for CNNs)
+mask_size: 256          # evaluation size of masks (nearest)
+batch_size: 16
+eval_batch_size: null   # null = batch_size
+num_workers: 2
+pin_memory: false
+val_fraction: 0.1       # of each class's training objects (never test objects)
+val_seed: 0
+pairs: null             # null | illumination | view | mixed  (invariance pairs in the train loader)
+train_ratio: 0.6        # M2AD's official split
+split_seed: 42
+verify: header          # none | header | full
+require_masks: false
+on_error: raise         # raise | skip (skip unusable files, log counts)

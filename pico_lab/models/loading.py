@@ -1,0 +1,82 @@
+"""Load a trained model from a checkpoint without trusting it (issue: untrusted files).
+
+Checkpoints are read with ``torch.load(weights_only=True)`` (no unpickling of code). The model is
+rebuilt from the resolved config stored in the checkpoint, but only after every ``_target_`` in it
+has been checked against the plugin registry and a short allow-list of framework classes — a
+checkpoint cannot make us instantiate an arbitrary callable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from pico_lab import registry
+from pico_lab.models.module import AnomalyModule
+
+#: Non-plugin targets a stored config may name (optimisers, schedules, torch building blocks).
+ALLOWED_TARGET_PREFIXES = ("torch.optim.", "pico_lab.models.schedules.", "torch.nn.")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable or does not match what it is used for."""
+
+
+def _targets(node: Any) -> list[str]:
+    if isinstance(node, dict):
+        found = [node["_target_"]] if "_target_" in node else []
+        return found + [t for v in node.values() for t in _targets(v)]
+    if isinstance(node, list):
+        return [t for v in node for t in _targets(v)]
+    return []
+
+
+def check_targets(config: dict, where: str) -> None:
+    """Raise unless every ``_target_`` in ``config`` is a registered plugin or an allowed class."""
+    registry.discover()
+    for target in _targets(config):
+        if registry.find_target(target) is None and not target.startswith(ALLOWED_TARGET_PREFIXES):
+            raise CheckpointError(f"{where}: refuses to instantiate {target!r} (not a registered plugin)")
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated, not a torch file, or holding non-tensor objects
+        raise CheckpointError(f"checkpoint {path} cannot be read safely (weights_only=True): {err}") from err
+    if "state_dict" not in checkpoint or "config" not in checkpoint.get("hyper_parameters", {}):
+        raise CheckpointError(f"checkpoint {path} was not written by pico_lab task=train (no state_dict/config)")
+    return checkpoint
+
+
+def load_module(path: str | Path, expect_model: dict | None = None) -> AnomalyModule:
+    """The AnomalyModule of a checkpoint, weights loaded strictly, in eval mode.
+
+    ``expect_model``: the model config the caller intends to use; a different ``_target_`` or
+    stage set is a clear error instead of a silent mismatch.
+    """
+    checkpoint = read_checkpoint(path)
+    config = checkpoint["hyper_parameters"]["config"]
+    model_cfg = config["model"]
+    if expect_model is not None and _targets(expect_model) != _targets(model_cfg):
+        raise CheckpointError(
+            f"checkpoint {path} holds a model built from {_targets(model_cfg)[:4]}…, "
+            f"but the config asks for {_targets(expect_model)[:4]}…"
+        )
+    check_targets(model_cfg, f"checkpoint {path}")
+    model = instantiate(OmegaConf.create(model_cfg), _convert_="all")
+    module = AnomalyModule(model=model, optimizer=torch.optim.AdamW, config=config,
+                           threshold_quantile=checkpoint["hyper_parameters"].get("threshold_quantile", 0.99))
+    missing, unexpected = module.load_state_dict(checkpoint["state_dict"], strict=False)
+    if missing or unexpected:
+        raise CheckpointError(
+            f"checkpoint {path} does not match its model: missing {missing[:5]}, unexpected {unexpected[:5]}"
+        )
+    return module.eval()

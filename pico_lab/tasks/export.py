@@ -1,0 +1,66 @@
+"""``task=export ckpt=PATH``: the trained model as ONNX (image -> anomaly map, score, uncertainty).
+
+The exported graph takes a float32 batch (B, 3, S, S) in [0, 1] at the training image size and
+returns the anomaly map at the evaluation size, the score and the uncertainty. The encoder is
+exported in fp32 (bf16 autocast does not export); ``tests/test_export.py`` checks the ONNX Runtime
+map against PyTorch's to < 1e-3.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+from torch import Tensor, nn
+
+from pico_lab.models.loading import CheckpointError, load_module
+from pico_lab.registry import register
+from pico_lab.tasks.common import ConfigError, output_dir
+
+
+class ExportWrapper(nn.Module):
+    """Tensor-in, tensors-out view of an AnomalyModule (ONNX has no dict batches)."""
+
+    def __init__(self, module: nn.Module, map_size: int) -> None:
+        super().__init__()
+        self.module, self.map_size = module, map_size
+
+    def forward(self, image: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        mask = torch.zeros(image.shape[0], 1, self.map_size, self.map_size)
+        out = self.module.model.predict({"image": image, "mask": mask})
+        return out["anomaly_map"], out["pred_score"], out["uncertainty"]
+
+
+def fp32_everywhere(module: nn.Module) -> None:
+    for sub in module.modules():
+        if getattr(sub, "precision", None) == "bf16":
+            sub.precision = "fp32"
+
+
+def export_onnx(ckpt: str | Path, path: Path, opset: int = 18) -> tuple[ExportWrapper, Tensor]:
+    """Write ``path``; returns the wrapper and the example input used (for equivalence checks)."""
+    module = load_module(ckpt)
+    fp32_everywhere(module)
+    data = module.hparams["config"]["data"]
+    size, map_size = int(data.get("image_size", 224)), int(data.get("mask_size", data.get("image_size", 224)))
+    wrapper = ExportWrapper(module, map_size).eval()
+    example = torch.rand(1, 3, size, size, generator=torch.Generator().manual_seed(0))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.onnx.export(wrapper, (example,), str(path), input_names=["image"],
+                      output_names=["anomaly_map", "pred_score", "uncertainty"],
+                      dynamic_axes={"image": {0: "batch"}}, opset_version=opset, dynamo=False)
+    return wrapper, example
+
+
+@register("task", "export")
+def export(cfg: DictConfig) -> str:
+    if not cfg.get("ckpt"):
+        raise ConfigError("task=export needs ckpt=PATH (a checkpoint written by task=train)")
+    target = output_dir(cfg) / "model.onnx"
+    try:
+        export_onnx(cfg.ckpt, target)
+    except CheckpointError as err:
+        raise ConfigError(str(err)) from err
+    print(f"exported {cfg.ckpt} to {target}")
+    return str(target)

@@ -1,0 +1,78 @@
+"""task=predict on new images (one corrupt file), safe checkpoint loading, ONNX export equivalence."""
+
+from __future__ import annotations
+
+import csv
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from pico_lab.models.loading import CheckpointError, load_module, read_checkpoint
+from pico_lab.tasks.export import export_onnx
+
+
+@pytest.fixture(scope="module")
+def toy_checkpoint(tmp_path_factory):
+    from conftest import run_cli
+
+    root = tmp_path_factory.mktemp("trained")
+    result = run_cli("+experiment=smoke", f"paths.root_dir={root}")
+    assert result.returncode == 0, result.stderr[-2000:]
+    (ckpt,) = root.rglob("last.ckpt")
+    return ckpt
+
+
+def test_predict_folder_skips_corrupt_file(cli, tmp_path, toy_checkpoint):
+    images = tmp_path / "images"
+    images.mkdir()
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(images / "rgb_big.png"), (rng.random((61, 90, 3)) * 255).astype(np.uint8))
+    cv2.imwrite(str(images / "grey.png"), (rng.random((40, 40)) * 255).astype(np.uint8))
+    good = cv2.imencode(".png", (rng.random((32, 32, 3)) * 255).astype(np.uint8))[1].tobytes()
+    (images / "broken.png").write_bytes(good[: len(good) // 3])
+    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "predicted 2 image(s), skipped 1" in result.stdout
+    (table,) = (tmp_path / "outputs").rglob("predictions.csv")
+    rows = list(csv.DictReader(table.open()))
+    assert {r["path"].split("/")[-1] for r in rows} == {"rgb_big.png", "grey.png"}
+    assert all(r["decision"] in ("normal", "anomalous") for r in rows), "threshold from the checkpoint"
+    overlay = cv2.imread(str(table.parent / "overlays" / "rgb_big.png"))
+    assert overlay.shape == (61, 90, 3)
+    assert "broken.png" in (table.parent / "skipped.txt").read_text()
+
+
+def test_predict_bad_inputs_have_clear_messages(cli, tmp_path, toy_checkpoint):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={empty}", f"paths.root_dir={tmp_path}")
+    assert result.returncode != 0 and "no image files" in result.stderr
+    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={empty}", "model=pico", f"paths.root_dir={tmp_path}")
+    assert result.returncode != 0 and "but the config asks for" in result.stderr
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"not a checkpoint")
+    result = cli("task=predict", f"ckpt={junk}", f"input={empty}", f"paths.root_dir={tmp_path}")
+    assert result.returncode != 0 and "cannot be read safely" in result.stderr
+
+
+def test_checkpoint_cannot_instantiate_arbitrary_targets(tmp_path, toy_checkpoint):
+    checkpoint = read_checkpoint(toy_checkpoint)
+    checkpoint["hyper_parameters"]["config"]["model"]["_target_"] = "os.system"
+    evil = tmp_path / "evil.ckpt"
+    torch.save(checkpoint, evil)
+    with pytest.raises(CheckpointError, match="refuses to instantiate 'os.system'"):
+        load_module(evil)
+
+
+def test_onnx_export_reproduces_the_anomaly_map(tmp_path, toy_checkpoint):
+    path = tmp_path / "model.onnx"
+    wrapper, example = export_onnx(toy_checkpoint, path)
+    with torch.no_grad():
+        expected = wrapper(example)[0].numpy()
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = session.run(["anomaly_map"], {"image": example.numpy()})[0]
+    assert got.shape == expected.shape
+    assert np.abs(got - expected).max() < 1e-3
