@@ -17,6 +17,7 @@ task: train            # train | test | list | bench | make_data | active | repo
 experiment_name: default
 seed: 0
 ckpt: null             # checkpoint path (task=test | predict | export | active; resume for task=train)
+resume: false          # task=train: continue the newest unfinished run of this experiment
 input: null            # task=predict: an image file or a folder of images
 run: null              # task=report: a run or sweep directory
 

@@ -65,6 +65,16 @@ def test_vit_takes_non_square_multiples_of_the_patch_and_refuses_others(vit) -> 
         vit(images(1)[:, :1])
 
 
+def test_official_dinov2_position_interpolation_is_available() -> None:
+    exact = Dinov2ViTS14ImgFocus(layers=[0], precision="fp32")
+    official = Dinov2ViTS14ImgFocus(layers=[0], precision="fp32", pos_interpolation_offset=0.1)
+    x = images(1, 224, 280)
+    with torch.no_grad():
+        a, b = exact(x)[0], official(x)[0]
+    assert a.shape == b.shape == (1, 16 * 20, 384)
+    assert 0 < (a - b).abs().max() < 0.5 * a.abs().max()  # same embedding, slightly shifted sampling
+
+
 def test_layers_are_validated() -> None:
     for bad in ([], [12], [3, 2], [4, 4]):
         with pytest.raises(ValueError, match="layers="):
@@ -219,9 +229,10 @@ def test_timm_file_configs_name_only_constructor_arguments(tmp_path) -> None:
     for name in ("timm_file", "dinov2_vitb14_reg_file", "wide_resnet50_2_file"):
         cfg = backbone_yaml(name)
         assert set(cfg) - {"_target_"} <= accepted, name
-    cfg = OmegaConf.create({"paths": {"cache_dir": str(tmp_path)}, "backbone": backbone_yaml("dinov2_vitb14_reg_file")})
+    cfg = OmegaConf.create(backbone_yaml("dinov2_vitb14_reg_file"))
+    cfg.path = str(tmp_path / "dinov2_vitb14_reg4_pretrain.pth")
     with pytest.raises(InstantiationException, match="dinov2_vitb14_reg4_pretrain.pth' does not exist"):
-        instantiate(cfg.backbone)
+        instantiate(cfg)
 
 
 def test_bench_suite_reports_rows() -> None:

@@ -1,10 +1,10 @@
 # Dinomaly's published encoder: official DINOv2 ViT-B/14 with 4 registers (Apache-2.0), from a
-# local copy of dinov2_vitb14_reg4_pretrain.pth (download it where you have network; put it at
-# the path below or override backbone.path). Position embeddings are interpolated as
-# Dinomaly's encoder loader does (offset 0.1, no antialias).
+# local copy of dinov2_vitb14_reg4_pretrain.pth (download it where you have network), e.g.
+#   backbone@model.backbone=dinov2_vitb14_reg_file model.backbone.path=path/to/dinov2_vitb14_reg4_pretrain.pth
+# Position embeddings are interpolated as Dinomaly's encoder loader does (offset 0.1, no antialias).
 _target_: pico_lab.backbones.timm_file.TimmFile
 arch: vit_base_patch14_reg4_dinov2
-path: ${paths.cache_dir}/weights/dinov2_vitb14_reg4_pretrain.pth
+path: ???                    # your local copy of dinov2_vitb14_reg4_pretrain.pth
 layers: [2, 3, 4, 5, 6, 7, 8, 9]
 sha256: null                 # fill in the sha256 of your copy to pin it
 precision: bf16

@@ -1,9 +1,10 @@
 # RD++ / MSFlow's published teacher: WideResNet50-2 (torchvision ImageNet weights, BSD-3-Clause),
 # from a local copy of torchvision's wide_resnet50_2-95faca4d.pth (same key names as timm's
-# wide_resnet50_2). layers 1..3 = layer1..layer3: 256@64², 512@32², 1024@16² at 256 px.
+# wide_resnet50_2), e.g. backbone@model.backbone=wide_resnet50_2_file model.backbone.path=PATH.
+# layers 1..3 = layer1..layer3: 256@64², 512@32², 1024@16² at 256 px.
 _target_: pico_lab.backbones.timm_file.TimmFile
 arch: wide_resnet50_2
-path: ${paths.cache_dir}/weights/wide_resnet50_2-95faca4d.pth
+path: ???                    # your local copy of wide_resnet50_2-95faca4d.pth
 layers: [1, 2, 3]
 sha256: null                 # fill in the sha256 of your copy to pin it
 precision: bf16

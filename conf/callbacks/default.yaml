@@ -5,6 +5,7 @@ model_checkpoint:
   auto_insert_metric_name: false
   save_last: true
   save_top_k: 0
+  every_n_train_steps: 50    # last.ckpt mid-epoch too, so a killed run resumes where it was
 progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
 evaluator:              # metrics.json, metrics_per_class.{csv,md}, predictions/ (README "Evaluation")

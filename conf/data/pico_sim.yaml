@@ -7,6 +7,7 @@ defaults:
 
 _target_: pico_lab.data.pico_sim.PicoSimDataModule
 data_dir: ${paths.data_dir}
+render_processes: 2     # parallel render processes if the set must be made (same bytes for any value)
 categories: null        # null = every class of the set (unified); [Cube] = class-separated
 views: null             # e.g. [A000, A060] to use a subset
 illuminations: null     # e.g. [I01]

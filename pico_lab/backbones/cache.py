@@ -153,7 +153,7 @@ class FeatureCache:
 
     # Call --------------------------------------------------------------------------------------
     def __call__(self, images: Tensor, keys: Sequence[str] | None = None) -> list[Tensor]:
-        if not self.enabled or keys is None:
+        if not self.enabled or keys is None or images.shape[0] == 0:
             self.encoded += images.shape[0]
             return self.backbone(images)
         keys = list(keys)

@@ -143,8 +143,11 @@ def imgfocus_state_dict(cache_dir: str | None = None) -> dict[str, Tensor]:
     with torch.device("meta"):  # check the conversion is complete before caching it
         check = timm.create_model(TIMM_ARCH, pretrained=False, num_classes=0)
     load_strict(check, state, f"converted from {source}", assign=True)
-    atomic_torch_save({"arch": TIMM_ARCH, "source_sha256": ONNX_SHA256, "state_dict": state}, cached)
-    atomic_write_text(sha256_file(cached), sidecar)
+    try:
+        atomic_torch_save({"arch": TIMM_ARCH, "source_sha256": ONNX_SHA256, "state_dict": state}, cached)
+        atomic_write_text(sha256_file(cached), sidecar)
+    except OSError as err:  # a read-only cache dir costs a conversion per run, nothing else
+        log.warning("cannot cache the conversion in %s (%s); set paths.cache_dir / PICO_LAB_CACHE", cached, err)
     return state
 
 

@@ -7,10 +7,14 @@ WideResNet50-2 for RD++/MSFlow), the same wrapper around a randomly initialised 
 their weight files are not on this machine and speed does not depend on weight values.
 Options (``+bench.KEY=...``): ``backbone_batch`` (8), ``backbone_image_size`` (224),
 ``backbone_names`` (all rows' names), ``repeats`` (timed batches after one warm-up batch).
+``value`` is batch / median batch time, ``best`` batch / fastest batch time; ``load_avg_1m`` is the
+machine's load when the row started (other processes share the CPU cores: compare rows with low load).
 """
 
 from __future__ import annotations
 
+import os
+import statistics
 import time
 from collections.abc import Callable
 
@@ -59,15 +63,16 @@ def _specs(cache_dir: str | None) -> dict[str, tuple[str, Callable[[str], Frozen
     }
 
 
-def images_per_second(backbone: FrozenBackbone, images: torch.Tensor, repeats: int) -> float:
-    """Images/s of ``backbone(images)`` over ``repeats`` batches after one warm-up batch."""
+def batch_seconds(backbone: FrozenBackbone, images: torch.Tensor, repeats: int) -> list[float]:
+    """Wall-clock seconds of each of ``repeats`` batches of ``backbone(images)``, after one warm-up batch."""
+    times = []
     with torch.inference_mode():
         backbone(images)
-        start = time.perf_counter()
         for _ in range(repeats):
+            start = time.perf_counter()
             backbone(images)
-        seconds = time.perf_counter() - start
-    return images.shape[0] * repeats / seconds
+            times.append(time.perf_counter() - start)
+    return times
 
 
 @register("bench", "backbones")
@@ -87,18 +92,21 @@ def backbone_throughput(cfg: DictConfig) -> list[dict]:
         weights, build = specs[name]
         for precision in PRECISIONS:
             backbone = build(precision)
-            value = images_per_second(backbone, images, repeats)
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            times = batch_seconds(backbone, images, repeats)
             rows.append(
                 {
                     "suite": "backbones",
                     "name": f"{name} {precision}",
-                    "value": round(value, 1),
+                    "value": round(batch / statistics.median(times), 1),
                     "unit": "img/s",
+                    "best": round(batch / min(times), 1),
                     "batch": batch,
                     "image_size": size,
                     "layers": str(backbone.layers),
                     "weights": weights,
                     "threads": torch.get_num_threads(),
+                    "load_avg_1m": round(load, 2),
                 }
             )
             del backbone

@@ -18,11 +18,13 @@ from pico_lab.registry import register
 class PicoSimDataModule(M2ADDataModule):
     """Render-if-absent PiCo-Sim (``sim``: the generation config) read as M2AD layout."""
 
-    def __init__(self, data_dir: str, sim: dict | None = None, **reader_kwargs) -> None:
+    def __init__(self, data_dir: str, sim: dict | None = None, render_processes: int = 2, **reader_kwargs) -> None:
+        """``render_processes``: parallel render processes when the set must be made (bytes do not depend on it)."""
         from pico_lab.sim.dataset import SimDatasetConfig
 
         self.sim_config = SimDatasetConfig.from_dict(sim)
         self.data_dir = Path(data_dir)
+        self.render_processes = render_processes
         if not reader_kwargs.get("categories"):
             reader_kwargs["categories"] = list(self.sim_config.categories)
         super().__init__(root=str(self.data_dir / self.sim_config.directory_name()), **reader_kwargs)
@@ -31,7 +33,7 @@ class PicoSimDataModule(M2ADDataModule):
         """Render the set unless a complete one with this config hash exists (rank 0 only in DDP)."""
         from pico_lab.sim.dataset import ensure_dataset
 
-        ensure_dataset(self.sim_config, self.data_dir)
+        ensure_dataset(self.sim_config, self.data_dir, self.render_processes)
 
     def setup(self, stage: str | None = None) -> None:
         if not (Path(self.root) / "manifest.json").exists():

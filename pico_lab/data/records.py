@@ -77,7 +77,8 @@ class ImageDataset(Dataset):
     def load(self, record: SampleRecord) -> dict:
         image = resize_image(read_rgb(record.path), self.image_size)
         # numpy, not torch ops: torch's intra-op thread pool makes tiny ops slow in the main process
-        tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1), dtype=np.float32) * np.float32(1 / 255))
+        chw = np.ascontiguousarray(image.transpose(2, 0, 1), dtype=np.float32)
+        tensor = torch.from_numpy(chw * np.float32(1 / 255))
         h, w = self.mask_size
         if record.mask_path:
             mask = read_mask(record.mask_path).astype(np.uint8)

@@ -12,8 +12,10 @@ import math
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
+from torchdata.stateful_dataloader import StatefulDataLoader
 
+from pico_lab.data.sampling import EpochShuffleSampler
 from pico_lab.registry import register
 
 
@@ -103,14 +105,21 @@ class SyntheticDataModule(L.LightningDataModule):
         self.val_set = SyntheticAnomalyDataset(h.val_objects, 0.0, seed=h.seed + 1, **common)
         self.test_set = SyntheticAnomalyDataset(h.test_objects, 0.5, seed=h.seed + 2, **common)
 
-    def _loader(self, dataset: Dataset, shuffle: bool) -> DataLoader:
-        return DataLoader(dataset, batch_size=self.hparams.batch_size, shuffle=shuffle, num_workers=self.hparams.num_workers)
+    def _loader(self, dataset: Dataset, shuffle: bool) -> StatefulDataLoader:
+        # Stateful, with an order that depends only on (seed, epoch): a mid-epoch resume replays
+        # exactly the batches an uninterrupted run sees (pico_lab.data.sampling).
+        sampler = None
+        if shuffle:  # on a resumed run the loader is built before Lightning's first set_epoch call
+            sampler = EpochShuffleSampler(len(dataset), self.hparams.seed)
+            sampler.set_epoch(self.trainer.current_epoch if self.trainer is not None else 0)
+        return StatefulDataLoader(dataset, batch_size=self.hparams.batch_size, sampler=sampler,
+                                  num_workers=self.hparams.num_workers)
 
-    def train_dataloader(self) -> DataLoader:
+    def train_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.train_set, shuffle=True)
 
-    def val_dataloader(self) -> DataLoader:
+    def val_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.val_set, shuffle=False)
 
-    def test_dataloader(self) -> DataLoader:
+    def test_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.test_set, shuffle=False)

@@ -106,17 +106,20 @@ class Evaluator(L.Callback):
         meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma}
         self._writer.close(meta)
         self._writer = None
-        trainer.strategy.barrier("evaluator-written")
-        outcome: tuple[str, object] = ("ok", None)
-        if trainer.is_global_zero:
-            try:
-                outcome = ("ok", self._evaluate(trainer.world_size, threshold))
-            except Exception as err:  # re-raised on every rank below, so no rank waits forever
-                outcome = ("error", f"{type(err).__name__}: {err}")
-        status, payload = trainer.strategy.broadcast(outcome, src=0)
-        if status == "error":
-            raise RuntimeError(f"evaluation failed on rank 0: {payload}")
-        self.metrics = payload
+        if trainer.world_size == 1:
+            self.metrics = self._evaluate(1, threshold)
+        else:
+            trainer.strategy.barrier("evaluator-written")
+            outcome: tuple[str, object] = ("ok", None)
+            if trainer.is_global_zero:
+                try:
+                    outcome = ("ok", self._evaluate(trainer.world_size, threshold))
+                except Exception as err:  # re-raised on every rank below, so no rank waits forever
+                    outcome = ("error", f"{type(err).__name__}: {err}")
+            status, payload = trainer.strategy.broadcast(outcome, src=0)
+            if status == "error":
+                raise RuntimeError(f"evaluation failed on rank 0: {payload}")
+            self.metrics = payload
         for key, value in self.metrics["mean"].items():
             if value is not None:
                 # identical on every rank (broadcast above), so the cross-rank mean changes nothing

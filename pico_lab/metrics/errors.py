@@ -28,6 +28,10 @@ def warn_undefined(what: str, why: str) -> None:
 
 def check_finite(name: str, values: np.ndarray) -> np.ndarray:
     """Raise when ``values`` holds NaN or inf, saying how many and where the first one is."""
+    if values.size == 0 or values.dtype.kind not in "fc":
+        return values
+    if np.isfinite(values.min()) and np.isfinite(values.max()):  # NaN propagates: two reductions, no copy
+        return values
     finite = np.isfinite(values)
     if not finite.all():
         bad = np.flatnonzero(~finite.ravel())
@@ -51,7 +55,13 @@ def check_same_shape(name_a: str, a: np.ndarray, name_b: str, b: np.ndarray) -> 
 def check_binary(name: str, labels: np.ndarray) -> np.ndarray:
     """Labels as a boolean array; raise when values other than 0/1 occur."""
     labels = np.asarray(labels)
-    if labels.size and not np.isin(labels, (0, 1)).all():
+    if labels.dtype == bool or labels.size == 0:
+        return labels
+    if labels.dtype.kind in "iu":
+        valid = labels.min() >= 0 and labels.max() <= 1
+    else:
+        valid = bool(np.all((labels == 0) | (labels == 1)))
+    if not valid:
         values = np.unique(labels)[:5].tolist()
         raise MetricInputError(f"{name} must be 0/1, found values {values}")
     return labels.astype(bool)

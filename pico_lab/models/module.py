@@ -7,15 +7,37 @@ stored as plain Python containers so checkpoints load with ``torch.load(weights_
 
 from __future__ import annotations
 
+import random
 from collections.abc import Callable
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 from torch import Tensor
 
 from pico_lab.data.batch import STRING_FIELDS
 from pico_lab.models.base import AnomalyModel
+
+
+def rng_states() -> dict:
+    """Global torch / numpy / python RNG states as plain containers (loadable with weights_only)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, state, gauss = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"kind": kind, "keys": keys.tolist(), "pos": int(pos), "has_gauss": int(has_gauss),
+                  "cached": float(cached)},
+        "python": {"version": version, "state": list(state), "gauss": gauss},
+    }
+
+
+def set_rng_states(states: dict) -> None:
+    torch.set_rng_state(states["torch"])
+    n = states["numpy"]
+    np.random.set_state((n["kind"], np.asarray(n["keys"], dtype=np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    p = states["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
 
 
 class AnomalyModule(L.LightningModule):
@@ -45,9 +67,24 @@ class AnomalyModule(L.LightningModule):
         self.save_hyperparameters({"config": config or {}, "threshold_quantile": threshold_quantile})
         self.register_buffer("image_threshold", torch.tensor(float("nan")))
         self._val_scores: list[Tensor] = []
+        self._pending_rng: dict | None = None
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
         return self.model.predict(batch)
+
+    # -- exact resumption: RNG states travel with the checkpoint ----------------------------------
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["rng_states"] = rng_states()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        # Applied at the first training batch after the restore, once the resumed data loader has
+        # been created (creating it draws from the global RNG), so that batch sees the saved state.
+        self._pending_rng = checkpoint.get("rng_states")
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        if getattr(self, "_pending_rng", None):
+            set_rng_states(self._pending_rng)
+            self._pending_rng = None
 
     def on_fit_start(self) -> None:
         datamodule = getattr(self.trainer, "datamodule", None)
@@ -94,13 +131,30 @@ class AnomalyModule(L.LightningModule):
             torch.nn.utils.clip_grad_norm_(self.model.trainable_parameters(), self.gradient_clip_norm)
         self.clip_gradients(optimizer, gradient_clip_val, gradient_clip_algorithm)
 
+    def _step_budget(self) -> int:
+        """The run's optimiser steps: ``max_steps``, else epochs x batches (limits applied).
+
+        Not ``trainer.estimated_stepping_batches``: that builds the train loader before a resumed
+        run restores the loader's saved position, and Lightning then never applies it.
+        """
+        trainer = self.trainer
+        if trainer.max_steps and trainer.max_steps > 0:
+            return int(trainer.max_steps)
+        batches = len(trainer.datamodule.train_dataloader())
+        limit = trainer.limit_train_batches
+        if isinstance(limit, int):
+            batches = min(batches, limit)
+        elif limit is not None:
+            batches = int(batches * limit)
+        return max(1, batches * max(1, trainer.max_epochs or 1) // max(1, trainer.accumulate_grad_batches))
+
     def configure_optimizers(self) -> Any:
         optimizer = self.optimizer_factory(self.model.trainable_parameters())
         if self.scheduler_factory is None:
             return optimizer
         keywords = getattr(self.scheduler_factory, "keywords", {})
         if "total_steps" in keywords and keywords["total_steps"] is None:
-            scheduler = self.scheduler_factory(optimizer, total_steps=int(self.trainer.estimated_stepping_batches))
+            scheduler = self.scheduler_factory(optimizer, total_steps=self._step_budget())
         else:
             scheduler = self.scheduler_factory(optimizer)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

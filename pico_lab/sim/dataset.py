@@ -269,10 +269,77 @@ def _progress_path(root: Path, category: str, name: str) -> Path:
     return root / ".progress" / f"{category}__{name}.json"
 
 
+def _render_categories(cfg: SimDatasetConfig, root: Path, categories: list[str],
+                       on_object: Callable[[dict], None] | None = None) -> int:
+    """Render the unfinished objects of ``categories`` into ``root``; returns how many were rendered."""
+    from pico_lab.sim.render import make_gl_context
+
+    todo_by_category = {
+        c: [p for p in cfg.object_plan(c) if not _progress_path(root, c, p[0]).exists()] for c in categories
+    }
+    if not any(todo_by_category.values()):
+        return 0
+    gl = make_gl_context(cfg.gl_backend, cfg.image_size, cfg.image_size)
+    rendered = 0
+    try:
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for category, todo in todo_by_category.items():
+                if not todo:
+                    continue
+                cr = _open_category(category, cfg, gl)
+                try:
+                    for name, status, index in todo:
+                        record = _render_object(cr, cfg, root, category, name, status, index, pool)
+                        write_json_atomic(_progress_path(root, category, name), record)
+                        rendered += 1
+                        if on_object is not None:
+                            on_object(record)
+                finally:
+                    cr.renderer.close()
+    finally:
+        gl.free()
+    return rendered
+
+
+def _worker(config: dict, root: str, categories: list[str]) -> int:
+    """Entry point of a render process (spawned): one llvmpipe thread, the process is the parallelism."""
+    import os
+
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    return _render_categories(SimDatasetConfig.from_dict(config), Path(root), categories)
+
+
+def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
+                     on_object: Callable[[dict], None] | None) -> int:
+    """Categories spread over ``processes`` spawned processes; progress records are polled for ``on_object``."""
+    import multiprocessing
+
+    chunks = [list(cfg.categories[k::processes]) for k in range(processes)]
+    seen = {p.name for p in (root / ".progress").glob("*.json")}
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(processes) as pool:
+        jobs = [pool.apply_async(_worker, (cfg.to_dict(), str(root), chunk)) for chunk in chunks if chunk]
+        while not all(job.ready() for job in jobs):
+            time.sleep(0.5)
+            for path in sorted((root / ".progress").glob("*.json")):
+                if path.name not in seen:
+                    seen.add(path.name)
+                    if on_object is not None:
+                        on_object(json.loads(path.read_text()))
+        counts = [job.get() for job in jobs]  # re-raises a worker's error here
+    for path in sorted((root / ".progress").glob("*.json")):
+        if path.name not in seen and on_object is not None:
+            on_object(json.loads(path.read_text()))
+    return sum(counts)
+
+
 def generate(
-    cfg: SimDatasetConfig, root: Path, on_object: Callable[[dict], None] | None = None
+    cfg: SimDatasetConfig, root: Path, on_object: Callable[[dict], None] | None = None, processes: int = 1
 ) -> dict:
-    """Render (or finish rendering) the set into ``root``; returns the manifest. Idempotent."""
+    """Render (or finish rendering) the set into ``root``; returns the manifest. Idempotent.
+
+    ``processes`` > 1 renders categories in parallel processes; the bytes are the same either way.
+    """
     root = Path(root)
     manifest_path = root / "manifest.json"
     config_path = root / "config.json"
@@ -291,35 +358,22 @@ def generate(
     stale = remove_stale_temp(root)
     if stale:
         log.info("removed %d half-written files from an interrupted run", stale)
+    (root / ".progress").mkdir(exist_ok=True)
 
     from pico_lab.sim.contact_sheet import write_contact_sheet
-    from pico_lab.sim.render import make_gl_context
 
-    gl = make_gl_context(cfg.gl_backend, cfg.image_size, cfg.image_size)
-    records: list[dict] = []
     start = time.perf_counter()
-    rendered = 0
-    try:
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            for category in cfg.categories:
-                plan = cfg.object_plan(category)
-                todo = [p for p in plan if not _progress_path(root, category, p[0]).exists()]
-                if todo:
-                    cr = _open_category(category, cfg, gl)
-                    try:
-                        for name, status, index in todo:
-                            record = _render_object(cr, cfg, root, category, name, status, index, pool)
-                            write_json_atomic(_progress_path(root, category, name), record)
-                            rendered += 1
-                            if on_object is not None:
-                                on_object(record)
-                    finally:
-                        cr.renderer.close()
-                category_records = [json.loads(_progress_path(root, category, p[0]).read_text()) for p in plan]
-                records += category_records
-                write_contact_sheet(root, category, category_records, cfg)
-    finally:
-        gl.free()
+    processes = max(1, min(int(processes), len(cfg.categories)))
+    if processes == 1:
+        rendered = _render_categories(cfg, root, list(cfg.categories), on_object)
+    else:
+        rendered = _render_parallel(cfg, root, processes, on_object)
+    records: list[dict] = []
+    for category in cfg.categories:
+        category_records = [json.loads(_progress_path(root, category, p[0]).read_text())
+                            for p in cfg.object_plan(category)]
+        records += category_records
+        write_contact_sheet(root, category, category_records, cfg)
     seconds = time.perf_counter() - start
     files = {rel: sha for r in records for rel, sha in r["files"].items()}
     manifest = dict(wanted)
@@ -335,10 +389,9 @@ def generate(
             "num_images": sum(1 for rel in files if "/GT/" not in rel),
             "render_seconds_last_run": round(seconds, 2),
             "objects_rendered_last_run": rendered,
+            "software": _software_versions(),
         }
     )
-    software = _software_versions()
-    manifest["software"] = software
     write_json_atomic(manifest_path, manifest)
     return manifest
 
@@ -350,7 +403,7 @@ def _software_versions() -> dict:
     return {"mujoco": mujoco.__version__, "opencv": cv2.__version__, "numpy": np.__version__}
 
 
-def ensure_dataset(cfg: SimDatasetConfig, data_dir: Path) -> Path:
+def ensure_dataset(cfg: SimDatasetConfig, data_dir: Path, processes: int = 1) -> Path:
     """The set's directory under ``data_dir``, rendering (or finishing) it first if needed."""
     root = Path(data_dir) / cfg.directory_name()
     manifest = root / "manifest.json"
@@ -359,5 +412,5 @@ def ensure_dataset(cfg: SimDatasetConfig, data_dir: Path) -> Path:
         if held.get("config_hash") == cfg.config_hash():
             return root
     log.info("rendering PiCo-Sim %r into %s (cached there for later runs)", cfg.name, root)
-    generate(cfg, root)
+    generate(cfg, root, processes=processes)
     return root

@@ -110,6 +110,14 @@ class DefectSampler:
         hit = origin + direction * dist
         return hit, rot.T @ normal, int(geomid[0])
 
+    def _faces_defect_side(self, normal: np.ndarray) -> bool:
+        """The surface faces the +x side (and not the floor, which the camera never sees)."""
+        if normal[2] < -0.25:
+            return False
+        horizontal = np.hypot(normal[0], normal[1])
+        azimuth = np.degrees(np.arctan2(normal[1], normal[0]))
+        return horizontal < 0.3 or abs(azimuth) <= self.cfg.side_azimuth_deg + 25.0
+
     def _surface_point(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
         cfg, parts = self.cfg, self.cell.instance.parts
         for _ in range(cfg.max_tries):
@@ -121,7 +129,7 @@ class DefectSampler:
                 continue
             point, normal, gid = hit
             part = parts[self._part_of_geom[gid]]
-            if part.defectable and np.dot(normal, d) > 0.35:
+            if part.defectable and np.dot(normal, d) > 0.35 and self._faces_defect_side(normal):
                 return point, normal, gid
         raise DefectPlacementError(
             f"no surface point on the defect side of a {self.cell.template.name} after {cfg.max_tries} rays"

@@ -41,8 +41,8 @@ class IKError(RuntimeError):
 class IKConfig:
     max_iters: int = 400
     dt: float = 0.05
-    position_tol: float = 2e-4  # m
-    rotation_tol: float = 2e-3  # rad
+    position_tol: float = 2e-5  # m
+    rotation_tol: float = 2e-4  # rad
     posture_cost: float = 1e-3
     damping: float = 1e-3
     solver: str = "daqp"
@@ -60,6 +60,7 @@ class ArmIK:
         self.limits = [mink.ConfigurationLimit(cell.model)]
         self.iterations = 0  # of the last solve
         self._ready: np.ndarray | None = None
+        self.ready_pose()  # solved now, for the object the cell holds: seeds must not depend on later objects
 
     def ready_pose(self) -> np.ndarray:
         """Joint angles holding the object upright at the inspection point (view A000), solved once."""

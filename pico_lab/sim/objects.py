@@ -250,8 +250,9 @@ class Ring(ObjectTemplate):
             pa = (big * np.cos(a0), 0.0, big * np.sin(a0))
             pb = (big * np.cos(a1), 0.0, big * np.sin(a1))
             parts.append(_capsule_between(f"ring{i}", pa, pb, r))
-        parts.append(Part("boss", "cylinder", (r * 0.8, 3.0, 0), (big + r + 1.0, 0, 0), _q("z", (1, 0, 0)), "metal", "boss"))
-        parts.append(Part("setscrew", "cylinder", (1.6, 1.5, 0), (big + r + 4.2, 0, 0), _q("z", (1, 0, 0)), "dark", "boss"))
+        x_axis = _q("z", (1, 0, 0))
+        parts.append(Part("boss", "cylinder", (r * 0.8, 3.0, 0), (big + r + 1.0, 0, 0), x_axis, "metal", "boss"))
+        parts.append(Part("setscrew", "cylinder", (1.6, 1.5, 0), (big + r + 4.2, 0, 0), x_axis, "dark", "boss"))
         return parts, big + r
 
 
@@ -295,7 +296,8 @@ class Holder(ObjectTemplate):
             Part("arm", "box", (arm, 5.0, 4.0), (xa, 0, post * 0.55)),
             Part("clamp", "cylinder", (clamp, 6.0, 0), (xc, 0, post * 0.55), material="accent", removable="clamp"),
             Part("knob", "sphere", (3.8, 0, 0), (xc, 0, post * 0.55 + 9.0), material="dark", removable="knob"),
-            Part("screw", "cylinder", (2.2, 4.5, 0), (xc, -clamp - 3.5, post * 0.55), _q("z", (0, 1, 0)), "metal", "screw"),
+            Part("screw", "cylinder", (2.2, 4.5, 0), (xc, -clamp - 3.5, post * 0.55), _q("z", (0, 1, 0)), "metal",
+                 "screw"),
         ]
         # the stud holds the post: shift everything so that the post axis is the z axis
         parts = [replace(q, pos=(q.pos[0] + 10.0, q.pos[1], q.pos[2])) for q in parts]

@@ -9,14 +9,14 @@ stretching. Each object gets its own crops, tint and noise: per-object normal va
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
 PHOTOS = ("brick", "grass", "gravel")
 
 
-@lru_cache(maxsize=None)
+@cache
 def photo(name: str) -> np.ndarray:
     """A scikit-image photograph as float32 in [0, 1], zero mean-free (grey)."""
     import skimage.data

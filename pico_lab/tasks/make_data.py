@@ -50,7 +50,7 @@ def make_data(cfg: DictConfig) -> dict:
                   f"({done['n']} objects this run, {rate:.1f} images/s)", flush=True)
 
     print(f"PiCo-Sim {sim.name!r}: {total} objects, {total * per_object} images -> {root}", flush=True)
-    manifest = generate(sim, root, on_object=progress)
+    manifest = generate(sim, root, on_object=progress, processes=int(cfg.data.get("render_processes", 1)))
     seconds = time.perf_counter() - start
     summary = {
         "root": str(root),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from pathlib import Path
 
 import lightning as L
 from hydra.utils import instantiate
@@ -26,14 +27,37 @@ def _finish(cfg: DictConfig, trainer: L.Trainer) -> dict:
     return metrics
 
 
+def unfinished_run_checkpoint(cfg: DictConfig) -> Path | None:
+    """``last.ckpt`` of the newest earlier run of this experiment that has no ``metrics.json``."""
+    here = output_dir(cfg).resolve()
+    runs = Path(cfg.paths.outputs_dir) / "runs" / cfg.experiment_name
+    candidates = [
+        run for run in sorted(runs.glob("*"), reverse=True)
+        if run.resolve() != here and (run / "checkpoints" / "last.ckpt").is_file() and not (run / "metrics.json").exists()
+    ]
+    return candidates[0] / "checkpoints" / "last.ckpt" if candidates else None
+
+
 @register("task", "train")
 def train(cfg: DictConfig) -> dict:
-    """Fit the model on the datamodule's train split, then test it."""
+    """Fit the model on the datamodule's train split, then test it.
+
+    ``resume=true`` continues from the last checkpoint of the newest unfinished run of the same
+    experiment (a run killed mid-epoch): weights, optimiser, loop position, data-loader position
+    and RNG states are restored, so the result equals an uninterrupted run.
+    """
+    ckpt = cfg.get("ckpt")
+    if cfg.get("resume") and not ckpt:
+        ckpt = unfinished_run_checkpoint(cfg)
+        if ckpt is None:
+            log.info("resume=true: no unfinished run of %s found; starting fresh", cfg.experiment_name)
+        else:
+            log.info("resume=true: continuing from %s", ckpt)
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
     trainer = build_trainer(cfg)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt"))
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None)
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
     trainer.validate(module, datamodule=datamodule, verbose=False)

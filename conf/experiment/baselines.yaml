@@ -1,0 +1,41 @@
+# @package _global_
+# Paper Table 1 as one command: {PiCo, Dinomaly, RD++, MSFlow, INP-Former} x 3 seeds on PiCo-Sim under
+# the uniform protocol (paper §4.1), unified (one model for all classes), one fixed per-run budget;
+# then baselines.{md,csv,tex} (per class O-AUROC/I-AUROC/AUPRO, class mean with its interval over
+# seeds, improvement of PiCo vs Dinomaly) and baselines_long.csv in the sweep dir.
+#   python -m pico_lab +experiment=baselines
+#   python -m pico_lab +experiment=baselines protocol=official            # each method's own schedule
+#   python -m pico_lab +experiment=baselines 'hydra.sweeper.params.+data.categories=[Cube],[Dice]'
+#        # class-separated: one model per class (list every class), merged into one table
+defaults:
+  - override /data: pico_sim
+  - override /model: pico
+  - _self_
+
+experiment_name: baselines
+data:
+  image_size: 224          # one input size for every method (ViTs need a multiple of 14); CNN methods
+                           # can resize internally with model.input_size=256 (their M2AD setting)
+trainer:
+  max_epochs: -1
+  max_steps: 300
+  precision: bf16-mixed
+
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      model: pico,dinomaly,rdpp,msflow,inpformer
+      seed: 0,1,2
+  callbacks:
+    table:
+      _target_: pico_lab.reports.comparison_table.ComparisonTable
+      name: baselines
+      metrics: [O-AUROC, I-AUROC, AUPRO]
+      method_group: model
+      method_order: [dinomaly, rdpp, msflow, inpformer, pico]
+      reference: dinomaly
+      target: pico
+      interval: t95
+      digits: 1
+      caption: "Method comparison (paper Table 1 layout): O-AUROC/I-AUROC/AUPRO in %, mean over seeds"

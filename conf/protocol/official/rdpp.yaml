@@ -1,0 +1,16 @@
+# tientrandinh/Revisiting-Reverse-Distillation main.py: Adam betas (0.5, 0.999), lr 5e-3 for OCBE +
+# student and 1e-3 for the multi-projection layer, no schedule, gradients accumulated over 2 batches.
+# (The per-class epoch counts, 10-300 on MVTec, are the run budget: set trainer.max_steps/max_epochs.)
+optimizer:
+  _target_: baselines.rdpp.optim.grouped_adam
+  _partial_: true
+  lr: 5.0e-3
+  group_lrs:
+    projection: 1.0e-3
+  betas: [0.5, 0.999]
+  weight_decay: 0.0
+scheduler: null
+module:
+  gradient_clip_norm: null
+trainer:
+  accumulate_grad_batches: 2

@@ -1,0 +1,216 @@
+"""The method-comparison table in the paper's Table 1 layout (a Hydra ``on_multirun_end`` callback).
+
+Rows: one per class, then "Average" (the class mean) and its interval over seeds; columns: one per
+method with "O-AUROC/I-AUROC/AUPRO" in percent (mean over seeds), then "Improvement (vs Dinomaly)":
+target method minus reference method, in points, per metric. Written as ``<name>.md``, ``.csv``
+and ``.tex`` (booktabs) in the sweep dir, plus ``<name>_long.csv`` with every job's per-class
+value (method, seed, class, metric, value) for re-analysis.
+
+Jobs are grouped by method (the job's Hydra choice of ``method_group``, default the ``model``
+config group) and seed. A unified run has every class in one job; class-separated runs (one job
+per class, e.g. a sweep over ``data.categories``) are merged per (method, seed). The class mean of
+a seed averages the classes where the metric is defined; the "interval" row is the half-width of
+the two-sided 95 % Student-t interval of the seed class-means (``interval="t95"``) or their sample
+standard deviation (``interval="std"``); with one seed it is "n/a". A failed job is counted in the
+``runs`` row and never silently dropped; a method whose jobs all failed shows "failed".
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+from scipy import stats
+
+from pico_lab.reports.sweep import JobRecord, read_sweep
+from pico_lab.reports.tables import write_table
+
+log = logging.getLogger(__name__)
+
+INTERVALS = ("t95", "std")
+DEFAULT_LABELS = {"dinomaly": "Dinomaly", "rdpp": "RD++", "msflow": "MSFlow", "inpformer": "INP-Former",
+                  "pico": "PiCo"}
+
+
+def job_method(record: JobRecord, group: str = "model") -> str:
+    """The job's choice of config ``group`` (``.hydra/hydra.yaml`` runtime choices, else its overrides)."""
+    hydra_file = record.directory / ".hydra" / "hydra.yaml"
+    if hydra_file.is_file():
+        choice = OmegaConf.select(OmegaConf.load(hydra_file), f"hydra.runtime.choices.{group}")
+        if choice:
+            return str(choice)
+    for override in record.overrides:
+        key, _, value = str(override).partition("=")
+        if key.lstrip("+~") == group:
+            return value
+    return "?"
+
+
+def interval_half_width(values: list[float], kind: str = "t95") -> float | None:
+    """95 % Student-t half-width (``t95``) or sample std (``std``) of ``values``; None for fewer than 2."""
+    if len(values) < 2:
+        return None
+    std = float(np.std(values, ddof=1))
+    if kind == "std":
+        return std
+    return float(stats.t.ppf(0.975, len(values) - 1) * std / math.sqrt(len(values)))
+
+
+class Comparison:
+    """Per (method, seed) per-class metrics of a sweep, merged over class-separated jobs."""
+
+    def __init__(self, records: list[JobRecord], metrics: list[str], method_group: str = "model") -> None:
+        self.metrics = list(metrics)
+        self.values: dict[str, dict[Any, dict[str, dict[str, float | None]]]] = defaultdict(lambda: defaultdict(dict))
+        self.runs: dict[str, list[int]] = defaultdict(lambda: [0, 0])  # method -> [ok, total]
+        for record in records:
+            method = job_method(record, method_group)
+            self.runs[method][1] += 1
+            if not record.ok:
+                continue
+            self.runs[method][0] += 1
+            per_class = record.metrics.get("per_class") or {}
+            seed = record.value("seed", 0)
+            for category, values in per_class.items():
+                self.values[method][seed][category] = {m: values.get(m) for m in self.metrics}
+
+    @property
+    def methods(self) -> list[str]:
+        return list(self.runs)
+
+    def classes(self) -> list[str]:
+        return sorted({c for seeds in self.values.values() for classes in seeds.values() for c in classes})
+
+    def class_value(self, method: str, category: str, metric: str) -> float | None:
+        """Mean over seeds of one class's metric (fraction), None when no seed defines it."""
+        values = [classes[category][metric] for classes in self.values.get(method, {}).values()
+                  if category in classes and classes[category].get(metric) is not None]
+        return float(np.mean(values)) if values else None
+
+    def seed_means(self, method: str, metric: str) -> list[float]:
+        """Each seed's class mean of ``metric`` (classes where it is defined)."""
+        means = []
+        for classes in self.values.get(method, {}).values():
+            defined = [v[metric] for v in classes.values() if v.get(metric) is not None]
+            if defined:
+                means.append(float(np.mean(defined)))
+        return means
+
+    def long_frame(self) -> pd.DataFrame:
+        rows = [{"method": method, "seed": seed, "class": category, "metric": metric, "value": value}
+                for method, seeds in self.values.items() for seed, classes in seeds.items()
+                for category, values in classes.items() for metric, value in values.items()]
+        return pd.DataFrame(rows, columns=["method", "seed", "class", "metric", "value"])
+
+
+def _cell(values: list[float | None], digits: int, signed: bool = False) -> str:
+    fmt = f"{{:+.{digits}f}}" if signed else f"{{:.{digits}f}}"
+    return ("/" if not signed else " / ").join("n/a" if v is None else fmt.format(100 * v) for v in values)
+
+
+def comparison_frame(
+    comparison: Comparison,
+    method_order: list[str] | None = None,
+    labels: dict[str, str] | None = None,
+    reference: str | None = "dinomaly",
+    target: str | None = "pico",
+    interval: str = "t95",
+    digits: int = 1,
+) -> pd.DataFrame:
+    """The Table 1 frame: class rows + Average + interval + runs; one column per method (+ improvement)."""
+    if interval not in INTERVALS:
+        raise ValueError(f"comparison table interval={interval!r}; expected one of {list(INTERVALS)}")
+    labels = {**DEFAULT_LABELS, **(labels or {})}
+    present = comparison.methods
+    order = [m for m in (method_order or []) if m in present] + [m for m in present if m not in (method_order or [])]
+    metrics = comparison.metrics
+    improve = reference in present and target in present and reference != target
+    header = "/".join(metrics)
+    columns = ["Category"] + [f"{labels.get(m, m)} ({header})" for m in order]
+    if improve:
+        columns.append(f"Improvement ({labels.get(target, target)} vs {labels.get(reference, reference)})")
+    rows = []
+    for category in comparison.classes():
+        row = [category]
+        for method in order:
+            ok = comparison.runs[method][0] > 0
+            row.append(_cell([comparison.class_value(method, category, m) for m in metrics], digits) if ok else "failed")
+        if improve:
+            diffs = []
+            for m in metrics:
+                a, b = comparison.class_value(target, category, m), comparison.class_value(reference, category, m)
+                diffs.append(None if a is None or b is None else a - b)
+            row.append(_cell(diffs, digits, signed=True))
+        rows.append(row)
+    average, spread, runs = ["Average"], [f"± ({'95 % t-interval' if interval == 't95' else 'std'} over seeds)"], ["runs"]
+    means: dict[str, list[float | None]] = {}
+    for method in order:
+        seed_means = [comparison.seed_means(method, m) for m in metrics]
+        means[method] = [float(np.mean(s)) if s else None for s in seed_means]
+        ok, total = comparison.runs[method]
+        average.append(_cell(means[method], digits) if ok else "failed")
+        widths = [interval_half_width(s, interval) for s in seed_means]
+        spread.append("/".join("n/a" if w is None else f"±{100 * w:.{digits}f}" for w in widths))
+        runs.append(f"{ok}/{total}")
+    if improve:
+        average.append(_cell([None if a is None or b is None else a - b
+                              for a, b in zip(means[target], means[reference])], digits, signed=True))
+        spread.append("")
+        runs.append("")
+    rows += [average, spread, runs]
+    return pd.DataFrame(rows, columns=columns)
+
+
+class ComparisonTable(Callback):
+    """Writes ``<name>.{md,csv,tex}``, ``<name>_long.csv`` and ``sweep_summary.md`` after a multirun."""
+
+    def __init__(
+        self,
+        name: str = "baselines",
+        metrics: list[str] | None = None,
+        method_group: str = "model",
+        method_order: list[str] | None = None,
+        labels: dict[str, str] | None = None,
+        reference: str | None = "dinomaly",
+        target: str | None = "pico",
+        interval: str = "t95",
+        digits: int = 1,
+        caption: str = "",
+    ) -> None:
+        if interval not in INTERVALS:
+            raise ValueError(f"ComparisonTable interval={interval!r}; expected one of {list(INTERVALS)}")
+        self.name, self.method_group, self.caption = name, method_group, caption
+        self.metrics = list(metrics or ["O-AUROC", "I-AUROC", "AUPRO"])
+        self.method_order = list(method_order or ["dinomaly", "rdpp", "msflow", "inpformer", "pico"])
+        self.labels = dict(labels or {})
+        self.reference, self.target, self.interval, self.digits = reference, target, interval, digits
+
+    def build(self, sweep_dir: Path) -> list[Path]:
+        records = read_sweep(sweep_dir)
+        if not records:
+            raise FileNotFoundError(f"{sweep_dir}: no job dirs with .hydra/config.yaml — nothing to tabulate")
+        comparison = Comparison(records, self.metrics, self.method_group)
+        frame = comparison_frame(comparison, self.method_order, self.labels, self.reference, self.target,
+                                 self.interval, self.digits)
+        paths = write_table(frame, Path(sweep_dir), self.name, self.caption)
+        long_path = Path(sweep_dir) / f"{self.name}_long.csv"
+        comparison.long_frame().to_csv(long_path, index=False)
+        lines = ["| job | method | status |", "|---|---|---|"]
+        lines += [f"| {r.directory.name} | {job_method(r, self.method_group)} | "
+                  f"{'ok' if r.ok else 'FAILED: ' + ((r.error or '').strip().splitlines() or [''])[-1][:200]} |"
+                  for r in records]
+        (Path(sweep_dir) / "sweep_summary.md").write_text("\n".join(lines) + "\n")
+        return [*paths, long_path]
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep_dir = Path(config.hydra.sweep.dir)
+        paths = self.build(sweep_dir)
+        print(paths[0].read_text())
+        log.info("comparison table written to %s", ", ".join(str(p) for p in paths))

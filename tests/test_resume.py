@@ -1,0 +1,67 @@
+"""A run killed with SIGKILL mid-epoch resumes from its last checkpoint to the same result; reruns repeat."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+KILLER = '''
+import os, signal
+import lightning as L
+
+
+class KillAtStep(L.Callback):
+    """Fault injection for the test: SIGKILL this process after training step ``step``."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.global_step == self.step:
+            os.kill(os.getpid(), signal.SIGKILL)
+'''
+
+RUN = ["+experiment=smoke", "trainer.max_epochs=3", "callbacks.model_checkpoint.every_n_train_steps=5", "seed=3"]
+
+
+def _finished(root: Path) -> list[Path]:
+    return sorted(p.parent for p in (root / "outputs" / "runs").rglob("metrics.json"))
+
+
+def _weights(run: Path) -> dict:
+    return torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+
+
+def test_sigkill_mid_epoch_then_resume_equals_uninterrupted(cli, tmp_path):
+    reference_root, crash_root = tmp_path / "reference", tmp_path / "crash"
+    assert cli(*RUN, f"paths.root_dir={reference_root}").returncode == 0
+    (reference,) = _finished(reference_root)
+
+    (tmp_path / "fault.py").write_text(KILLER)
+    env = {"PYTHONPATH": str(tmp_path)}
+    killed = cli(*RUN, "+callbacks.killer._target_=fault.KillAtStep", "+callbacks.killer.step=12",
+                 f"paths.root_dir={crash_root}", env=env)
+    assert killed.returncode == -9, f"expected SIGKILL, got {killed.returncode}: {killed.stderr[-2000:]}"
+    (partial,) = (crash_root / "outputs" / "runs").rglob("last.ckpt")
+    assert torch.load(partial, weights_only=True)["global_step"] == 10  # step-interval checkpoint, mid-epoch 2
+    assert not list(partial.parent.parent.glob("*.tmp")) and not list(partial.parent.glob(".*.tmp"))
+
+    resumed = cli(*RUN, "resume=true", f"paths.root_dir={crash_root}")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resume=true: continuing from" in resumed.stdout + resumed.stderr
+    (finished,) = _finished(crash_root)
+    assert json.loads((finished / "metrics.json").read_text()) == json.loads((reference / "metrics.json").read_text())
+    ref_w, res_w = _weights(reference), _weights(finished)
+    for name, value in ref_w.items():
+        assert torch.allclose(value.float(), res_w[name].float(), atol=1e-6, rtol=0), name
+
+
+def test_same_seed_gives_identical_metrics(cli, tmp_path):
+    for name in ("a", "b"):
+        assert cli("+experiment=smoke", "seed=5", f"paths.root_dir={tmp_path / name}").returncode == 0
+    (a,), (b,) = _finished(tmp_path / "a"), _finished(tmp_path / "b")
+    assert (a / "metrics.json").read_bytes() == (b / "metrics.json").read_bytes()
+    for name, value in _weights(a).items():
+        assert torch.equal(value, _weights(b)[name]), name
