@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import inspect
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from pico_lab.backbones.base import FrozenBackbone
 from pico_lab.backbones.efficientnet_lite import EfficientNetLite0
 from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus, imgfocus_state_dict
 from pico_lab.backbones.timm_file import TimmFile
+from pico_lab.backbones.vit import ViTTokens
 from pico_lab.backbones.weights import WeightsError, default_cache_dir, sha256_file
 from pico_lab.bench.backbone_suite import backbone_throughput
 
@@ -65,6 +67,20 @@ def test_vit_takes_non_square_multiples_of_the_patch_and_refuses_others(vit) -> 
         vit(images(1)[:, :1])
 
 
+@pytest.mark.parametrize("arch", ["vit_small_patch14_dinov2", "vit_small_patch14_reg4_dinov2"])
+def test_vit_tokens_match_timm_at_the_native_grid(arch: str) -> None:
+    """With and without register tokens (timm's ``no_embed_class``), our forward is timm's own."""
+    torch.manual_seed(0)
+    reference = timm.create_model(arch, pretrained=False, img_size=126, num_classes=0, depth=3).eval()
+    tokens = ViTTokens(copy.deepcopy(reference), [0, 2])
+    x = images(2, 126, 126)
+    with torch.no_grad():
+        expected = reference.forward_intermediates(x, indices=[0, 2], output_fmt="NLC", intermediates_only=True)
+        for mine, theirs in zip(tokens(x), expected):
+            assert mine.shape == (2, 81, 384)
+            torch.testing.assert_close(mine, theirs, rtol=0, atol=1e-6)
+
+
 def test_official_dinov2_position_interpolation_is_available() -> None:
     exact = Dinov2ViTS14ImgFocus(layers=[0], precision="fp32")
     official = Dinov2ViTS14ImgFocus(layers=[0], precision="fp32", pos_interpolation_offset=0.1)
@@ -88,7 +104,7 @@ def test_layers_are_validated() -> None:
 def test_bf16_is_close_to_fp32_and_fp32_ignores_an_outer_autocast(vit) -> None:
     fp32 = Dinov2ViTS14ImgFocus(precision="fp32")
     assert vit.precision == "bf16"
-    x = images()
+    x = images(1)
     with torch.no_grad():
         reference = fp32(x)
         low = vit(x)
@@ -237,8 +253,16 @@ def test_timm_file_configs_name_only_constructor_arguments(tmp_path) -> None:
 
 def test_bench_suite_reports_rows() -> None:
     cfg = OmegaConf.create(
-        {"bench": {"repeats": 1, "backbone_batch": 1, "backbone_names": ["efficientnet_lite0"]}, "paths": {}}
+        {
+            "bench": {
+                "repeats": 1,
+                "backbone_batch": 1,
+                "backbone_image_size": 64,
+                "backbone_names": ["efficientnet_lite0"],
+            },
+            "paths": {},
+        }
     )
     rows = backbone_throughput(cfg)
     assert [r["name"] for r in rows] == ["efficientnet_lite0 bf16", "efficientnet_lite0 fp32"]
-    assert all(r["unit"] == "img/s" and r["value"] > 0 and r["image_size"] == 224 for r in rows)
+    assert all(r["unit"] == "img/s" and r["value"] > 0 and r["image_size"] == 64 for r in rows)

@@ -100,13 +100,19 @@ def kmeans_agreement(backbone: FrozenBackbone, name: str) -> float:
     return adjusted_rand_score(patch_mask(name), labels)
 
 
-@pytest.mark.parametrize("name", ["chelsea", "astronaut"])
-def test_vit_patch_features_separate_foreground(name: str) -> None:
-    pretrained = Dinov2ViTS14ImgFocus()  # Dinomaly's layers 2..9, bf16: the default pipeline encoder
+@pytest.fixture(scope="module")
+def pretrained_and_random() -> tuple[FrozenBackbone, FrozenBackbone]:
+    """The default pipeline encoder (layers 2..9, bf16) and the same ViT with timm's random initialisation."""
+    pretrained = Dinov2ViTS14ImgFocus()
     torch.manual_seed(0)
     random_vit = timm.create_model(imgfocus.TIMM_ARCH, pretrained=False, num_classes=0).eval()
-    random = FrozenBackbone(ViTTokens(random_vit, pretrained.layers), "random", pretrained.mean.flatten(), [1, 1, 1])
-    random.std.copy_(pretrained.std)
+    mean, std = pretrained.mean.flatten().tolist(), pretrained.std.flatten().tolist()
+    return pretrained, FrozenBackbone(ViTTokens(random_vit, pretrained.layers), "random", mean, std)
+
+
+@pytest.mark.parametrize("name", ["chelsea", "astronaut"])
+def test_vit_patch_features_separate_foreground(name: str, pretrained_and_random) -> None:
+    pretrained, random = pretrained_and_random
     real, chance = kmeans_agreement(pretrained, name), kmeans_agreement(random, name)
     assert real > 0.3, f"{name}: pretrained ARI {real:.3f}"
     assert real > chance + 0.25, f"{name}: pretrained ARI {real:.3f} vs random weights {chance:.3f}"

@@ -26,7 +26,11 @@ class AggregationAttention(nn.Module):
     def __init__(self, dim: int, heads: int, qkv_bias: bool = True) -> None:
         super().__init__()
         self.heads, self.scale = heads, (dim // heads) ** -0.5
-        self.q, self.kv, self.proj = nn.Linear(dim, dim, bias=qkv_bias), nn.Linear(dim, 2 * dim, bias=qkv_bias), nn.Linear(dim, dim)
+        self.q, self.kv, self.proj = (
+            nn.Linear(dim, dim, bias=qkv_bias),
+            nn.Linear(dim, 2 * dim, bias=qkv_bias),
+            nn.Linear(dim, dim),
+        )
 
     def forward(self, x: Tensor, y: Tensor) -> Tensor:
         q = split_heads(self.q(x), self.heads)
@@ -42,7 +46,11 @@ class PrototypeAttention(nn.Module):
         super().__init__()
         self.heads = heads
         self.learn_scale = nn.Parameter(torch.ones(heads, 1, 1))
-        self.q, self.kv, self.proj = nn.Linear(dim, dim, bias=qkv_bias), nn.Linear(dim, 2 * dim, bias=qkv_bias), nn.Linear(dim, dim)
+        self.q, self.kv, self.proj = (
+            nn.Linear(dim, dim, bias=qkv_bias),
+            nn.Linear(dim, 2 * dim, bias=qkv_bias),
+            nn.Linear(dim, dim),
+        )
 
     def forward(self, x: Tensor, prototypes: Tensor) -> Tensor:
         q = F.normalize(split_heads(self.q(x), self.heads), dim=-1)

@@ -81,23 +81,34 @@ class INPFormer(AnomalyModel):
             raise ValueError(f"INP-Former needs a ViT backbone (tokens); got kind={getattr(backbone, 'kind', None)!r}")
         widths = set(backbone.out_channels)
         if len(widths) != 1:
-            raise ValueError(f"INP-Former fuses encoder layers by mean, so they need one width; got {backbone.out_channels}")
+            raise ValueError(
+                f"INP-Former fuses encoder layers by mean, so they need one width; got {backbone.out_channels}"
+            )
         dim = widths.pop()
         if dim % heads:
             raise ValueError(f"INP-Former: heads={heads} must divide the token width {dim}")
         bad = [i for g in (*encoder_groups, *decoder_groups) for i in g if not 0 <= i < len(backbone.out_channels)]
         if bad or any(i >= decoder_depth for g in decoder_groups for i in g):
-            raise ValueError(f"INP-Former layer groups index {bad or list(decoder_groups)} outside the available layers")
+            raise ValueError(
+                f"INP-Former layer groups index {bad or list(decoder_groups)} outside the available layers"
+            )
         self.encoder = FusedEncoder(backbone, encoder_groups)
         self.prototype_tokens = nn.Parameter(torch.randn(num_prototypes, dim))
         self.aggregation = nn.ModuleList(
-            AggregationBlock(dim, heads, mlp_ratio, qkv_bias, norm_eps) for _ in range(aggregation_depth))
+            AggregationBlock(dim, heads, mlp_ratio, qkv_bias, norm_eps) for _ in range(aggregation_depth)
+        )
         self.bottleneck = Mlp(dim, int(dim * mlp_ratio), drop=bottleneck_dropout)
-        self.decoder = nn.ModuleList(PrototypeBlock(dim, heads, mlp_ratio, qkv_bias, norm_eps) for _ in range(decoder_depth))
+        self.decoder = nn.ModuleList(
+            PrototypeBlock(dim, heads, mlp_ratio, qkv_bias, norm_eps) for _ in range(decoder_depth)
+        )
         for module in (self.aggregation, self.bottleneck, self.decoder):
             init_trainable(module, init_std, init_bound)
         self.decoder_groups = [list(g) for g in decoder_groups]
-        self.score_fraction, self.blur_kernel, self.blur_sigma = float(score_fraction), int(blur_kernel), float(blur_sigma)
+        self.score_fraction, self.blur_kernel, self.blur_sigma = (
+            float(score_fraction),
+            int(blur_kernel),
+            float(blur_sigma),
+        )
         self.use_feature_cache, self.cache_storage = feature_cache, cache_storage
         self._cache: FeatureCache | None = None
 

@@ -46,7 +46,11 @@ class ConvLNSubnet(nn.Module):
 
     def __init__(self, c_in: int, c_out: int) -> None:
         super().__init__()
-        self.conv1, self.norm, self.conv2 = nn.Conv2d(c_in, c_in, 3, 1, 1), nn.LayerNorm(c_in), nn.Conv2d(c_in, c_out, 3, 1, 1)
+        self.conv1, self.norm, self.conv2 = (
+            nn.Conv2d(c_in, c_in, 3, 1, 1),
+            nn.LayerNorm(c_in),
+            nn.Conv2d(c_in, c_out, 3, 1, 1),
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         x = self.conv1(x)
@@ -58,8 +62,14 @@ def parallel_flow(channels: int, condition_channels: int, blocks: int, clamp: fl
     """``blocks`` conditional AllInOne couplings on (channels, h, w) maps (any spatial size)."""
     flow = Ff.SequenceINN(channels, 1, 1)
     for _ in range(blocks):
-        flow.append(Fm.AllInOneBlock, cond=0, cond_shape=(condition_channels, 1, 1), subnet_constructor=ConvLNSubnet,
-                    affine_clamping=clamp, global_affine_type="SOFTPLUS")
+        flow.append(
+            Fm.AllInOneBlock,
+            cond=0,
+            cond_shape=(condition_channels, 1, 1),
+            subnet_constructor=ConvLNSubnet,
+            affine_clamping=clamp,
+            global_affine_type="SOFTPLUS",
+        )
     return flow
 
 
@@ -77,7 +87,11 @@ class CrossScaleMixer(nn.Module):
         self.channels = [int(c) for c in channels]
         total = sum(self.channels)
         mid = max(1, total // 4)
-        self.conv1, self.norm, self.conv2 = nn.Conv2d(total, mid, 3, 1, 1), nn.LayerNorm(mid), nn.Conv2d(mid, total, 3, 1, 1)
+        self.conv1, self.norm, self.conv2 = (
+            nn.Conv2d(total, mid, 3, 1, 1),
+            nn.LayerNorm(mid),
+            nn.Conv2d(mid, total, 3, 1, 1),
+        )
         self.scale = nn.ModuleList(nn.Conv2d(c, c, 3, 1, 1) for c in self.channels)
         self.shift = nn.ModuleList(nn.Conv2d(c, c, 3, 1, 1) for c in self.channels)
 

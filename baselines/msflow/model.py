@@ -69,10 +69,14 @@ class MSFlow(AnomalyModel):
     ) -> None:
         super().__init__(losses)
         if getattr(backbone, "kind", None) != "cnn":
-            raise ValueError(f"MSFlow needs a CNN backbone (feature maps); got kind={getattr(backbone, 'kind', None)!r}")
+            raise ValueError(
+                f"MSFlow needs a CNN backbone (feature maps); got kind={getattr(backbone, 'kind', None)!r}"
+            )
         channels = list(backbone.out_channels)
         if len(parallel_blocks) != len(channels):
-            raise ValueError(f"msflow parallel_blocks {list(parallel_blocks)} needs one entry per backbone level {channels}")
+            raise ValueError(
+                f"msflow parallel_blocks {list(parallel_blocks)} needs one entry per backbone level {channels}"
+            )
         if anomaly_map_mode not in MAP_MODES or pool not in POOLS or precision not in ("fp32", "bf16"):
             raise ValueError(
                 f"msflow: anomaly_map_mode={anomaly_map_mode!r} (one of {MAP_MODES}), pool={pool!r} (one of {POOLS}), "

@@ -79,7 +79,9 @@ class AnomalySynthesizer(nn.Module):
             raise ValueError(f"rdpp anomaly kind={kind!r}; expected one of {list(KINDS)}")
         unknown = [t for t in textures if t not in TEXTURE_SOURCES]
         if unknown or not textures:
-            raise ValueError(f"rdpp anomaly textures {list(textures)}: unknown {unknown}; choose from {TEXTURE_SOURCES}")
+            raise ValueError(
+                f"rdpp anomaly textures {list(textures)}: unknown {unknown}; choose from {TEXTURE_SOURCES}"
+            )
         if not 0 < min_size < max_size <= 1:
             raise ValueError(f"rdpp anomaly sizes need 0 < min_size < max_size <= 1, got {min_size}, {max_size}")
         self.kind, self.amplitude = kind, float(amplitude)
@@ -116,8 +118,9 @@ class AnomalySynthesizer(nn.Module):
     def _texture(self, h: int, w: int) -> Tensor:
         name = self.textures[self._randint(0, len(self.textures))]
         if name == "procedural":  # colour fractal noise drawn at 1/4 size, then upsampled
-            small = fractal_simplex3((3, max(1, h // 4), max(1, w // 4)), 4, 0.5, self._uniform(2.0, 16.0),
-                                     self.generator)
+            small = fractal_simplex3(
+                (3, max(1, h // 4), max(1, w // 4)), 4, 0.5, self._uniform(2.0, 16.0), self.generator
+            )
             small = (small - small.amin()) / (small.amax() - small.amin() + 1e-8)
             return F.interpolate(small[None], size=(h, w), mode="bilinear", align_corners=False)[0].clamp(0, 1)
         source = _skimage_texture(name)

@@ -16,21 +16,33 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 
 class DeBottleneckBlock(nn.Module):
     def __init__(self, c_in: int, width: int, c_out: int, upsample: bool, relu: bool = True) -> None:
         super().__init__()
-        spatial = nn.ConvTranspose2d(width, width, 2, 2, bias=False) if upsample else nn.Conv2d(width, width, 3, 1, 1, bias=False)
+        spatial = (
+            nn.ConvTranspose2d(width, width, 2, 2, bias=False)
+            if upsample
+            else nn.Conv2d(width, width, 3, 1, 1, bias=False)
+        )
         self.body = nn.Sequential(
-            nn.Conv2d(c_in, width, 1, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
-            spatial, nn.BatchNorm2d(width), nn.ReLU(inplace=True),
-            nn.Conv2d(width, c_out, 1, bias=False), nn.BatchNorm2d(c_out),
+            nn.Conv2d(c_in, width, 1, bias=False),
+            nn.BatchNorm2d(width),
+            nn.ReLU(inplace=True),
+            spatial,
+            nn.BatchNorm2d(width),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(width, c_out, 1, bias=False),
+            nn.BatchNorm2d(c_out),
         )
         self.shortcut: nn.Module = nn.Identity()
         if upsample or c_in != c_out:
-            shortcut = nn.ConvTranspose2d(c_in, c_out, 2, 2, bias=False) if upsample else nn.Conv2d(c_in, c_out, 1, bias=False)
+            shortcut = (
+                nn.ConvTranspose2d(c_in, c_out, 2, 2, bias=False) if upsample else nn.Conv2d(c_in, c_out, 1, bias=False)
+            )
             self.shortcut = nn.Sequential(shortcut, nn.BatchNorm2d(c_out))
         self.relu = nn.ReLU(inplace=True) if relu else nn.Identity()
 
@@ -57,8 +69,10 @@ class ReverseDecoder(nn.Module):
         for c_out, depth in zip(reversed([int(c) for c in channels]), depths):
             width = max(1, int(round(c_out * width_ratio)))
             blocks = [DeBottleneckBlock(c_in, width, c_out, upsample=True, relu=output_relu or depth > 1)]
-            blocks += [DeBottleneckBlock(c_out, width, c_out, upsample=False, relu=output_relu or i < depth - 2)
-                       for i in range(depth - 1)]
+            blocks += [
+                DeBottleneckBlock(c_out, width, c_out, upsample=False, relu=output_relu or i < depth - 2)
+                for i in range(depth - 1)
+            ]
             stages.append(nn.Sequential(*blocks))
             c_in = c_out
         self.stages = nn.ModuleList(stages)
@@ -69,9 +83,15 @@ class ReverseDecoder(nn.Module):
                 nn.init.ones_(m.weight)
                 nn.init.zeros_(m.bias)
 
-    def forward(self, x: Tensor) -> list[Tensor]:
+    def forward(self, x: Tensor, sizes: Sequence[tuple[int, int]] | None = None) -> list[Tensor]:
+        """``sizes``: the teacher's level sizes, shallow-first. Where the image side is not a multiple of
+        twice the teacher's deepest stride (WideResNet at 256 px always is), a stage output is resized
+        bilinearly to its teacher level before the next stage, so that every level can be compared."""
+        targets = list(reversed(list(sizes))) if sizes is not None else [None] * len(self.stages)
         outputs = []
-        for stage in self.stages:
+        for stage, size in zip(self.stages, targets):
             x = stage(x)
+            if size is not None and tuple(x.shape[-2:]) != tuple(size):
+                x = F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=False)
             outputs.append(x)
         return outputs[::-1]

@@ -64,8 +64,14 @@ class ProjectionLoss(WeightedLoss):
         self.ssot_weight, self.reconstruction_weight, self.contrast_weight = ssot, reconstruction, contrast
         self.normaliser, self.margin = normaliser, margin
         self.sinkhorn = geomloss.SamplesLoss(
-            loss="sinkhorn", p=2, blur=blur, scaling=scaling, diameter=diameter, debias=True,
-            backend="tensorized", cost=half_squared_distances,
+            loss="sinkhorn",
+            p=2,
+            blur=blur,
+            scaling=scaling,
+            diameter=diameter,
+            debias=True,
+            backend="tensorized",
+            cost=half_squared_distances,
         )
 
     def terms(self, outputs: dict) -> dict[str, Tensor]:
@@ -87,6 +93,9 @@ class ProjectionLoss(WeightedLoss):
 
     def forward(self, outputs: dict, batch: dict, step: int) -> Tensor:
         terms = self.terms(outputs)
-        total = (self.ssot_weight * terms["ssot"] + self.reconstruction_weight * terms["reconstruction"]
-                 + self.contrast_weight * terms["contrast"])
+        total = (
+            self.ssot_weight * terms["ssot"]
+            + self.reconstruction_weight * terms["reconstruction"]
+            + self.contrast_weight * terms["contrast"]
+        )
         return total / self.normaliser

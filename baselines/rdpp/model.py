@@ -101,11 +101,16 @@ class RDPP(AnomalyModel):
         self.synthesizer = synthesizer if synthesizer is not None else AnomalySynthesizer()
         self.projection = MultiProjection(channels)
         self.ocbe = OneClassBottleneck(channels, ocbe_depth, ocbe_width, embed_dim)
-        self.decoder = ReverseDecoder(self.ocbe.embed_dim, channels, decoder_depths, decoder_width_ratio,
-                                      decoder_output_relu)
+        self.decoder = ReverseDecoder(
+            self.ocbe.embed_dim, channels, decoder_depths, decoder_width_ratio, decoder_output_relu
+        )
         for p in self.projection.parameters():
             p.lr_group = "projection"
-        self.map_reduction, self.blur_sigma, self.score_fraction = map_reduction, float(blur_sigma), float(score_fraction)
+        self.map_reduction, self.blur_sigma, self.score_fraction = (
+            map_reduction,
+            float(blur_sigma),
+            float(score_fraction),
+        )
         self.input_size = input_size
 
     def teacher(self, image: Tensor) -> list[Tensor]:
@@ -118,24 +123,25 @@ class RDPP(AnomalyModel):
         if self.training:  # clean and corrupted images through the teacher and projection in one batch
             noisy, outputs["noise_mask"] = self.synthesizer(image)
             both = self.teacher(torch.cat([image, noisy]))
-            teacher, outputs["teacher_noisy"] = [f[: len(image)] for f in both], [f[len(image):] for f in both]
+            teacher, outputs["teacher_noisy"] = [f[: len(image)] for f in both], [f[len(image) :] for f in both]
             projected_both = self.projection(both)
             projected = [f[: len(image)] for f in projected_both]
-            outputs["projected_noisy"] = [f[len(image):] for f in projected_both]
+            outputs["projected_noisy"] = [f[len(image) :] for f in projected_both]
         else:
             teacher = self.teacher(image)
             projected = self.projection(teacher)
         outputs["teacher"] = teacher
         outputs["projected"] = projected
-        outputs["student"] = self.decoder(self.ocbe(projected))
+        outputs["student"] = self.decoder(self.ocbe(projected), [tuple(f.shape[-2:]) for f in teacher])
         return outputs
 
     def predict(self, batch: dict) -> dict[str, Tensor]:
         outputs = self(batch)
         teacher, student = outputs["teacher"], outputs["student"]
         size = tuple(batch["mask"].shape[-2:]) if "mask" in batch else tuple(batch["image"].shape[-2:])
-        anomaly_map = gaussian_smooth(combine_maps(level_maps(teacher, student), size, self.map_reduction),
-                                      self.blur_sigma)
+        anomaly_map = gaussian_smooth(
+            combine_maps(level_maps(teacher, student), size, self.map_reduction), self.blur_sigma
+        )
         if self.score_fraction > 0:
             score = top_k_mean(anomaly_map, self.score_fraction)
         else:

@@ -22,8 +22,20 @@ from torch import Tensor
 _F3, _G3 = 1.0 / 3.0, 1.0 / 6.0
 #: The 12 edge midpoints of a cube: simplex noise's gradient set.
 _GRADIENTS3 = torch.tensor(
-    [[1, 1, 0], [-1, 1, 0], [1, -1, 0], [-1, -1, 0], [1, 0, 1], [-1, 0, 1],
-     [1, 0, -1], [-1, 0, -1], [0, 1, 1], [0, -1, 1], [0, 1, -1], [0, -1, -1]],
+    [
+        [1, 1, 0],
+        [-1, 1, 0],
+        [1, -1, 0],
+        [-1, -1, 0],
+        [1, 0, 1],
+        [-1, 0, 1],
+        [1, 0, -1],
+        [-1, 0, -1],
+        [0, 1, 1],
+        [0, -1, 1],
+        [0, 1, -1],
+        [0, -1, -1],
+    ],
     dtype=torch.float32,
 )
 
@@ -93,9 +105,7 @@ def _fade(t: Tensor) -> Tensor:
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 
 
-def perlin2(
-    shape: tuple[int, int], resolution: tuple[int, int], generator: torch.Generator | None = None
-) -> Tensor:
+def perlin2(shape: tuple[int, int], resolution: tuple[int, int], generator: torch.Generator | None = None) -> Tensor:
     """2-D Perlin noise of ``shape`` with ``resolution`` lattice cells per axis (values in about [-1, 1]).
 
     Random unit gradients at the (res + 1)^2 lattice points; any shape works (the lattice is sampled

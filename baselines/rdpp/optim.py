@@ -28,6 +28,8 @@ def grouped_adam(
         groups.setdefault(getattr(p, "lr_group", ""), []).append(p)
     unknown = sorted(name for name in groups if name and name not in group_lrs)
     if unknown:
-        raise ValueError(f"grouped_adam: parameters tagged with lr_group {unknown} but group_lrs has {sorted(group_lrs)}")
+        raise ValueError(
+            f"grouped_adam: parameters tagged with lr_group {unknown} but group_lrs has {sorted(group_lrs)}"
+        )
     param_groups = [{"params": ps, "lr": group_lrs.get(name, lr)} for name, ps in groups.items()]
     return torch.optim.Adam(param_groups, lr=lr, betas=tuple(betas), weight_decay=weight_decay)

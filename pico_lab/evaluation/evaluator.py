@@ -18,6 +18,7 @@ case for one machine, and for Lightning's Hydra launcher, which gives every rank
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 import logging
 import math
 import shutil
@@ -40,7 +41,8 @@ class Evaluator(L.Callback):
 
     ``sigma`` > 0 smooths maps with a Gaussian before scoring (off by default: models already
     smooth); ``map_dtype`` is how maps are stored (float16 by default); the remaining arguments are
-    those of :class:`~pico_lab.evaluation.evaluate.EvaluationSettings`.
+    those of :class:`~pico_lab.evaluation.evaluate.EvaluationSettings`. ``figures``: also draw the
+    qualitative grid and ROC curves (:mod:`pico_lab.reports.figures`) and log them.
     """
 
     def __init__(
@@ -58,8 +60,10 @@ class Evaluator(L.Callback):
         bootstrap_samples: int = 1000,
         confidence: float = 0.95,
         seed: int = 0,
+        figures: bool = True,
     ) -> None:
         self.output_dir = Path(output_dir)
+        self.figures = figures
         self.sigma = float(sigma)
         self.map_dtype = map_dtype
         self.settings = EvaluationSettings(
@@ -103,7 +107,7 @@ class Evaluator(L.Callback):
 
     def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         threshold = self._threshold(pl_module)
-        meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma}
+        meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma, "settings": asdict(self.settings)}
         self._writer.close(meta)
         self._writer = None
         if trainer.world_size == 1:
@@ -120,6 +124,10 @@ class Evaluator(L.Callback):
             if status == "error":
                 raise RuntimeError(f"evaluation failed on rank 0: {payload}")
             self.metrics = payload
+        if trainer.is_global_zero and self.figures:
+            from pico_lab.reports.figures import log_figures, write_run_figures
+
+            log_figures(trainer, write_run_figures(load_predictions(self.predictions_dir), self.output_dir))
         for key, value in self.metrics["mean"].items():
             if value is not None:
                 # identical on every rank (broadcast above), so the cross-rank mean changes nothing

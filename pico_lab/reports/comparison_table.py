@@ -35,8 +35,7 @@ from pico_lab.reports.tables import write_table
 log = logging.getLogger(__name__)
 
 INTERVALS = ("t95", "std")
-DEFAULT_LABELS = {"dinomaly": "Dinomaly", "rdpp": "RD++", "msflow": "MSFlow", "inpformer": "INP-Former",
-                  "pico": "PiCo"}
+DEFAULT_LABELS = {"dinomaly": "Dinomaly", "rdpp": "RD++", "msflow": "MSFlow", "inpformer": "INP-Former", "pico": "PiCo"}
 
 
 def job_method(record: JobRecord, group: str = "model") -> str:
@@ -90,8 +89,11 @@ class Comparison:
 
     def class_value(self, method: str, category: str, metric: str) -> float | None:
         """Mean over seeds of one class's metric (fraction), None when no seed defines it."""
-        values = [classes[category][metric] for classes in self.values.get(method, {}).values()
-                  if category in classes and classes[category].get(metric) is not None]
+        values = [
+            classes[category][metric]
+            for classes in self.values.get(method, {}).values()
+            if category in classes and classes[category].get(metric) is not None
+        ]
         return float(np.mean(values)) if values else None
 
     def seed_means(self, method: str, metric: str) -> list[float]:
@@ -104,9 +106,13 @@ class Comparison:
         return means
 
     def long_frame(self) -> pd.DataFrame:
-        rows = [{"method": method, "seed": seed, "class": category, "metric": metric, "value": value}
-                for method, seeds in self.values.items() for seed, classes in seeds.items()
-                for category, values in classes.items() for metric, value in values.items()]
+        rows = [
+            {"method": method, "seed": seed, "class": category, "metric": metric, "value": value}
+            for method, seeds in self.values.items()
+            for seed, classes in seeds.items()
+            for category, values in classes.items()
+            for metric, value in values.items()
+        ]
         return pd.DataFrame(rows, columns=["method", "seed", "class", "metric", "value"])
 
 
@@ -141,7 +147,9 @@ def comparison_frame(
         row = [category]
         for method in order:
             ok = comparison.runs[method][0] > 0
-            row.append(_cell([comparison.class_value(method, category, m) for m in metrics], digits) if ok else "failed")
+            row.append(
+                _cell([comparison.class_value(method, category, m) for m in metrics], digits) if ok else "failed"
+            )
         if improve:
             diffs = []
             for m in metrics:
@@ -149,7 +157,11 @@ def comparison_frame(
                 diffs.append(None if a is None or b is None else a - b)
             row.append(_cell(diffs, digits, signed=True))
         rows.append(row)
-    average, spread, runs = ["Average"], [f"± ({'95 % t-interval' if interval == 't95' else 'std'} over seeds)"], ["runs"]
+    average, spread, runs = (
+        ["Average"],
+        [f"± ({'95 % t-interval' if interval == 't95' else 'std'} over seeds)"],
+        ["runs"],
+    )
     means: dict[str, list[float | None]] = {}
     for method in order:
         seed_means = [comparison.seed_means(method, m) for m in metrics]
@@ -160,8 +172,13 @@ def comparison_frame(
         spread.append("/".join("n/a" if w is None else f"±{100 * w:.{digits}f}" for w in widths))
         runs.append(f"{ok}/{total}")
     if improve:
-        average.append(_cell([None if a is None or b is None else a - b
-                              for a, b in zip(means[target], means[reference])], digits, signed=True))
+        average.append(
+            _cell(
+                [None if a is None or b is None else a - b for a, b in zip(means[target], means[reference])],
+                digits,
+                signed=True,
+            )
+        )
         spread.append("")
         runs.append("")
     rows += [average, spread, runs]
@@ -197,15 +214,18 @@ class ComparisonTable(Callback):
         if not records:
             raise FileNotFoundError(f"{sweep_dir}: no job dirs with .hydra/config.yaml — nothing to tabulate")
         comparison = Comparison(records, self.metrics, self.method_group)
-        frame = comparison_frame(comparison, self.method_order, self.labels, self.reference, self.target,
-                                 self.interval, self.digits)
+        frame = comparison_frame(
+            comparison, self.method_order, self.labels, self.reference, self.target, self.interval, self.digits
+        )
         paths = write_table(frame, Path(sweep_dir), self.name, self.caption)
         long_path = Path(sweep_dir) / f"{self.name}_long.csv"
         comparison.long_frame().to_csv(long_path, index=False)
         lines = ["| job | method | status |", "|---|---|---|"]
-        lines += [f"| {r.directory.name} | {job_method(r, self.method_group)} | "
-                  f"{'ok' if r.ok else 'FAILED: ' + ((r.error or '').strip().splitlines() or [''])[-1][:200]} |"
-                  for r in records]
+        lines += [
+            f"| {r.directory.name} | {job_method(r, self.method_group)} | "
+            f"{'ok' if r.ok else 'FAILED: ' + ((r.error or '').strip().splitlines() or [''])[-1][:200]} |"
+            for r in records
+        ]
         (Path(sweep_dir) / "sweep_summary.md").write_text("\n".join(lines) + "\n")
         return [*paths, long_path]
 

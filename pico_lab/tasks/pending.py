@@ -8,7 +8,6 @@ from pico_lab.registry import register
 
 PENDING = {
     "active": "closed-loop active evaluation (issue #8)",
-    "report": "rebuild tables and figures from saved predictions (issue #9)",
 }
 
 

@@ -1,0 +1,71 @@
+"""``task=report run=DIR``: rebuild every table and figure of a run or sweep from saved predictions.
+
+A run dir (one with ``predictions/``) gets ``metrics.json``, ``metrics_per_class.{csv,md}``,
+``qualitative.png`` and ``roc.png`` recomputed — no model, no retraining. A sweep dir (one with
+``multirun.yaml``) gets that for every job, then the sweep's own tables, rebuilt by the table
+callbacks named in its ``multirun.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
+from pico_lab.evaluation.predictions import load_predictions
+from pico_lab.evaluation.tables import write_tables
+from pico_lab.registry import register
+from pico_lab.reports.figures import write_run_figures
+from pico_lab.tasks.common import ConfigError
+
+log = logging.getLogger(__name__)
+EXPECTED = "predictions/{predictions.csv,maps.npy,masks.npy,meta.json} (a run) or multirun.yaml (a sweep)"
+
+
+def report_run(run: Path) -> list[Path]:
+    pred = load_predictions(run / "predictions")
+    settings = EvaluationSettings(**(pred.meta.get("settings") or {})) if pred.meta.get("settings") else None
+    metrics = evaluate_predictions(pred, settings or EvaluationSettings(), pred.meta.get("image_threshold"))
+    metrics["predictions"] = "predictions"
+    metrics["evaluator_sigma"] = pred.meta.get("evaluator_sigma", 0.0)
+    (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return [run / "metrics.json", *write_tables(metrics, run), *write_run_figures(pred, run)]
+
+
+def report_sweep(sweep: Path) -> list[Path]:
+    written = []
+    for job in sorted(p for p in sweep.iterdir() if (p / "predictions").is_dir()):
+        written += report_run(job)
+    callbacks = OmegaConf.to_container(OmegaConf.load(sweep / "multirun.yaml"), resolve=False)
+    callbacks = (callbacks.get("hydra") or {}).get("callbacks") or {}
+    for name, spec in callbacks.items():
+        # Only our own table callbacks are rebuilt: a sweep file cannot make us run arbitrary code.
+        if not str(spec.get("_target_", "")).startswith("pico_lab.reports."):
+            log.warning("skipping hydra.callbacks.%s (%s): not a pico_lab.reports table", name, spec.get("_target_"))
+            continue
+        callback = instantiate(spec)
+        if hasattr(callback, "build"):
+            written += callback.build(sweep)
+    return written
+
+
+@register("task", "report")
+def report(cfg: DictConfig) -> list[str]:
+    if not cfg.get("run"):
+        raise ConfigError(f"task=report needs run=DIR: a run or sweep directory holding {EXPECTED}")
+    target = Path(cfg.run)
+    if (target / "predictions").is_dir():
+        written = report_run(target)
+    elif (target / "multirun.yaml").is_file():
+        written = report_sweep(target)
+    else:
+        raise ConfigError(f"run={target}: found neither {EXPECTED}")
+    print(f"rebuilt {len(written)} file(s) in {target}")
+    return [str(p) for p in written]
+
+
+report.writes_outputs = False  # it writes into run=DIR, not a run dir of its own
