@@ -12,11 +12,13 @@ defaults:
   - paths: default
   - hydra: default
   - _self_
+  - optional hparams_search: null   # e.g. hparams_search=pico_optuna (Optuna sweeper); after _self_
 
 task: train            # train | test | list | bench | make_data | active | report | predict | export
 experiment_name: default
 seed: 0
 ckpt: null             # checkpoint path (task=test | predict | export | active; resume for task=train)
+optimized_metric: null # a metric name: sweeps (Optuna) optimise its class mean from metrics.json
 resume: false          # task=train: continue the newest unfinished run of this experiment
 input: null            # task=predict: an image file or a folder of images
 run: null              # task=report: a run or sweep directory

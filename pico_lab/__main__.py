@@ -47,7 +47,8 @@ def main(cfg: DictConfig):
     sweep = _in_sweep()
     if sweep and (out / "metrics.json").is_file():
         log.info("skipping finished job %s (metrics.json exists)", out.name)
-        return json.loads((out / "metrics.json").read_text())
+        previous = json.loads((out / "metrics.json").read_text())
+        return _optimized_value(previous, cfg.optimized_metric) if cfg.get("optimized_metric") else previous
     (out / "error.txt").unlink(missing_ok=True)
     try:
         result = task(cfg)
@@ -63,10 +64,22 @@ def main(cfg: DictConfig):
             raise
         (out / "error.txt").write_text(traceback.format_exc() + f"\n{type(err).__name__}: {err}\n")
         log.error("job %s failed (%s: %s); the sweep goes on", out.name, type(err).__name__, err)
-        return None
+        return float("nan") if cfg.get("optimized_metric") else None
     if not getattr(task, "writes_outputs", True):
         _remove_unstarted_run(cfg)
+    if cfg.get("optimized_metric"):
+        return _optimized_value(result, cfg.optimized_metric)
     return result
+
+
+def _optimized_value(metrics: dict | None, name: str) -> float:
+    """The class-mean value a hyper-parameter sweeper maximises (NaN for a failed job)."""
+    if not metrics:
+        return float("nan")
+    if name not in metrics.get("mean", {}):
+        raise ConfigError(f"optimized_metric={name!r} is not in metrics.json; known: {sorted(metrics.get('mean', {}))}")
+    value = metrics["mean"][name]
+    return float("nan") if value is None else float(value)
 
 
 if __name__ == "__main__":

@@ -114,6 +114,13 @@ def test_generation_is_deterministic_and_resumes_after_a_kill(reference, tmp_pat
     assert (root / "_contact_sheets/Cube.png").read_bytes() == (ref_root / "_contact_sheets/Cube.png").read_bytes()
 
 
+def test_parallel_render_processes_give_the_same_bytes(reference, tmp_path):
+    _, ref = reference
+    seen = []
+    manifest = generate(SimDatasetConfig.from_dict(TINY), tmp_path / "parallel", on_object=seen.append, processes=2)
+    assert manifest["files"] == ref["files"] and len(seen) == 10
+
+
 def test_cached_set_is_reused_and_a_different_config_refused(reference):
     root, _ = reference
     before = (root / "manifest.json").stat().st_mtime_ns

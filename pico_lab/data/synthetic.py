@@ -15,7 +15,7 @@ import torch
 from torch.utils.data import Dataset
 from torchdata.stateful_dataloader import StatefulDataLoader
 
-from pico_lab.data.sampling import EpochShuffleSampler
+from pico_lab.data.sampling import EpochShuffleSampler, ShardSampler
 from pico_lab.registry import register
 
 
@@ -108,7 +108,7 @@ class SyntheticDataModule(L.LightningDataModule):
     def _loader(self, dataset: Dataset, shuffle: bool) -> StatefulDataLoader:
         # Stateful, with an order that depends only on (seed, epoch): a mid-epoch resume replays
         # exactly the batches an uninterrupted run sees (pico_lab.data.sampling).
-        sampler = None
+        sampler = ShardSampler(len(dataset))
         if shuffle:  # on a resumed run the loader is built before Lightning's first set_epoch call
             sampler = EpochShuffleSampler(len(dataset), self.hparams.seed)
             sampler.set_epoch(self.trainer.current_epoch if self.trainer is not None else 0)

@@ -41,7 +41,7 @@ from pico_lab.data.writer import remove_stale_temp, write_json_atomic, write_png
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # bump whenever a code change alters the rendered bytes (it is part of the hash)
 M2AD_VIEWS = tuple(range(0, 360, 30))
 SMALL_CATEGORIES = ("Cube", "Dice", "Ring", "Tube", "Holder", "Car")
 
@@ -301,36 +301,56 @@ def _render_categories(cfg: SimDatasetConfig, root: Path, categories: list[str],
     return rendered
 
 
-def _worker(config: dict, root: str, categories: list[str]) -> int:
-    """Entry point of a render process (spawned): one llvmpipe thread, the process is the parallelism."""
+def _worker_main() -> None:
+    """``python -c`` entry of a render process: argv = config JSON, root, categories (comma-separated)."""
     import os
+    import sys
 
-    os.environ.setdefault("LP_NUM_THREADS", "1")
-    return _render_categories(SimDatasetConfig.from_dict(config), Path(root), categories)
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread: the processes are the parallelism
+    config, root, categories = sys.argv[1], sys.argv[2], sys.argv[3].split(",")
+    _render_categories(SimDatasetConfig.from_dict(json.loads(config)), Path(root), categories)
 
 
 def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
                      on_object: Callable[[dict], None] | None) -> int:
-    """Categories spread over ``processes`` spawned processes; progress records are polled for ``on_object``."""
-    import multiprocessing
+    """Categories spread over ``processes`` child processes; progress records are polled for ``on_object``.
+
+    Children are plain ``python -c`` processes (not multiprocessing), so callers need no
+    ``if __name__ == "__main__"`` guard.
+    """
+    import subprocess
+    import sys
 
     chunks = [list(cfg.categories[k::processes]) for k in range(processes)]
     seen = {p.name for p in (root / ".progress").glob("*.json")}
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(processes) as pool:
-        jobs = [pool.apply_async(_worker, (cfg.to_dict(), str(root), chunk)) for chunk in chunks if chunk]
-        while not all(job.ready() for job in jobs):
+    before = len(seen)
+    code = "from pico_lab.sim.dataset import _worker_main; _worker_main()"
+    children = [
+        subprocess.Popen([sys.executable, "-c", code, json.dumps(cfg.to_dict()), str(root), ",".join(chunk)])
+        for chunk in chunks if chunk
+    ]
+    try:
+        while any(child.poll() is None for child in children):
             time.sleep(0.5)
             for path in sorted((root / ".progress").glob("*.json")):
                 if path.name not in seen:
                     seen.add(path.name)
                     if on_object is not None:
                         on_object(json.loads(path.read_text()))
-        counts = [job.get() for job in jobs]  # re-raises a worker's error here
+    finally:
+        for child in children:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+    failed = [(chunk, child.returncode) for chunk, child in zip(chunks, children) if child.returncode != 0]
+    if failed:
+        raise RuntimeError(f"PiCo-Sim render process(es) failed: {failed} (categories, exit code); see their stderr")
     for path in sorted((root / ".progress").glob("*.json")):
-        if path.name not in seen and on_object is not None:
-            on_object(json.loads(path.read_text()))
-    return sum(counts)
+        if path.name not in seen:
+            seen.add(path.name)
+            if on_object is not None:
+                on_object(json.loads(path.read_text()))
+    return len(seen) - before
 
 
 def generate(

@@ -15,7 +15,11 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class LightSpec:
-    """One MuJoCo light: ``kind`` is ``spot`` or ``directional``; colours are linear RGB."""
+    """One MuJoCo light: ``kind`` is ``spot`` or ``directional``; colours are linear RGB.
+
+    Components above 1 are allowed: the glare rigs use a specular of 2.5-3 so that mirror
+    highlights saturate the 8-bit image (a washed-out region, as a strong lamp does).
+    """
 
     kind: str
     offset: tuple[float, float, float]
@@ -91,7 +95,7 @@ LIGHT_RIGS: dict[str, LightRig] = {
             "I07",
             "specular glare: a strong spot beside the camera makes mirror highlights that can wash out defects",
             (
-                LightSpec("spot", (0.05, -0.34, 0.10), _grey(0.75), _grey(1.0), _grey(0.18), True, 14.0, 0.5),
+                LightSpec("spot", (0.05, -0.34, 0.10), _grey(0.8), _grey(3.0), _grey(0.18), True, 14.0, 0.5),
                 LightSpec("directional", (-0.6, -1.0, 0.4), _grey(0.2), _grey(0.0)),
             ),
         ),
@@ -99,7 +103,7 @@ LIGHT_RIGS: dict[str, LightRig] = {
             "I08",
             "raking glare from the lower left: grazing highlights on side faces",
             (
-                LightSpec("spot", (-0.33, -0.25, -0.02), _grey(0.8), _grey(1.0), _grey(0.1), True, 15.0, 0.5),
+                LightSpec("spot", (-0.33, -0.25, -0.02), _grey(0.8), _grey(2.5), _grey(0.1), True, 15.0, 0.5),
                 LightSpec("directional", (0.5, -1.0, 0.5), _grey(0.15), _grey(0.0)),
             ),
         ),
