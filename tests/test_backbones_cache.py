@@ -71,7 +71,11 @@ def test_memory_cache_encodes_each_training_image_once_over_two_epochs() -> None
     assert len(paths) == 8
     for path in paths:  # the second epoch sees exactly the first epoch's features
         assert torch.equal(probe.features_seen[(0, path)], probe.features_seen[(1, path)])
-    assert probe.cache.dtype == torch.bfloat16  # bf16 backbone: bf16 storage
+    assert probe.cache.dtype == torch.float16
+    with torch.no_grad():  # cached features are the encoder's, rounded to float16
+        x = torch.stack([data.train_set[i]["image"] for i in range(2)])
+        keys = [data.train_set[i]["path"] for i in range(2)]
+        torch.testing.assert_close(probe.cache(x, keys)[-1], backbone(x)[-1], rtol=2e-3, atol=2e-3)
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +99,6 @@ def test_disk_cache_is_reused_by_a_new_run_and_keyed_by_config(cnn, tmp_path) ->
         outputs = [first(x, keys) for x, keys in data]
     assert counter.images == 6 and first.encoded == 6 and first.hits == 6
     assert len(list(tmp_path.rglob("*.pt"))) == 6
-    assert first.dtype == torch.float16  # fp32 backbone: float16 storage
     with torch.no_grad():
         direct = cnn(data[0][0])
     for cached, exact in zip(outputs[0], direct):

@@ -11,14 +11,19 @@ import math
 
 import pytest
 import torch
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from sklearn.metrics import roc_auc_score
 
 from pico_lab.configs import compose_config
 
-# name: (image size, fit steps, learning rate). CNN methods at 64 px (EfficientNet levels 16/8/4),
-# INP-Former at 56 px (4 x 4 DINOv2 tokens).
-FITS = {"rdpp": (64, 40, 5e-3), "msflow": (64, 40, 1e-3), "inpformer": (56, 30, 1e-3)}
+# name: (image size, fit steps, learning rate, Adam betas). RD++ at 64 px (EfficientNet levels 16/8/4) with
+# its official betas, MSFlow at 96 px (pooled levels 12/6/3), INP-Former at 56 px (4 x 4 DINOv2 tokens).
+FITS = {
+    "rdpp": (64, 40, 5e-3, (0.5, 0.999)),
+    "msflow": (96, 40, 1e-3, (0.9, 0.999)),
+    "inpformer": (56, 30, 1e-3, (0.9, 0.999)),
+}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -58,11 +63,11 @@ def build(name: str, *overrides: str):
 @pytest.fixture(scope="module", params=sorted(FITS))
 def fitted(request, tmp_path_factory):
     name = request.param
-    size, steps, lr = FITS[name]
+    size, steps, lr, betas = FITS[name]
     model = build(name, f"paths.output_dir={tmp_path_factory.mktemp(name)}")
     generator = torch.Generator().manual_seed(0)
     batches = [toy_batch(8, size, generator) for _ in range(4)]
-    optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=lr)
+    optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=lr, betas=betas)
     model.train()
     losses = []
     for step in range(steps):
@@ -118,7 +123,7 @@ def test_backward_reaches_only_trainable_parts(fitted):
 
 
 def test_wrong_backbone_kind_is_a_clear_error(tmp_path):
-    with pytest.raises(ValueError, match="CNN backbone"):
+    with pytest.raises(InstantiationException, match="CNN backbone"):
         build("rdpp", "backbone@model.backbone=dinov2_vits14_imgfocus", f"paths.output_dir={tmp_path}")
-    with pytest.raises(ValueError, match="ViT backbone"):
+    with pytest.raises(InstantiationException, match="ViT backbone"):
         build("inpformer", "backbone@model.backbone=efficientnet_lite0", f"paths.output_dir={tmp_path}")

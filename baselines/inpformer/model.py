@@ -123,7 +123,8 @@ class INPFormer(AnomalyModel):
                 return self.encoder.split(self.encoder(image))
         if self._cache is None:
             self._cache = FeatureCache(self.encoder, storage=self.cache_storage, key="inpformer")
-        return self.encoder.split(self._cache(image, list(keys)))
+        with torch.autocast(image.device.type, enabled=False):  # cached features come back in float32
+            return self.encoder.split(self._cache(image, list(keys)))
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
         image = batch["image"]

@@ -1,6 +1,6 @@
 # MVTec-AD-style folders: <root>/<category>/{train/good, test/<defect>, ground_truth/<defect>}.
 _target_: pico_lab.data.folder.FolderDataModule
-root: ???
+root: ${paths.data_dir}/mvtec   # <root>/<category>/train/good/*.png (checked at setup)
 categories: null
 image_size: 256
 mask_size: 256

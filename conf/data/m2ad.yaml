@@ -1,6 +1,6 @@
 # Any M2AD-layout root (the real benchmark: python -m pico_lab data=m2ad data.root=/data/M2AD_256).
 _target_: pico_lab.data.m2ad.M2ADDataModule
-root: ???               # <root>/<Class>/{Good,NG,GT}/<object>/A000_I01.png
+root: ${paths.data_dir}/M2AD_256   # <root>/<Class>/{Good,NG,GT}/<object>/A000_I01.png (checked at setup)
 categories: null        # null = every class directory (unified); [Cube] = class-separated
 views: null             # e.g. [A000, A030]
 illuminations: null     # e.g. [I01, I05]

@@ -7,12 +7,13 @@ most of a Dinomaly training step on CPU. ``FeatureCache(backbone)(images, keys)`
 ``keys[i]`` (the batch's ``path``) up and runs the encoder only on the images it has not seen.
 
 Storage: ``"memory"`` (a dict of CPU tensors) or ``"disk"`` (one ``torch.save`` file per image under
-``directory``, reusable by later runs with the same key). Features are stored in bfloat16 when
-the backbone runs in bf16 (its outputs carry bf16 precision already, so nothing is lost) and in
-float16 for fp32 backbones (10-bit mantissa, relative error <= 2**-11; an image whose features
-exceed float16's range is stored in float32). The cached value is returned from the first epoch
-on, so every epoch sees identical features. ViT-S, 8 layers at 224 px: 8 x 256 x 384 x 2 bytes
-= 1.5 MiB per image.
+``directory``, reusable by later runs with the same key). Features are stored in float16 by
+default (``dtype="auto"``): 10-bit mantissa, relative rounding <= 2**-11 ~ 5e-4, finer than
+bfloat16's 2**-8, which matters because even a bf16 backbone returns float32 residual-stream
+values that validation/test (uncached) see unrounded; an image whose features exceed float16's
+range (65504) is stored in float32. The cached value is returned from the first epoch on, so
+every epoch sees identical features. ViT-S, 8 layers at 224 px: 8 x 256 x 384 x 2 bytes = 1.5 MiB
+per image.
 
 Safety: the namespace hashes ``key`` (give it the config hash of everything before the encoder,
 see :func:`cache_key`) with the backbone's name, layers and precision; each entry also stores a
@@ -92,9 +93,7 @@ class FeatureCache:
         self.verify = verify
         self.fingerprint_atol = fingerprint_atol
         self.max_memory_bytes = None if max_memory_gb is None else int(max_memory_gb * 2**30)
-        chosen = DTYPES[dtype]
-        if chosen is None:
-            chosen = torch.bfloat16 if getattr(backbone, "precision", "fp32") == "bf16" else torch.float16
+        chosen = DTYPES[dtype] or torch.float16
         self.dtype: torch.dtype = chosen
         identity = [getattr(backbone, "name", type(backbone).__name__), getattr(backbone, "layers", None)]
         identity += [getattr(backbone, "precision", None), key, str(chosen)]

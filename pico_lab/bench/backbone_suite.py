@@ -50,7 +50,7 @@ def _specs(cache_dir: str | None) -> dict[str, tuple[str, Callable[[str], Frozen
             "wheel",
             lambda p: Dinov2ViTS14ImgFocus(layers=layers, precision=p, cache_dir=cache_dir),
         ),
-        "dinov2_vits14_imgfocus[12 blocks]": (
+        "dinov2_vits14_imgfocus_12blocks": (
             "wheel",
             lambda p: Dinov2ViTS14ImgFocus(layers=[11], precision=p, cache_dir=cache_dir),
         ),

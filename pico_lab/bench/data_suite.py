@@ -2,7 +2,8 @@
 
 Rendering: a temporary PiCo-Sim set with the small preset's cell, views and illuminations
 (shadows on) but few objects; ``render`` is images per second once the category's cell is built,
-``render incl. setup`` adds compiling the cell and the renderer. Reading: the reader's DataLoader
+``render incl. setup`` adds compiling the cell and the renderer; the same set is also rendered with
+two processes (one llvmpipe thread each; the bytes must match). Reading: the reader's DataLoader
 over those images (decode + resize to 224 px, masks at 256), with 0 and 2 workers.
 Knobs (``+bench.data.KEY=VALUE``): ``categories``, ``good_objects``, ``ng_objects``, ``read_epochs``.
 The machine's load average is reported with each row: other processes slow rendering down.
@@ -57,6 +58,14 @@ def data_suite(cfg: DictConfig) -> list[dict]:
                      "unit": "images/s", "images": steady_images})
         rows.append({**common, "name": "render + PNG write incl. setup", "value": round(manifest["num_images"] / total,
                      1), "unit": "images/s", "images": manifest["num_images"]})
+        with tempfile.TemporaryDirectory() as tmp2:
+            start = time.perf_counter()
+            parallel = generate(sim, Path(tmp2), processes=2)
+            seconds = time.perf_counter() - start
+        assert parallel["files"] == manifest["files"], "parallel rendering changed the bytes"
+        rows.append({**common, "name": "render + PNG write incl. setup, 2 processes",
+                     "value": round(parallel["num_images"] / seconds, 1), "unit": "images/s",
+                     "images": parallel["num_images"], "load_avg_1min": _load()})
         train, test = scan_m2ad(tmp)
         records = train + test
         dataset = ImageDataset(records, image_size=224, mask_size=256)

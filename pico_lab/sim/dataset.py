@@ -41,7 +41,7 @@ from pico_lab.data.writer import remove_stale_temp, write_json_atomic, write_png
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 2  # bump whenever a code change alters the rendered bytes (it is part of the hash)
+GENERATOR_VERSION = 3  # bump whenever a code change alters the rendered bytes (it is part of the hash)
 M2AD_VIEWS = tuple(range(0, 360, 30))
 SMALL_CATEGORIES = ("Cube", "Dice", "Ring", "Tube", "Holder", "Car")
 

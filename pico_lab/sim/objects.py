@@ -104,6 +104,10 @@ class ObjectTemplate:
         """Parts (in mm) and the stud height ``top`` for parameters ``p``."""
         raise NotImplementedError
 
+    def harmonize(self, colors: dict[str, tuple[float, float, float]]) -> dict[str, tuple[float, float, float]]:
+        """Adjust sampled slot colours that must relate to each other (default: unchanged)."""
+        return colors
+
     def nominal(self) -> ObjectInstance:
         """The mid-range object: what the category's compiled model starts from."""
         return self.instance(None)
@@ -141,6 +145,7 @@ class ObjectTemplate:
                     float(np.clip(look.specular + rng.uniform(-0.1, 0.1), 0.0, 1.0)),
                     float(np.clip(look.shininess + rng.uniform(-0.1, 0.1), 0.05, 1.0)),
                 )
+        colors = self.harmonize(colors)
         tex_rng = rng if rng is not None else np.random.default_rng(0)
         texture = make_cube_texture(tex_rng, self.texture_style, np.asarray(colors["body"]), texture_size)
         if rng is None:
@@ -201,6 +206,15 @@ class Dice(ObjectTemplate):
         "dark": SlotLook(((0.05, 0.05, 0.06), (0.95, 0.95, 0.95)), 0.3, 0.4),
     }
     texture_style = TextureStyle(None, 0.0, 0.05, 4)
+
+    def harmonize(self, colors):
+        """Pips contrast with the body: dark pips on a light die, light pips on a dark one."""
+        luminance = float(np.dot(colors["body"], (0.2126, 0.7152, 0.0722)))
+        pip = np.asarray(colors["dark"])
+        if (luminance > 0.45) == (float(np.dot(pip, (0.2126, 0.7152, 0.0722))) > 0.45):
+            pip = 1.0 - pip
+        return {**colors, "dark": tuple(float(c) for c in pip)}
+
     LAYOUT = {
         1: [(0, 0)],
         2: [(-1, -1), (1, 1)],

@@ -1,0 +1,73 @@
+"""The trained model as a function of one camera image: (U, anomaly score, anomaly map).
+
+Images go through exactly the data set's preprocessing (:class:`pico_lab.data.records.ImageDataset`:
+uint8 RGB, area/bilinear resize to the model input size, scaled to [0, 1]), so a live render and
+the PNG the data set would have written for it give the same tensor. ``uncertainty`` is the model's
+global reconstruction error U (paper §3.6, Eq. for U; the familiarity / nuisance signal) and
+``pred_score`` its top-1 % local error (the defect evidence); both come from ``model.predict``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pico_lab.data.records import resize_image
+
+AUTOCAST = ("auto", "bf16", "fp32")
+
+
+@dataclass
+class Scored:
+    uncertainty: float
+    score: float
+    anomaly_map: np.ndarray  # (h, w) float32 at the evaluation (mask) size
+
+
+def autocast_from_precision(precision: str | None) -> str:
+    """``bf16`` when the model was trained (and its threshold fixed) under bf16 autocast, else ``fp32``."""
+    return "bf16" if precision and "bf16" in str(precision) else "fp32"
+
+
+class ModelScorer:
+    """Scores uint8 RGB images with an ``AnomalyModule`` (eval mode, no gradients)."""
+
+    def __init__(self, module, image_size: int | tuple[int, int], mask_size: int | tuple[int, int],
+                 autocast: str = "fp32", batch_size: int = 16) -> None:
+        if autocast not in AUTOCAST[1:]:
+            raise ValueError(f"scorer autocast must be one of {AUTOCAST[1:]}, got {autocast!r}")
+        self.module = module.eval()
+        self.image_size = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
+        self.mask_size = (mask_size, mask_size) if isinstance(mask_size, int) else tuple(mask_size)
+        self.autocast = autocast
+        self.batch_size = int(batch_size)
+        self.calls = 0  # images scored
+
+    def prepare(self, image: np.ndarray) -> torch.Tensor:
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"the scorer expects (H, W, 3) uint8 RGB images, got {image.shape} {image.dtype}")
+        resized = resize_image(np.ascontiguousarray(image), self.image_size)
+        chw = np.ascontiguousarray(resized.transpose(2, 0, 1), dtype=np.float32)
+        return torch.from_numpy(chw * np.float32(1 / 255))
+
+    def score(self, images: list[np.ndarray]) -> list[Scored]:
+        out: list[Scored] = []
+        for start in range(0, len(images), self.batch_size):
+            chunk = images[start:start + self.batch_size]
+            batch = {"image": torch.stack([self.prepare(i) for i in chunk]),
+                     "mask": torch.zeros(len(chunk), 1, *self.mask_size)}
+            cast = torch.autocast("cpu", dtype=torch.bfloat16) if self.autocast == "bf16" else contextlib.nullcontext()
+            with torch.no_grad(), cast:
+                result = self.module.model.predict(batch)
+            maps = result["anomaly_map"].float()
+            u, s = result["uncertainty"].float(), result["pred_score"].float()
+            for k in range(len(chunk)):
+                out.append(Scored(float(u[k]), float(s[k]), maps[k, 0].numpy().astype(np.float32)))
+            self.calls += len(chunk)
+        return out
+
+    def __call__(self, image: np.ndarray) -> Scored:
+        return self.score([image])[0]

@@ -1,0 +1,455 @@
+"""``env=sim_arm``: the PiCo-Sim robot cell in closed loop (issue #8, items 1–2).
+
+The cell (UR5e + Robotiq 2F-85, :mod:`pico_lab.sim.cell`) holds a *new* object — drawn with the
+data set's jitter settings but from another seed, so never a training object — under one of the
+adversarial rigs (default ``I04`` hard-shadow spot and ``I07`` specular glare; ``I01+I07`` switches
+two rigs on together). A move plans the joint angles with ``mink`` (:class:`pico_lab.sim.ik.ArmIK`)
+and executes them with the arm's position actuators through physics until settled
+(:func:`pico_lab.sim.motion.drive_to`); its report carries the settle time and the final
+orientation / position error. Targets that IK cannot reach, that lie outside the actuator ranges,
+or that do not settle within tolerance are reported as failed moves and the arm returns to where it
+was: nothing is teleported during an episode. Only the case set-up (the object presented at its
+starting pose, as after a pick) places the arm directly, exactly as the data set renderer does.
+
+Candidate poses are the data set's capture views and the interpolations between neighbouring
+views, with tilts within three standard deviations of the training jitter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+import zlib
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from pico_lab.active.cases import Case
+from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation
+from pico_lab.active.hard_cases import HardCaseCriteria, defect_visible, pick_hard_start, view_stats
+from pico_lab.active.poses import Pose, candidate_poses
+from pico_lab.registry import register
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Station:
+    """Everything that renders one category: the compiled cell, its renderer, IK and defect sampler."""
+
+    cell: Any
+    renderer: Any
+    ik: Any
+    sampler: Any
+
+
+def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle of the rotation taking ``a`` to ``b`` (degrees)."""
+    cos = (np.trace(a.T @ b) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+@register("env", "sim_arm")
+class SimArmEnv(ActiveEnv):
+    """Live-rendered PiCo-Sim cell; poses are reached by IK + physics. All arguments are YAML keys.
+
+    ``angles``: candidate turntable angles (null: capture views + ``per_gap`` interpolations per gap);
+    ``tilts``: candidate tilt offsets on top of the object's grasp tilt; ``rigs``: lights a case may get;
+    ``object_seed``: seed namespace of the case objects (must differ from the data set's seed);
+    ``criteria``: :class:`~pico_lab.active.hard_cases.HardCaseCriteria` overrides;
+    ``move_seconds`` / ``joint_tolerance`` / ``speed_tolerance``: the physics move (``drive_to``);
+    ``orientation_tolerance_deg`` / ``position_tolerance_mm``: when a settled move counts as reached;
+    ``hold_seconds``: physics after the case set-up so the grasp settles; ``sim``: a PiCo-Sim config to
+    use instead of the checkpoint's ``data.sim``.
+    """
+
+    name = "sim_arm"
+
+    def __init__(
+        self,
+        angles: list[float] | None = None,
+        per_gap: int = 1,
+        tilts: list[list[float]] | tuple = ((0.0, 0.0),),
+        max_tilt_deg: float | None = None,
+        rigs: list[str] | tuple[str, ...] = ("I04", "I07"),
+        categories: list[str] | None = None,
+        object_seed: int = 1000,
+        criteria: dict | None = None,
+        max_objects_per_case: int = 20,
+        move_seconds: float = 6.0,
+        joint_tolerance: float = 2e-3,
+        speed_tolerance: float = 1e-2,
+        orientation_tolerance_deg: float = 1.0,
+        position_tolerance_mm: float = 5.0,
+        hold_seconds: float = 0.2,
+        sim: dict | None = None,
+    ) -> None:
+        super().__init__()
+        self.angles = None if angles is None else [float(a) for a in angles]
+        self.per_gap = int(per_gap)
+        self.tilts = [tuple(float(v) for v in t) for t in tilts]
+        self.max_tilt_deg = max_tilt_deg
+        self.rigs = list(rigs)
+        if not self.rigs:
+            raise ValueError("env.rigs must name at least one light rig (e.g. [I04, I07])")
+        self.categories = list(categories) if categories else None
+        self.object_seed = int(object_seed)
+        self.criteria = HardCaseCriteria.from_dict(criteria, "env.criteria")
+        self.max_objects_per_case = int(max_objects_per_case)
+        self.move_seconds = float(move_seconds)
+        self.joint_tolerance = float(joint_tolerance)
+        self.speed_tolerance = float(speed_tolerance)
+        self.orientation_tolerance_deg = float(orientation_tolerance_deg)
+        self.position_tolerance_mm = float(position_tolerance_mm)
+        self.hold_seconds = float(hold_seconds)
+        self.sim_override = dict(sim) if sim else None
+        self.sim = None
+        self._stations: dict[str, _Station] = {}
+        self._poses: list[Pose] = []
+        self._object = None  # the ObjectInstance of the current case
+        self._q: np.ndarray | None = None
+        self._station_now: _Station | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def setup(self, context: EnvContext) -> None:
+        from pico_lab.sim.dataset import SimDatasetConfig
+        from pico_lab.sim.lights import LIGHT_RIGS
+
+        sim = self.sim_override or context.data.get("sim")
+        if not sim:
+            raise EnvError(
+                "env=sim_arm renders the PiCo-Sim cell the model was trained on, but the checkpoint's data config "
+                f"({context.data.get('_target_')}) has no 'sim' section; train on data=pico_sim or set env.sim"
+            )
+        self.sim = SimDatasetConfig.from_dict(sim)
+        for rig in self.rigs:
+            unknown = [r for r in rig.split("+") if r not in LIGHT_RIGS]
+            if unknown:
+                raise ValueError(f"env.rigs: {unknown} unknown; known rigs: {', '.join(LIGHT_RIGS)}")
+        untrained = sorted({r for rig in self.rigs for r in rig.split("+")} - set(self.sim.illuminations))
+        if untrained:
+            log.warning("sim_arm: rigs %s were not in the training illuminations %s", untrained,
+                        list(self.sim.illuminations))
+        categories = self.categories or list(self.sim.categories)
+        unknown = [c for c in categories if c not in self.sim.categories]
+        if unknown:
+            raise ValueError(f"env.categories {unknown} are not classes the model was trained on "
+                             f"({list(self.sim.categories)})")
+        self.categories = categories
+        if self.object_seed == self.sim.seed:
+            raise ValueError(f"env.object_seed={self.object_seed} equals the data set's seed: the case objects "
+                             "would be the training objects; pick another seed namespace")
+        max_tilt = self.max_tilt_deg if self.max_tilt_deg is not None else 3.0 * self.sim.view_tilt_deg
+        self._poses = candidate_poses(self.sim.views, self.angles, self.tilts, self.per_gap, max_tilt, "env")
+
+    def settings(self) -> dict:
+        return {
+            "env": self.name, "poses": [p.key for p in self._poses], "rigs": self.rigs, "categories": self.categories,
+            "object_seed": self.object_seed, "criteria": dataclasses.asdict(self.criteria),
+            "sim_hash": self.sim.config_hash() if self.sim else None, "generator": 1,
+        }
+
+    def candidates(self) -> list[Pose]:
+        return list(self._poses)
+
+    def _station(self, category: str) -> _Station:
+        if category not in self._stations:
+            from pico_lab.sim.cell import InspectionCell
+            from pico_lab.sim.defects import DefectSampler
+            from pico_lab.sim.ik import ArmIK
+            from pico_lab.sim.objects import template
+            from pico_lab.sim.render import CellRenderer
+
+            if self.sim is None:
+                raise EnvError("sim_arm: call setup() before use")
+            cell_cfg = self.sim.cell_config()
+            extra = tuple(r for rig in self.rigs for r in rig.split("+") if r not in cell_cfg.rigs)
+            cell_cfg = dataclasses.replace(cell_cfg, rigs=tuple(dict.fromkeys(cell_cfg.rigs + extra)))
+            try:
+                cell = InspectionCell(template(category), cell_cfg)
+            except KeyError as err:
+                raise EnvError(f"sim_arm: cannot build a cell for category {category!r}: {err}") from err
+            cell.settle_gripper()
+            renderer = CellRenderer(cell, backend=self.sim.gl_backend)
+            self._stations[category] = _Station(cell, renderer, ArmIK(cell), DefectSampler(cell,
+                                                                                           self.sim.defect_config()))
+        return self._stations[category]
+
+    def close(self) -> None:
+        for station in self._stations.values():
+            station.renderer.close()
+        self._stations.clear()
+
+    # ------------------------------------------------------------------ objects and lights
+    def _object_rng(self, category: str, status: str, index: int, seed: int) -> np.random.Generator:
+        from pico_lab.sim.dataset import object_rng
+
+        return object_rng(self.object_seed + seed, category, status, index)
+
+    def _make_object(self, station: _Station, category: str, status: str, index: int, seed: int):
+        """Apply a deterministic new object (and its defect, for NG) to the station's cell."""
+        from pico_lab.sim.defects import DefectPlacementError, apply_defects
+        from pico_lab.sim.objects import template
+
+        sim = self.sim
+        rng = self._object_rng(category, status, index, seed)
+        obj = template(category).instance(rng, sim.scale_jitter, sim.color_jitter, sim.grasp_yaw_deg,
+                                          sim.grasp_tilt_deg)
+        cell = station.cell
+        try:
+            cell.apply_object(obj)
+        except ValueError as err:
+            raise EnvError(f"sim_arm: object {category}/{status}/{index} cannot be mounted: {err}") from err
+        station.renderer.upload_textures()
+        defect = None
+        if status == "NG":
+            cell.set_arm_qpos(station.ik.ready_pose())
+            for _ in range(sim.defect_retries):
+                try:
+                    defect = station.sampler.sample(rng)
+                    break
+                except DefectPlacementError:
+                    continue
+            else:
+                raise EnvError(f"sim_arm: no defect could be placed on {category}/NG/{index}")
+            apply_defects(cell, [defect])
+        return obj, defect
+
+    @staticmethod
+    def _set_lights(cell, rig: str) -> None:
+        names = rig.split("+")
+        missing = [n for n in names if n not in cell.index.rig_lights]
+        if missing:
+            raise EnvError(f"sim_arm: rig(s) {missing} are not compiled into this cell")
+        cell.model.light_active[:] = 0
+        for name in names:
+            cell.model.light_active[cell.index.rig_lights[name]] = 1
+
+    def _arm_tilt(self, pose: Pose) -> tuple[float, float]:
+        grasp = np.degrees(self._object.grasp_tilt) if self._object is not None else np.zeros(2)
+        return float(grasp[0] + pose.tilt_deg[0]), float(grasp[1] + pose.tilt_deg[1])
+
+    def _solve(self, station: _Station, pose: Pose) -> np.ndarray:
+        """Joint angles for ``pose`` (raises IKError / ValueError when unreachable)."""
+        q = station.ik.solve_view(pose.angle_deg, self._arm_tilt(pose))
+        low, high = station.cell.model.actuator_ctrlrange[station.cell.index.arm_actuators].T
+        if np.any(q < low) or np.any(q > high):
+            raise ValueError(f"joint targets {np.round(q, 3).tolist()} outside the actuator ranges")
+        return q
+
+    # ------------------------------------------------------------------ ground truth
+    def _masks(self, station: _Station) -> tuple[np.ndarray, np.ndarray]:
+        """(defect mask, object mask) from one segmentation render (occlusion-aware)."""
+        from pico_lab.sim.cell import GROUP_GHOST
+
+        cell = station.cell
+        ids = station.renderer.geom_ids()
+        m = cell.model
+        defect_ids = np.zeros(m.ngeom + 1, bool)
+        defect_ids[cell.defect_geoms] = True
+        defect_ids[[g for g in cell.index.part_geoms if m.geom_group[g] == GROUP_GHOST]] = True
+        object_ids = defect_ids.copy()
+        object_ids[[g for g in cell.index.part_geoms if m.geom_group[g] != GROUP_GHOST]] = True
+        defect = defect_ids[ids]
+        if defect.sum() < self.sim.min_mask_pixels:  # the data set's rule: tiny slivers are no defect
+            defect[:] = False
+        return defect, object_ids[ids]
+
+    def _survey(self, station: _Station, rig: str, label: int) -> dict[str, dict]:
+        """Ground-truth statistics at every candidate pose (arm placed directly: this is not an episode)."""
+        from pico_lab.sim.ik import IKError
+
+        per_pose = {}
+        self._set_lights(station.cell, rig)
+        for pose in self._poses:
+            try:
+                q = self._solve(station, pose)
+            except (IKError, ValueError):
+                continue
+            station.cell.set_arm_qpos(q)
+            defect, obj = self._masks(station)
+            per_pose[pose.key] = view_stats(station.renderer.rgb(), defect if label else None, obj, self.criteria,
+                                            shadowless=self._shadowless_rgb(station))
+        return per_pose
+
+    @staticmethod
+    def _shadowless_rgb(station: _Station) -> np.ndarray:
+        """The same view with no light casting shadows: where it is much brighter lies a cast shadow."""
+        model = station.cell.model
+        saved = model.light_castshadow.copy()
+        model.light_castshadow[:] = 0
+        try:
+            return station.renderer.rgb()
+        finally:
+            model.light_castshadow[:] = saved
+
+    def generate_cases(self, num_cases: int, seed: int) -> tuple[list[Case], dict]:
+        """Survey new objects until ``num_cases`` hard cases (half defective) are found; GT only."""
+        if self.sim is None:
+            raise EnvError("sim_arm: call setup() before generating cases")
+        wanted = {1: num_cases // 2, 0: num_cases - num_cases // 2}
+        found: dict[int, list[Case]] = {1: [], 0: []}
+        stats = {"surveyed": 0, "no_hard_start": 0, "not_solvable": 0, "placement_failed": 0, "reasons": {}}
+        start = time.perf_counter()
+        budget = self.max_objects_per_case * max(num_cases, 1)
+        i = 0
+        while (len(found[1]) < wanted[1] or len(found[0]) < wanted[0]) and stats["surveyed"] < budget:
+            category = self.categories[i % len(self.categories)]
+            index = i // len(self.categories)
+            i += 1
+            for label, status in ((1, "NG"), (0, "Good")):
+                if len(found[label]) >= wanted[label]:
+                    continue
+                stats["surveyed"] += 1
+                station = self._station(category)
+                try:
+                    self._object, _ = self._make_object(station, category, status, index, seed)
+                except EnvError:
+                    stats["placement_failed"] += 1
+                    continue
+                key = (seed, zlib.crc32(category.encode()), label, index)
+                rng = np.random.default_rng(np.random.SeedSequence(entropy=20240, spawn_key=key))
+                rig = self.rigs[int(rng.integers(len(self.rigs)))]
+                per_pose = self._survey(station, rig, label)
+                picked = pick_hard_start(per_pose, label, self.criteria, rng)
+                if picked is None:
+                    solvable = any(defect_visible(s, self.criteria) for s in per_pose.values())
+                    stats["not_solvable" if label and not solvable else "no_hard_start"] += 1
+                    continue
+                pose_key, reason = picked
+                pose = next(p for p in self._poses if p.key == pose_key)
+                stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
+                visible = [k for k, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
+                found[label].append(Case(
+                    case_id="", env=self.name, category=category, object=f"{status}/{index:04d}", label=label,
+                    initial_pose=pose, rig=rig, reason=reason,
+                    truth={"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
+                    recipe={"status": status, "index": index, "seed": seed},
+                ))
+        missing = {k: wanted[k] - len(v) for k, v in found.items() if len(v) < wanted[k]}
+        if missing:
+            raise EnvError(
+                f"sim_arm: found only {len(found[1])} defective / {len(found[0])} normal hard cases after surveying "
+                f"{stats['surveyed']} objects ({stats}); relax env.criteria or add env.rigs"
+            )
+        # Interleave defective and normal cases so that any prefix (active.num_cases) stays balanced.
+        cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]):]
+        cases = [dataclasses.replace(c, case_id=f"{self.name}-{k:04d}") for k, c in enumerate(cases)]
+        stats["seconds"] = round(time.perf_counter() - start, 1)
+        return cases, stats
+
+    # ------------------------------------------------------------------ episode
+    def _reset(self, case: Case) -> None:
+        from pico_lab.sim.ik import IKError
+
+        if self.sim is None:
+            raise EnvError("sim_arm: call setup() before reset")
+        recipe = case.recipe
+        station = self._station(case.category)
+        self._object, _ = self._make_object(station, case.category, recipe["status"], int(recipe["index"]),
+                                            int(recipe["seed"]))
+        cell = station.cell
+        self._set_lights(cell, case.rig)
+        try:
+            q = self._solve(station, case.initial_pose)
+        except (IKError, ValueError) as err:
+            raise EnvError(f"sim_arm: case {case.case_id}: starting pose {case.initial_pose.label()} unreachable: "
+                           f"{err}") from err
+        cell.data.qvel[:] = 0.0
+        cell.set_arm_qpos(q)
+        cell.data.ctrl[cell.index.arm_actuators] = q
+        cell.data.ctrl[cell.index.gripper_actuator] = cell.cfg.gripper_ctrl
+        self._station_now = station
+        self._q = q
+        for _ in range(int(self.hold_seconds / cell.model.opt.timestep)):
+            mujoco.mj_step(cell.model, cell.data)
+        orientation, position = self._pose_error(case.initial_pose)
+        if orientation > self.orientation_tolerance_deg or position > self.position_tolerance_mm:
+            raise EnvError(f"sim_arm: case {case.case_id}: the object is not held at its starting pose after the "
+                           f"grasp settled (orientation error {orientation:.2f} deg, position error {position:.1f} mm)")
+
+    def _pose_error(self, pose: Pose) -> tuple[float, float]:
+        """(orientation error in degrees, position error in mm) of the held object vs ``pose``."""
+        from pico_lab.sim.ik import view_rotation
+
+        cell = self._station_now.cell
+        position, rotation = cell.object_pose()
+        target = view_rotation(pose.angle_deg, self._arm_tilt(pose))
+        offset = np.linalg.norm(position - np.asarray(cell.cfg.inspection_point, float)) * 1e3
+        return rotation_error_deg(target, rotation), float(offset)
+
+    def _render(self) -> Observation:
+        station = self._station_now
+        image = station.renderer.rgb()
+        defect, _ = self._masks(station) if self.case.label else (np.zeros(image.shape[:2], bool), None)
+        return Observation(self.pose, image, self.case.rig, defect)
+
+    def _capture(self) -> Observation:
+        return self._render()
+
+    def _capture_at(self, pose: Pose) -> Observation:
+        """Render ``pose`` by placing the arm, then restore the physical state exactly (oracle only)."""
+        from pico_lab.sim.ik import IKError
+
+        station = self._station_now
+        cell = station.cell
+        try:
+            q = self._solve(station, pose)
+        except (IKError, ValueError) as err:
+            raise EnvError(f"sim_arm: pose {pose.label()} unreachable: {err}") from err
+        saved = (cell.data.qpos.copy(), cell.data.qvel.copy(), cell.data.ctrl.copy(), cell.data.act.copy(),
+                 cell.data.time)
+        try:
+            cell.set_arm_qpos(q)
+            image = station.renderer.rgb()
+            defect, _ = self._masks(station) if self.case.label else (np.zeros(image.shape[:2], bool), None)
+        finally:
+            cell.data.qpos[:], cell.data.qvel[:], cell.data.ctrl[:], cell.data.act[:] = saved[:4]
+            cell.data.time = saved[4]
+            mujoco.mj_forward(cell.model, cell.data)
+        return Observation(pose, image, self.case.rig, defect)
+
+    def _move(self, pose: Pose) -> MoveReport:
+        from pico_lab.sim.ik import IKError
+        from pico_lab.sim.motion import drive_to
+
+        station = self._station_now
+        start = time.perf_counter()
+        try:
+            q = self._solve(station, pose)
+        except (IKError, ValueError) as err:
+            return MoveReport(pose, False, f"unreachable: {err}", timings={"ik": time.perf_counter() - start})
+        iterations = station.ik.iterations
+        planned = time.perf_counter()
+        result = drive_to(station.cell, q, self.move_seconds, self.joint_tolerance, self.speed_tolerance)
+        done = time.perf_counter()
+        orientation, position = self._pose_error(pose)
+        report = MoveReport(pose, True, "", result.seconds, result.steps, orientation, position, iterations,
+                            {"ik": planned - start, "physics": done - planned})
+        problems = []
+        if not result.settled:
+            problems.append(f"not settled within {self.move_seconds:g} s (joint error {result.max_joint_error:.1e} "
+                            f"rad, speed {result.max_joint_speed:.1e} rad/s)")
+        if orientation > self.orientation_tolerance_deg:
+            problems.append(f"orientation error {orientation:.2f} deg > {self.orientation_tolerance_deg:g}")
+        if position > self.position_tolerance_mm:
+            problems.append(f"position error {position:.1f} mm > {self.position_tolerance_mm:g}")
+        if problems:
+            report.ok, report.reason = False, "; ".join(problems)
+            drive_to(station.cell, self._q, self.move_seconds, self.joint_tolerance, self.speed_tolerance)  # go back
+            return report
+        self._q = q
+        return report
+
+    @property
+    def arm_q(self) -> np.ndarray:
+        """Current arm joint angles (for tests and reports)."""
+        return self._station_now.cell.arm_qpos()
+
+    def held_pose_error(self) -> tuple[float, float]:
+        """(orientation deg, position mm) error of the held object vs the current pose."""
+        return self._pose_error(self.pose)
+

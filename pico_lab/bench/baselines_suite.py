@@ -1,0 +1,110 @@
+"""Suite ``baselines``: training samples/s and inference images/s of every compared method.
+
+Each model (``bench.baseline_models``, default PiCo, Dinomaly, RD++, MSFlow, INP-Former) is built from
+its YAML config with its real weights and run on ``bench.baseline_batches`` (4) random batches of 8:
+
+- training: one AdamW step per batch under bf16 autocast (as ``trainer.precision=bf16-mixed``),
+  passes over the same batches; "first pass" includes filling the feature cache of the models that
+  have one (PiCo, Dinomaly, INP-Former), "later passes" is the steady state of a multi-epoch run:
+  the best of ``bench.baseline_repeats`` (3) further passes;
+- inference: ``predict`` (maps at 256 x 256, scores, uncertainty) under bf16 autocast, no grad, the
+  best of ``bench.baseline_repeats`` passes.
+
+"Best of" (the highest throughput, like ``timeit``'s minimum time) because other processes on a
+shared machine only ever slow a pass down.
+
+Sizes: 224 px for every model (the ``+experiment=baselines`` setting); the CNN methods also at 256
+px (their M2AD setting). Numbers depend on the machine's load; run it alone.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from pico_lab.registry import register
+
+MODELS = ("pico", "dinomaly", "rdpp", "msflow", "inpformer")
+CNN_MODELS = ("rdpp", "msflow")
+
+
+def _batches(n: int, batch_size: int, size: int, tag: str) -> list[dict]:
+    generator = torch.Generator().manual_seed(0)
+    return [
+        {
+            "image": torch.rand(batch_size, 3, size, size, generator=generator),
+            "mask": torch.zeros(batch_size, 1, 256, 256),
+            "path": [f"bench://{tag}/{b}/{i}" for i in range(batch_size)],
+            "category": ["bench"] * batch_size,
+            "object": [f"o{b}"] * batch_size,
+            "view": ["A000", "A030"] * (batch_size // 2),
+            "illumination": ["I01"] * batch_size,
+        }
+        for b in range(n)
+    ]
+
+
+def _train_pass(model, optimizer, batches: list[dict]) -> float:
+    start = time.perf_counter()
+    for step, batch in enumerate(batches):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            loss = sum(model.compute_losses(batch, step).values())
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return sum(len(b["image"]) for b in batches) / (time.perf_counter() - start)
+
+
+def _inference(model, batches: list[dict]) -> float:
+    start = time.perf_counter()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        for batch in batches:
+            model.predict(batch)
+    return sum(len(b["image"]) for b in batches) / (time.perf_counter() - start)
+
+
+@register("bench", "baselines")
+def baselines_throughput(cfg: DictConfig) -> list[dict]:
+    from pico_lab.configs import compose_config
+
+    n_batches = int(cfg.bench.get("baseline_batches", 4))
+    repeats = max(1, int(cfg.bench.get("baseline_repeats", 3)))
+    rows = []
+    for name in cfg.bench.get("baseline_models", list(MODELS)):
+        model_cfg = compose_config(
+            [f"model={name}", f"paths.output_dir={cfg.paths.output_dir}", f"paths.cache_dir={cfg.paths.cache_dir}"]
+        ).model
+        for size in (224, 256) if name in CNN_MODELS else (224,):
+            torch.manual_seed(0)
+            model = instantiate(model_cfg, _convert_="all")
+            if hasattr(model, "photometric"):
+                model.photometric.requires_grad_(False)  # as after Stage I pre-training: frozen
+            model.train()
+            optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
+            _train_pass(model, optimizer, _batches(1, 8, size, f"{name}-warmup"))  # allocations, lazy init
+            batches = _batches(n_batches, 8, size, f"{name}-{size}")
+            first = _train_pass(model, optimizer, batches)
+            later = max(_train_pass(model, optimizer, batches) for _ in range(repeats))
+            model.eval()
+            _inference(model, batches[:1])
+            inference = max(_inference(model, batches) for _ in range(repeats))
+            context = {"suite": "baselines", "size": size, "batch": 8, "threads": torch.get_num_threads()}
+            rows += [
+                {**context, "name": f"{name}: train, first pass", "value": round(first, 2), "unit": "samples/s"},
+                {
+                    **context,
+                    "name": f"{name}: train, later passes (best of {repeats})",
+                    "value": round(later, 2),
+                    "unit": "samples/s",
+                },
+                {
+                    **context,
+                    "name": f"{name}: inference (best of {repeats})",
+                    "value": round(inference, 2),
+                    "unit": "images/s",
+                },
+            ]
+    return rows

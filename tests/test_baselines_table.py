@@ -1,0 +1,113 @@
+"""The Table 1 comparison: arithmetic on hand-made job dirs, and ``+experiment=baselines`` end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pandas as pd
+import pytest
+from omegaconf import OmegaConf
+from scipy import stats
+
+from pico_lab.reports.comparison_table import ComparisonTable, interval_half_width
+
+
+def make_job(sweep, name: str, method: str, seed: int, per_class: dict | None, error: str | None = None) -> None:
+    job = sweep / name
+    (job / ".hydra").mkdir(parents=True)
+    OmegaConf.save(OmegaConf.create({"seed": seed, "model": {"_target_": "x"}}), job / ".hydra" / "config.yaml")
+    choices = {"hydra": {"runtime": {"choices": {"model": method}}}}
+    OmegaConf.save(OmegaConf.create(choices), job / ".hydra" / "hydra.yaml")
+    OmegaConf.save(OmegaConf.create([f"model={method}", f"seed={seed}"]), job / ".hydra" / "overrides.yaml")
+    if per_class is not None:
+        (job / "metrics.json").write_text(json.dumps({"per_class": per_class, "mean": {}}))
+    if error:
+        (job / "error.txt").write_text(error)
+
+
+def scores(o: float, i: float, a: float) -> dict:
+    return {"O-AUROC": o, "I-AUROC": i, "AUPRO": a}
+
+
+def test_table_values_improvement_interval_and_failures(tmp_path):
+    sweep = tmp_path / "sweep"
+    # Dinomaly: unified, two seeds. PiCo: class-separated (one job per class), two seeds.
+    make_job(sweep, "d0", "dinomaly", 0, {"Cube": scores(0.80, 0.70, 0.60), "Dice": scores(0.90, 0.80, 0.70)})
+    make_job(sweep, "d1", "dinomaly", 1, {"Cube": scores(0.84, 0.72, 0.62), "Dice": scores(0.94, 0.82, 0.72)})
+    make_job(sweep, "p0c", "pico", 0, {"Cube": scores(0.90, 0.75, 0.65)})
+    make_job(sweep, "p0d", "pico", 0, {"Dice": scores(1.00, 0.85, None)})
+    make_job(sweep, "p1c", "pico", 1, {"Cube": scores(0.92, 0.77, 0.67)})
+    make_job(sweep, "p1d", "pico", 1, {"Dice": scores(0.98, 0.83, 0.75)})
+    make_job(sweep, "r0", "rdpp", 0, None, error="Traceback\nRuntimeError: out of memory")
+    paths = ComparisonTable(name="t", interval="t95").build(sweep)
+    assert [p.name for p in paths] == ["t.md", "t.csv", "t.tex", "t_long.csv"]
+    table = pd.read_csv(sweep / "t.csv", keep_default_na=False).set_index("Category")
+    dino, pico = "Dinomaly (O-AUROC/I-AUROC/AUPRO)", "PiCo (O-AUROC/I-AUROC/AUPRO)"
+    improvement = "Improvement (PiCo vs Dinomaly)"
+    assert list(table.columns) == [dino, "RD++ (O-AUROC/I-AUROC/AUPRO)", pico, improvement]
+    assert table.loc["Cube", dino] == "82.0/71.0/61.0" and table.loc["Cube", pico] == "91.0/76.0/66.0"
+    assert table.loc["Dice", pico] == "99.0/84.0/75.0"  # AUPRO undefined for seed 0: seed 1 only
+    assert table.loc["Cube", improvement] == "+9.0 / +5.0 / +5.0"
+    # Class means per seed: Dinomaly O 0.85, 0.89; PiCo O 0.95, 0.95; PiCo AUPRO 0.65 (seed 0: Cube only), 0.71.
+    assert table.loc["Average", dino] == "87.0/76.0/66.0"
+    assert table.loc["Average", pico] == "95.0/80.0/68.0"
+    assert table.loc["Average", improvement] == "+8.0 / +4.0 / +2.0"
+    half = stats.t.ppf(0.975, 1) * math.sqrt(0.0008) / math.sqrt(2)  # std of (0.85, 0.89) = sqrt(0.0008)
+    spread = table.loc["± (95 % t-interval over seeds)", dino].split("/")[0]
+    assert spread == f"±{100 * half:.1f}"
+    assert table.loc["runs", "RD++ (O-AUROC/I-AUROC/AUPRO)"] == "0/1"
+    assert table.loc["Cube", "RD++ (O-AUROC/I-AUROC/AUPRO)"] == "failed"
+    assert table.loc["runs", pico] == "4/4"
+    long = pd.read_csv(sweep / "t_long.csv")
+    assert len(long) == 2 * 2 * 3 + 4 * 3 and set(long["method"]) == {"dinomaly", "pico"}
+    assert "FAILED: RuntimeError: out of memory" in (sweep / "sweep_summary.md").read_text()
+    tex = (sweep / "t.tex").read_text()
+    assert r"\toprule" in tex and r"$\pm$" in tex
+
+
+def test_interval_kinds_and_bad_settings():
+    assert interval_half_width([0.5]) is None
+    assert interval_half_width([1.0, 3.0], "std") == pytest.approx(math.sqrt(2))
+    assert interval_half_width([1.0, 2.0, 3.0]) == pytest.approx(stats.t.ppf(0.975, 2) / math.sqrt(3))
+    with pytest.raises(ValueError, match="interval"):
+        ComparisonTable(interval="ci")
+
+
+TINY = [
+    "data=synthetic",
+    "data.image_size=28",
+    "data.train_objects=2",
+    "data.val_objects=1",
+    "data.test_objects=2",
+    "data.views=2",
+    "trainer.max_steps=2",
+    "trainer.limit_val_batches=1",
+    "trainer.limit_test_batches=2",
+    "callbacks.evaluator.bootstrap_samples=0",
+    'hydra.sweeper.params.seed="0,1"',
+    "hydra.sweep.subdir=${hydra.job.num}",
+]
+
+
+def test_baselines_experiment_runs_the_grid_and_writes_table_1(cli, tmp_path):
+    sweep = tmp_path / "sweep"
+    result = cli(
+        "+experiment=baselines",
+        *TINY,
+        f"hydra.sweep.dir={sweep}",
+        f"paths.root_dir={tmp_path}",
+        env={"OMP_NUM_THREADS": "1"},
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    table = pd.read_csv(sweep / "baselines.csv", keep_default_na=False).set_index("Category")
+    methods = ["Dinomaly", "RD++", "MSFlow", "INP-Former", "PiCo"]
+    assert [c.split(" (")[0] for c in table.columns] == [*methods, "Improvement"]
+    assert list(table.index) == ["stripes", "waves", "Average", "± (95 % t-interval over seeds)", "runs"]
+    assert (table.loc["runs"].iloc[:5] == "2/2").all(), table.loc["runs"].tolist()
+    assert all(len(cell.split("/")) == 3 for cell in table.loc["Average"].iloc[:5])
+    for suffix in ("md", "tex"):
+        assert (sweep / f"baselines.{suffix}").is_file()
+    jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
+    assert len(jobs) == 10
