@@ -1,11 +1,11 @@
 # Primary config of `python -m pico_lab`. Groups: see README "Config groups".
 # `experiment` is deliberately absent from this list so that `+experiment=NAME` works.
 defaults:
-  - data: synthetic
+  - data: pico_sim        # the embedded MuJoCo data set (rendered on first use)
   # uniform (paper §4.1) | official (each method's published schedule). Listed before `model`:
   # Hydra resolves the defaults-list interpolation in protocol/official.yaml against later entries.
   - protocol: uniform
-  - model: toy
+  - model: pico
   - trainer: cpu
   - logger: csv
   - callbacks: default
@@ -13,6 +13,12 @@ defaults:
   - hydra: default
   - _self_
   - optional hparams_search: null   # e.g. hparams_search=pico_optuna (Optuna sweeper); after _self_
+
+# The main job's budget (python -m pico_lab): fixed optimiser steps, bf16 on CPU.
+trainer:
+  max_epochs: -1
+  max_steps: 300
+  precision: bf16-mixed
 
 task: train            # train | test | list | bench | make_data | active | report | predict | export
 experiment_name: default

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra.utils import instantiate
+from hydra.utils import get_object, instantiate
 from omegaconf import OmegaConf
 
 from pico_lab import CONF_DIR, registry
@@ -14,7 +14,7 @@ from pico_lab.configs import compose_config, config_targets, group_options, load
 
 # Groups the primary config selects (``group=option``) vs. groups only referenced by other configs
 # (composed into a probe slot with ``+group@probe=option``).
-PRIMARY_GROUPS = ("data", "model", "trainer", "logger", "callbacks")
+PRIMARY_GROUPS = ("data", "model", "protocol", "trainer", "logger", "callbacks")
 PLUGIN_GROUPS = tuple(g for groups in registry.CONFIG_GROUPS.values() for g in groups)
 
 
@@ -31,9 +31,17 @@ def _compose(overrides, tmp_path: Path):
 
 
 def _instantiate_node(node):
-    """Instantiate a node that is either a ``_target_`` config or a dict of them."""
+    """Instantiate a node that is either a ``_target_`` config or a dict of them.
+
+    Options that need a user's file (``path: ???``, e.g. official checkpoints) cannot be built here:
+    for them the ``_target_`` must still resolve; their own tests check the clear error.
+    """
     if node is None:
         return None
+    missing = OmegaConf.missing_keys(node)
+    if missing:
+        assert all(k.endswith(("path", "arch", "layers")) for k in missing), f"mandatory values {missing}"
+        return get_object(node._target_)
     if "_target_" in node:
         return instantiate(node, _convert_="all")
     return {k: _instantiate_node(v) for k, v in node.items() if v is not None}
@@ -44,6 +52,9 @@ def test_primary_group_option_composes_and_instantiates(group, option, tmp_path)
     cfg = _compose([f"{group}={option}"], tmp_path)
     if group == "trainer" and cfg.trainer.accelerator == "gpu" and not torch.cuda.is_available():
         cfg.trainer.accelerator = "cpu"  # no GPU here: every other argument is still checked
+    if group == "protocol":  # a global config: it sets the optimiser and scheduler partials
+        assert cfg.protocol_name == option and instantiate(cfg.optimizer) is not None
+        return
     assert _instantiate_node(cfg[group]) is not None or group == "logger"
 
 
@@ -51,6 +62,20 @@ def test_primary_group_option_composes_and_instantiates(group, option, tmp_path)
 def test_plugin_group_option_composes_and_instantiates(group, option, tmp_path):
     cfg = _compose([f"+{group}@probe={option}"], tmp_path)
     assert _instantiate_node(cfg.probe) is not None
+
+
+@pytest.mark.parametrize("option", group_options("ablation"))
+def test_ablation_variant_composes_with_pico_and_instantiates(option, tmp_path):
+    cfg = _compose(["model=pico", f"+ablation={option}"], tmp_path)
+    assert cfg.ablation_variant == option
+    assert _instantiate_node(cfg.model) is not None
+
+
+@pytest.mark.parametrize("model", group_options("model"))
+def test_official_protocol_exists_for_every_model(model, tmp_path):
+    cfg = _compose([f"model={model}", "protocol=official"], tmp_path)
+    assert cfg.protocol_name == "official"
+    instantiate(cfg.optimizer)
 
 
 @pytest.mark.parametrize("option", group_options("experiment"))
@@ -61,7 +86,7 @@ def test_experiment_composes(option, tmp_path):
 
 
 def test_every_group_directory_is_known():
-    known = set(PLUGIN_GROUPS) | set(PRIMARY_GROUPS) | {"paths", "hydra", "experiment"}
+    known = set(PLUGIN_GROUPS) | set(PRIMARY_GROUPS) | {"paths", "hydra", "experiment", "ablation", "hparams_search"}
     unexpected = [g for g in _all_groups() if g not in known and g.split("/")[0] not in known]
     assert not unexpected, f"config groups nobody tests: {unexpected}"
 

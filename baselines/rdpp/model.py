@@ -15,6 +15,7 @@ top 1 %: ``score_fraction=0.01``). Uncertainty: the mean over levels and pixels 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -60,8 +61,9 @@ class RDPP(AnomalyModel):
     """Teacher pyramid, multi-projection, OCBE, reverse-distillation student; synthetic anomalies in training.
 
     ``backbone``: a CNN :class:`~pico_lab.backbones.base.FrozenBackbone` with 3 levels (WideResNet50-2
-    layers 1-3 officially; EfficientNet-Lite0 levels 1-3 by default here). ``synthesizer``: the
-    anomaly generator (:class:`~baselines.rdpp.anomalies.AnomalySynthesizer`). Projection parameters
+    layers 1-3 officially; EfficientNet-Lite0 levels 1-3 by default here). ``synthesizer``: the keyword
+    arguments of the anomaly generator (:class:`~baselines.rdpp.anomalies.AnomalySynthesizer`; a plain
+    mapping, so that a checkpoint's config names no unregistered class). Projection parameters
     carry ``lr_group = "projection"`` so that the official optimiser gives them their own learning
     rate (:func:`baselines.rdpp.optim.grouped_adam`). ``decoder_output_relu=None`` decides from the
     teacher: ReLU student outputs (official) when the teacher's features are non-negative (ResNets),
@@ -71,7 +73,7 @@ class RDPP(AnomalyModel):
     def __init__(
         self,
         backbone: nn.Module,
-        synthesizer: AnomalySynthesizer | None = None,
+        synthesizer: Mapping[str, Any] | AnomalySynthesizer | None = None,
         losses: Mapping[str, WeightedLoss] | None = None,
         ocbe_depth: int = 3,
         ocbe_width: int | None = None,
@@ -98,7 +100,9 @@ class RDPP(AnomalyModel):
             with torch.no_grad():
                 probe = backbone(torch.rand(2, 3, 64, 64, generator=torch.Generator().manual_seed(0)))
             decoder_output_relu = all(bool((f >= 0).all()) for f in probe)
-        self.synthesizer = synthesizer if synthesizer is not None else AnomalySynthesizer()
+        if not isinstance(synthesizer, AnomalySynthesizer):
+            synthesizer = AnomalySynthesizer(**dict(synthesizer or {}))
+        self.synthesizer = synthesizer
         self.projection = MultiProjection(channels)
         self.ocbe = OneClassBottleneck(channels, ocbe_depth, ocbe_width, embed_dim)
         self.decoder = ReverseDecoder(

@@ -10,5 +10,6 @@ num_workers: 2
 pin_memory: false
 val_fraction: 0.1
 val_seed: 0
+shuffle_seed: ${seed}   # train order = f(seed, epoch): exact mid-epoch resume
 verify: header
 on_error: raise

@@ -12,6 +12,7 @@ num_workers: 2
 pin_memory: false
 val_fraction: 0.1
 val_seed: 0
+shuffle_seed: ${seed}   # train order = f(seed, epoch): exact mid-epoch resume
 pairs: null             # null | illumination | view | mixed
 train_ratio: 0.6
 split_seed: 42

@@ -13,13 +13,15 @@ views: null             # e.g. [A000, A060] to use a subset
 illuminations: null     # e.g. [I01]
 image_size: 256         # model input size (224 for ViTs, 256 for CNNs)
 mask_size: 256          # evaluation size of masks (nearest)
-batch_size: 16
+batch_size: 8            # + 8 partners (pairs) = 16 images per step, as Dinomaly's batch 16
 eval_batch_size: null   # null = batch_size
 num_workers: 2
 pin_memory: false
 val_fraction: 0.1       # of each class's training objects (never test objects)
 val_seed: 0
-pairs: null             # null | illumination | view | mixed  (invariance pairs in the train loader)
+shuffle_seed: ${seed}   # train order = f(seed, epoch): exact mid-epoch resume
+pairs: mixed            # null | illumination | view | mixed: each training image comes with a partner of
+                        # the same object under another light or view (DIR, Retinex); pipelines train on both
 train_ratio: 0.6        # M2AD's official split
 split_seed: 42
 verify: header          # none | header | full

@@ -7,4 +7,6 @@ defaults:
 experiment_name: smoke
 trainer:
   max_epochs: 2
+  max_steps: -1
+  precision: 32-true
   log_every_n_steps: 1

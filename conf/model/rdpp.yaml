@@ -9,8 +9,7 @@ defaults:
   - _self_
 
 _target_: baselines.rdpp.model.RDPP
-synthesizer:
-  _target_: baselines.rdpp.anomalies.AnomalySynthesizer
+synthesizer:            # keyword arguments of baselines.rdpp.anomalies.AnomalySynthesizer
   kind: simplex          # simplex (RD++ official) | draem (M2AD's wrapper: Perlin mask + textures)
   amplitude: 0.2         # simplex: noise amplitude added to the [0, 1] image
   min_size: 0.0390625    # simplex: patch side in [min_size, max_size) x image side (10/256 .. 1/8)

@@ -10,9 +10,9 @@ Per view the generator measures, from the rendered (or recorded) RGB image and g
   by at least ``shadow_drop`` (relative); without one (recorded data) when its luma is at most
   ``shadow_level``.
 
-A defective object's view is hard when the defect is hidden (``defect_pixels < visible_pixels``:
+A defective object's view is hard when the defect is hidden (``defect_pixels < hidden_pixels``:
 ``occluded``) or mostly under the glare (``defect_glare >= defect_glare_fraction``: ``glare``); it is
-*solvable* when some candidate pose shows the defect (enough pixels, not under the glare). A normal
+*solvable* when some candidate pose shows the defect (at least ``visible_pixels``, not under the glare). A normal
 object's view is hard under strong glare (``object_glare >= object_glare_fraction``) or strong shadow
 (``object_shadow >= object_shadow_fraction``). No model is involved.
 """
@@ -34,6 +34,7 @@ class HardCaseCriteria:
     glare_level: int = 245
     shadow_level: int = 35
     shadow_drop: float = 0.5
+    hidden_pixels: int = 20  # fewer visible defect pixels: the defect is hidden (self-occlusion)
     visible_pixels: int = 60  # a defect this large (and not under the glare) counts as visible
     defect_glare_fraction: float = 0.5
     object_glare_fraction: float = 0.03
@@ -55,7 +56,8 @@ def view_stats(rgb: np.ndarray, defect_mask: np.ndarray | None, object_mask: np.
     """Ground-truth statistics of one view (see the module docstring); masks are (H, W) bool."""
     for name, image in (("rgb", rgb), ("shadowless", shadowless)):
         if image is not None and (image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8):
-            raise ValueError(f"view_stats: {name} must be an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
+            raise ValueError(f"view_stats: {name} must be an (H, W, 3) uint8 RGB image, got {image.shape} "
+                             f"{image.dtype}")
     glare = rgb.min(axis=2) >= criteria.glare_level
     luma = rgb.astype(np.float32) @ LUMA
     if shadowless is None:
@@ -85,7 +87,7 @@ def defect_visible(stats: dict, criteria: HardCaseCriteria) -> bool:
 def hard_reason(stats: dict, label: int, criteria: HardCaseCriteria) -> str | None:
     """Why this view is hard for an object of ``label`` (None: it is not hard)."""
     if label:
-        if stats.get("defect_pixels", 0) < criteria.visible_pixels:
+        if stats.get("defect_pixels", 0) < criteria.hidden_pixels:
             return "occluded"
         if stats.get("defect_glare", 0.0) >= criteria.defect_glare_fraction:
             return "glare"

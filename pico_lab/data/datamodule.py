@@ -13,11 +13,13 @@ import random
 from collections import defaultdict
 
 import lightning as L
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
+from torchdata.stateful_dataloader import StatefulDataLoader
 
 from pico_lab.data.errors import DataError
 from pico_lab.data.pairs import PAIR_MODES, PairedDataset
 from pico_lab.data.records import ImageDataset, SampleRecord
+from pico_lab.data.sampling import EpochShuffleSampler, ShardSampler
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +63,7 @@ class RecordDataModule(L.LightningDataModule):
         val_fraction: float = 0.1,
         val_seed: int = 0,
         pairs: str | None = None,
+        shuffle_seed: int = 0,
     ) -> None:
         super().__init__()
         if pairs is not None and pairs not in PAIR_MODES:
@@ -74,6 +77,7 @@ class RecordDataModule(L.LightningDataModule):
         self.val_fraction = val_fraction
         self.val_seed = val_seed
         self.pairs = pairs
+        self.shuffle_seed = shuffle_seed
         self.train_records: list[SampleRecord] = []
         self.val_records: list[SampleRecord] = []
         self.test_records: list[SampleRecord] = []
@@ -105,25 +109,32 @@ class RecordDataModule(L.LightningDataModule):
     def dataset(self, records: list[SampleRecord]) -> ImageDataset:
         return ImageDataset(records, self.image_size, self.mask_size)
 
-    def _loader(self, dataset: Dataset, shuffle: bool, batch_size: int) -> DataLoader:
-        return DataLoader(
-            dataset, batch_size=batch_size, shuffle=shuffle, num_workers=self.num_workers,
+    def _loader(self, dataset: Dataset, shuffle: bool, batch_size: int) -> StatefulDataLoader:
+        # As the synthetic datamodule: a stateful loader whose order depends only on (seed, epoch), so
+        # a mid-epoch resume replays the batches of an uninterrupted run; DDP shards without padding.
+        sampler = ShardSampler(len(dataset))
+        if shuffle:
+            sampler = EpochShuffleSampler(len(dataset), self.shuffle_seed)
+            # on a resumed run the loader is built before Lightning's first set_epoch call
+            sampler.set_epoch(self.trainer.current_epoch if self.trainer is not None else 0)
+        return StatefulDataLoader(
+            dataset, batch_size=batch_size, sampler=sampler, num_workers=self.num_workers,
             pin_memory=self.pin_memory, persistent_workers=self.num_workers > 0,
         )
 
-    def train_dataloader(self) -> DataLoader:
+    def train_dataloader(self) -> StatefulDataLoader:
         dataset: Dataset = self.dataset(self.train_records)
         if self.pairs is not None:
             dataset = PairedDataset(dataset, self.pairs)
         return self._loader(dataset, shuffle=True, batch_size=self.batch_size)
 
-    def val_dataloader(self) -> DataLoader | list:
+    def val_dataloader(self) -> StatefulDataLoader | list:
         if not self.val_records:
             return []
         return self._loader(self.dataset(self.val_records), shuffle=False, batch_size=self.eval_batch_size)
 
-    def test_dataloader(self) -> DataLoader:
+    def test_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.dataset(self.test_records), shuffle=False, batch_size=self.eval_batch_size)
 
-    def predict_dataloader(self) -> DataLoader:
+    def predict_dataloader(self) -> StatefulDataLoader:
         return self.test_dataloader()

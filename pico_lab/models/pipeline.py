@@ -23,6 +23,7 @@ from torchvision.transforms.functional import gaussian_blur
 from pico_lab.backbones.cache import FeatureCache, cache_key
 from pico_lab.models.base import AnomalyModel, WeightedLoss, top_k_mean
 from pico_lab.registry import register
+from pico_lab.data.batch_pairs import with_partners
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,16 @@ class FusedEncoder(nn.Module):
         return fused[0], fused[1:]
 
 
+class _Mapped:
+    """A re-iterable view of a data loader with ``fn`` applied to each batch."""
+
+    def __init__(self, batches, fn) -> None:
+        self.batches, self.fn = batches, fn
+
+    def __iter__(self):
+        return (self.fn(b) for b in self.batches)
+
+
 @register("model", "pipeline")
 class CanonicalizationPipeline(AnomalyModel):
     """Photometric stage, frozen encoder, bottleneck, decoder and scorer, each a plugin.
@@ -94,8 +105,10 @@ class CanonicalizationPipeline(AnomalyModel):
         blur_sigma: float = 4.0,
         feature_cache: bool = True,
         cache_storage: str = "memory",
+        input_size: int | None = 224,
     ) -> None:
         super().__init__(losses)
+        self.input_size = input_size
         self.photometric = photometric if photometric is not None else nn.Identity()
         self.encoder_groups = [list(g) for g in encoder_groups]
         self.encoder = FusedEncoder(backbone, self.encoder_groups)
@@ -150,7 +163,7 @@ class CanonicalizationPipeline(AnomalyModel):
         """Before fitting: pre-train Stage I once if it asks for it (then it is frozen)."""
         stage = self.photometric
         if hasattr(stage, "pretrain") and stage.pretrain_steps > 0 and not bool(stage.pretrained):
-            stage.pretrain(train_batches)
+            stage.pretrain(_Mapped(train_batches, with_partners))
 
     def encode(self, x_norm: Tensor, keys: Sequence[str] | None) -> tuple[Tensor, list[Tensor]]:
         """(bottleneck input, encoder group means); cached for training images when Stage I is frozen."""
@@ -162,8 +175,16 @@ class CanonicalizationPipeline(AnomalyModel):
             self._cache = FeatureCache(self.encoder, storage=self.cache_storage, key=cache_key(stage_state))
         return self.encoder.split(self._cache(x_norm, list(keys)))
 
+    def compute_losses(self, batch: dict, step: int) -> dict[str, Tensor]:
+        return super().compute_losses(with_partners(batch), step)
+
     def forward(self, batch: dict) -> dict[str, Tensor]:
         image = batch["image"]
+        if self.input_size and tuple(image.shape[-2:]) != (self.input_size, self.input_size):
+            # The encoder's input size (224 = 16 x 16 patches of 14) whatever size the data has
+            # (256 on M2AD / PiCo-Sim, as the paper's protocol); maps go back to the mask size.
+            image = F.interpolate(image, size=(self.input_size, self.input_size), mode="bilinear",
+                                  antialias=True, align_corners=False)
         outputs: dict = {"image": image}
         if hasattr(self.photometric, "decompose"):
             outputs["illumination"], x_norm = self.photometric.decompose(image)

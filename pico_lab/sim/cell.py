@@ -80,6 +80,7 @@ class CellConfig:
         "g_base_mount", "g_base",
     )
     defect_segments: int = 14  # box slots for scratch and crack polylines
+    texture_size: int = 128  # side of each cube-map face of the object texture
     rigs: tuple[str, ...] = tuple(LIGHT_RIGS)
 
     def camera_position(self) -> np.ndarray:
@@ -188,7 +189,7 @@ def build_spec(template: ObjectTemplate, cfg: CellConfig) -> mujoco.MjSpec:
         if geom.group == 2 and geom.parent.name.startswith(ARM_PREFIX):
             geom.group = GROUP_HIDDEN if geom.parent.name in hidden else GROUP_ROBOT
 
-    _add_object(spec, template.nominal(), cfg)
+    _add_object(spec, template.instance(None, texture_size=cfg.texture_size), cfg)
     return spec
 
 

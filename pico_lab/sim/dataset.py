@@ -76,6 +76,7 @@ class SimDatasetConfig:
     gl_backend: str = "egl"
     defects: dict = field(default_factory=dict)  # overrides of pico_lab.sim.defects.DefectConfig
     cell: dict = field(default_factory=dict)  # overrides of pico_lab.sim.cell.CellConfig
+    ik: dict = field(default_factory=dict)  # overrides of pico_lab.sim.ik.IKConfig
 
     def __post_init__(self) -> None:
         from pico_lab.sim.lights import LIGHT_RIGS
@@ -110,8 +111,9 @@ class SimDatasetConfig:
             raise ValueError(f"data.sim: unknown key(s) {unknown}; known keys: {', '.join(sorted(known))}")
         from pico_lab.sim.cell import CellConfig
         from pico_lab.sim.defects import DefectConfig
+        from pico_lab.sim.ik import IKConfig
 
-        for key, sub in (("defects", DefectConfig), ("cell", CellConfig)):
+        for key, sub in (("defects", DefectConfig), ("cell", CellConfig), ("ik", IKConfig)):
             extra = sorted(set(values.get(key) or {}) - set(_defaults_of(sub)))
             if extra:
                 raise ValueError(f"data.sim.{key}: unknown key(s) {extra}; known: {', '.join(_defaults_of(sub))}")
@@ -142,6 +144,11 @@ class SimDatasetConfig:
         from pico_lab.sim.defects import DefectConfig
 
         return DefectConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.defects.items()})
+
+    def ik_config(self):
+        from pico_lab.sim.ik import IKConfig
+
+        return IKConfig(**self.ik)
 
     def object_plan(self, category: str) -> list[tuple[str, str, int]]:
         """(object name, status, index): Good objects 000.., then NG objects numbered after them."""
@@ -184,7 +191,7 @@ def _open_category(category: str, cfg: SimDatasetConfig, gl) -> _ClassRenderer:
     cell = InspectionCell(template(category), cfg.cell_config())
     cell.settle_gripper()
     renderer = CellRenderer(cell, backend=cfg.gl_backend, gl_context=gl)
-    return _ClassRenderer(cell, renderer, ArmIK(cell), DefectSampler(cell, cfg.defect_config()))
+    return _ClassRenderer(cell, renderer, ArmIK(cell, cfg.ik_config()), DefectSampler(cell, cfg.defect_config()))
 
 
 def _render_object(
@@ -197,7 +204,7 @@ def _render_object(
 
     rng = object_rng(cfg.seed, category, status, index)
     obj = template(category).instance(
-        rng, cfg.scale_jitter, cfg.color_jitter, cfg.grasp_yaw_deg, cfg.grasp_tilt_deg
+        rng, cfg.scale_jitter, cfg.color_jitter, cfg.grasp_yaw_deg, cfg.grasp_tilt_deg, cr.cell.cfg.texture_size
     )
     cell, renderer = cr.cell, cr.renderer
     cell.apply_object(obj)

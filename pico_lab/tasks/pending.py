@@ -6,9 +6,7 @@ from omegaconf import DictConfig
 
 from pico_lab.registry import register
 
-PENDING = {
-    "active": "closed-loop active evaluation (issue #8)",
-}
+PENDING: dict[str, str] = {}
 
 
 def _pending(name: str, what: str):

@@ -16,7 +16,7 @@ from torch import Tensor
 
 from pico_lab.models.base import WeightedLoss
 from pico_lab.registry import register
-from plugins.losses.pairs import illumination_pairs, pose_pairs
+from pico_lab.data.batch_pairs import illumination_pairs, pose_pairs
 
 
 @register("loss", "dir")

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from pico_lab.models.base import WeightedLoss
 from pico_lab.registry import register
-from plugins.losses.pairs import illumination_pairs
+from pico_lab.data.batch_pairs import illumination_pairs
 
 
 def quantize_8bit(x: Tensor) -> Tensor:

@@ -68,6 +68,7 @@ class RetinexStage(nn.Module):
         optimizer = torch.optim.AdamW(self.net.parameters(), lr=self.pretrain_lr)
         step, last = 0, {}
         while step < self.pretrain_steps:
+            before = step
             for batch in batches:
                 light, reflectance = self.decompose(batch["image"])
                 terms = self.loss.terms(batch["image"].float(), light, reflectance, batch)
@@ -81,7 +82,7 @@ class RetinexStage(nn.Module):
                 step += 1
                 if step >= self.pretrain_steps:
                     break
-            if step == 0:
+            if step == before:
                 raise ValueError("retinex pretraining got no training batches")
         self.pretrained.fill_(True)
         if self.frozen:

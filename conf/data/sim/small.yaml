@@ -21,3 +21,4 @@ png_compression: 1
 gl_backend: egl
 defects: {}     # overrides of pico_lab.sim.defects.DefectConfig (e.g. {types: [scratch, stain]})
 cell: {}        # overrides of pico_lab.sim.cell.CellConfig (e.g. {fovy_deg: 16, offsamples: 0})
+ik: {}          # overrides of pico_lab.sim.ik.IKConfig (e.g. {position_tol: 1.0e-5})

@@ -10,6 +10,29 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+PAIR_FIELDS = ("image", "mask", "label", "object_label", "category", "object", "view", "illumination", "path",
+               "mask_path")
+
+
+def with_partners(batch: dict) -> dict:
+    """Append the partners the data module attached (``batch["pair"]``) as extra samples.
+
+    The paired data module (``data.pairs=illumination|view|mixed``) gives each sample one partner
+    of the same object under another condition; as extra rows of the batch, the in-batch pair
+    search below finds them. A batch without ``pair`` is returned unchanged.
+    """
+    pair = batch.get("pair")
+    if not pair:
+        return batch
+    merged = dict(batch)
+    merged.pop("pair")
+    merged.pop("pair_type", None)
+    for key in PAIR_FIELDS:
+        if key in batch and key in pair:
+            a, b = batch[key], pair[key]
+            merged[key] = torch.cat([a, b]) if isinstance(a, Tensor) else list(a) + list(b)
+    return merged
+
 
 def _pairs(keys: list[tuple], differs: list[str]) -> tuple[Tensor, Tensor]:
     first: dict[tuple, int] = {}

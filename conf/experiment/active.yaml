@@ -1,0 +1,42 @@
+# @package _global_
+# Closed-loop active canonicalization (paper §3.6 Algorithm 1, §4.4 Fig. 6; issue #8):
+# every policy on every environment's hard cases with one trained model.
+#   python -m pico_lab +experiment=active ckpt=PATH          # a checkpoint of task=train (PiCo-Sim)
+#   python -m pico_lab +experiment=active                    # trains the default (PiCo) first
+#   python -m pico_lab +experiment=active active.num_cases=8 # a quick look
+#   python -m pico_lab +experiment=active '~active.envs.replay'   # sim arm only
+#   python -m pico_lab +experiment=active active.passive_models.dinomaly=PATH   # passive baseline rows
+defaults:
+  - /env@active.envs.sim_arm: sim_arm
+  - /env@active.envs.replay: replay
+  - /policy@active.policies.passive: passive
+  - /policy@active.policies.random: random
+  - /policy@active.policies.coverage: coverage
+  - /policy@active.policies.uncertainty_greedy: uncertainty_greedy
+  - /policy@active.policies.oracle: oracle
+  - override /data: pico_sim
+  - override /model: pico
+  - _self_
+
+task: active
+experiment_name: active
+data:
+  image_size: 224          # the ViT input size (PiCo's M2AD setting)
+trainer:                   # only used when no ckpt is given (the default model is trained first)
+  max_epochs: -1
+  max_steps: 300
+  precision: bf16-mixed
+
+active:
+  num_cases: 200           # per environment; half defective, half normal (issue: >= 200)
+  case_seed: 0             # fixes the cases (objects, lights, starting views) before any model runs
+  cases_dir: ${paths.data_dir}/active_cases   # cache of generated cases (ground truth only)
+  max_moves: 3             # T of Algorithm 1
+  tau_quantile: 0.9        # tau = this quantile of U over the validation split (normal images)
+  decision_rule: min_uncertainty   # when T moves are used up: min_uncertainty | max_score (both reported)
+  max_failed_moves: 3      # a case stops after this many failed (unreachable / unsettled) moves
+  autocast: auto           # auto (as the model was trained) | bf16 | fp32
+  batch_size: 16           # images per forward pass (calibration, oracle peeks)
+  strip_cases: 4           # per-case strip images for the first cases of every policy
+  passive_models: {}       # name: ckpt of other models deciding at the starting view (baselines)
+  caption: "Active canonicalization: accuracy (%) after k re-orientations with 95% Wilson intervals"

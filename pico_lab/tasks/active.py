@@ -1,0 +1,214 @@
+"""``task=active`` (``python -m pico_lab +experiment=active``): the closed-loop evaluation of issue #8.
+
+Order of work, so that nothing about the cases can depend on the model:
+
+1. the data config the model was (or will be) trained on: the checkpoint's (``ckpt=PATH``) or ``cfg.data``;
+2. every environment of ``active.envs`` generates (or reads from its cache) its hard cases from
+   ground truth only, and ``cases_<env>.json`` is written to the run dir;
+3. the model: ``ckpt=PATH`` (checked against ``model=`` when given on the command line), or the
+   default trained first by ``task=train`` into ``<run>/train/``;
+4. calibration on the validation split (normal training objects held out of fitting): tau, the
+   decision threshold (the checkpoint's), the prior of U per (view, light) -> ``calibration.json``;
+5. every policy of ``active.policies`` on every environment's cases (Algorithm 1), the passive
+   baselines of ``active.passive_models`` at the starting views;
+6. ``active.{md,csv,tex}``, ``active_tests.*``, ``fig6a_uncertainty.png``, ``fig6b_accuracy.png``,
+   ``strips/``, ``results.jsonl``, ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from pico_lab import registry
+from pico_lab.registry import register
+from pico_lab.tasks.common import ConfigError, output_dir
+
+log = logging.getLogger(__name__)
+
+
+def _data_config(cfg: DictConfig) -> dict:
+    """The data config of the model: from the checkpoint when given (without building the model)."""
+    if cfg.get("ckpt"):
+        from pico_lab.models.loading import CheckpointError, read_checkpoint
+
+        try:
+            return read_checkpoint(cfg.ckpt)["hyper_parameters"]["config"]["data"]
+        except (CheckpointError, KeyError) as err:
+            raise ConfigError(f"ckpt={cfg.ckpt}: {err}") from err
+    return OmegaConf.to_container(cfg.data, resolve=True)
+
+
+def _instantiate_plugins(node, kind: str) -> dict:
+    """``{name: object}`` for a dict of plugin configs (entries set to null are skipped)."""
+    out = {}
+    for name, spec in (node or {}).items():
+        if spec is None:
+            continue
+        target = spec.get("_target_") if hasattr(spec, "get") else None
+        entry = registry.find_target(target) if target else None
+        if entry is None or entry.kind != kind:
+            raise ConfigError(f"active.{kind}s.{name}: _target_ {target!r} is not a registered {kind} plugin "
+                              f"(known: {', '.join(registry.names(kind))})")
+        try:
+            out[name] = instantiate(spec, _convert_="all")
+        except Exception as err:  # noqa: BLE001 - Hydra wraps constructor errors; show the cause
+            cause = err.__cause__ or err
+            raise ConfigError(f"active.{kind}s.{name}: {cause}") from err
+    if not out:
+        raise ConfigError(f"active.{kind}s is empty: list at least one {kind}")
+    return out
+
+
+def _train_default(cfg: DictConfig, directory: Path) -> Path:
+    """Fit the configured model with ``task=train`` into ``directory``; returns its last.ckpt."""
+    from pico_lab.tasks.train import train
+
+    train_cfg = copy.deepcopy(cfg)
+    with open_dict(train_cfg):
+        train_cfg.paths.output_dir = str(directory)
+        train_cfg.ckpt = None
+    directory.mkdir(parents=True, exist_ok=True)
+    print(f"active: no ckpt given; training the default model ({cfg.model._target_}) into {directory}", flush=True)
+    train(train_cfg)
+    return directory / "checkpoints" / "last.ckpt"
+
+
+def _scorer(module, settings):
+    from pico_lab.active.scorer import ModelScorer, autocast_from_precision
+
+    config = module.hparams["config"]
+    data = config.get("data", {})
+    autocast = settings.autocast
+    if autocast == "auto":
+        autocast = autocast_from_precision((config.get("trainer") or {}).get("precision"))
+    image_size = data.get("image_size", 224)
+    return ModelScorer(module, image_size, data.get("mask_size", image_size), autocast, int(settings.batch_size))
+
+
+def _load(path: str, cfg: DictConfig):
+    from pico_lab.models.loading import CheckpointError, load_module
+    from pico_lab.tasks.predict import chosen_model
+
+    try:
+        return load_module(path, expect_model=chosen_model(cfg))
+    except CheckpointError as err:
+        raise ConfigError(str(err)) from err
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+@register("task", "active")
+def active(cfg: DictConfig) -> dict:
+    """Closed-loop evaluation of every policy on every environment's hard cases (see module docstring)."""
+    from pico_lab.active.calibration import calibrate
+    from pico_lab.active.env import EnvContext, EnvError
+    from pico_lab.active.loop import LoopSettings
+    from pico_lab.active.report import write_report
+    from pico_lab.active.runner import prepare_cases, run_policy
+
+    settings = cfg.get("active")
+    if settings is None:
+        raise ConfigError("task=active needs the active.* settings: run python -m pico_lab +experiment=active")
+    wall = time.perf_counter()
+    out = output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    data = _data_config(cfg)
+    envs = _instantiate_plugins(settings.envs, "env")
+    policies = _instantiate_plugins(settings.policies, "policy")
+
+    # 2. cases from ground truth, before any model exists
+    cases = {}
+    try:
+        for name, env in envs.items():
+            env.setup(EnvContext(data=data, data_dir=str(cfg.paths.data_dir)))
+            env_cases, payload = prepare_cases(env, int(settings.num_cases), int(settings.case_seed),
+                                               Path(settings.cases_dir) if settings.cases_dir else None)
+            cases[name] = env_cases
+            (out / f"cases_{name}.json").write_text(json.dumps(payload, indent=1))
+    except (EnvError, ValueError) as err:
+        for env in envs.values():
+            env.close()
+        raise ConfigError(str(err)) from err
+
+    # 3. the model
+    ckpt = cfg.get("ckpt") or _train_default(cfg, out / "train")
+    module = _load(str(ckpt), cfg)
+    scorer = _scorer(module, settings)
+    passive = {}
+    for name, path in (settings.passive_models or {}).items():
+        other = _load(str(path), cfg) if path else None
+        if other is None:
+            continue
+        threshold = float(other.image_threshold)
+        if not math.isfinite(threshold):
+            raise ConfigError(f"active.passive_models.{name}: {path} has no validation threshold (image_threshold "
+                              "is NaN); retrain it with task=train")
+        passive[name] = (_scorer(other, settings), threshold)
+
+    # 4. calibration on the validation split (normal data only)
+    from pico_lab.models.loading import CheckpointError, check_targets
+
+    data_cfg = module.hparams["config"]["data"]
+    try:
+        check_targets(data_cfg, f"checkpoint {ckpt} (data)")
+    except CheckpointError as err:
+        raise ConfigError(str(err)) from err
+    datamodule = instantiate(OmegaConf.create(data_cfg), _convert_="all")
+    datamodule.setup("validate")
+    calibration = calibrate(scorer, list(datamodule.val_records), float(settings.tau_quantile),
+                            float(module.image_threshold), float(module.threshold_quantile))
+    (out / "calibration.json").write_text(json.dumps(calibration.to_dict(), indent=2))
+    print(f"active: tau = {calibration.tau:.5g} (q{settings.tau_quantile} of U over {calibration.num_images} "
+          f"validation images), threshold = {calibration.threshold:.5g} ({calibration.threshold_source})", flush=True)
+    loop = LoopSettings(calibration.tau, calibration.threshold, int(settings.max_moves), str(settings.decision_rule),
+                        int(settings.max_failed_moves))
+
+    # 5. every policy on every environment
+    results: dict = {}
+    extra: dict = {}
+    results_file = out / "results.jsonl"
+    results_file.unlink(missing_ok=True)
+    timings: dict = {}
+    try:
+        for env_name, env in envs.items():
+            results[env_name], extra[env_name] = {}, {}
+            for policy_name, policy in policies.items():
+                policy.setup(calibration)
+                start = time.perf_counter()
+                print(f"active: {env_name} / {policy_name} on {len(cases[env_name])} cases", flush=True)
+                res, more = run_policy(env, policy, policy_name, scorer, cases[env_name], loop, int(cfg.seed),
+                                       int(settings.strip_cases), passive if policy_name == "passive" else None,
+                                       results_file)
+                results[env_name][policy_name] = res
+                extra[env_name].update(more)
+                timings[f"{env_name}/{policy_name}"] = round(time.perf_counter() - start, 1)
+    finally:
+        for env in envs.values():
+            env.close()
+
+    # 6. report
+    metrics = write_report(out, results, extra, calibration.to_dict(), loop.max_moves, loop.rule,
+                           int(settings.strip_cases), caption=str(settings.caption))
+    metrics["run"] = {"ckpt": str(ckpt), "commit": _git_commit(), "machine": platform.platform(),
+                      "processor": platform.processor() or platform.machine(), "policy_seconds": timings,
+                      "wall_seconds": round(time.perf_counter() - wall, 1), "num_cases": int(settings.num_cases)}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    failures = sum(r.failure is not None for by in results.values() for rs in by.values() for r in rs)
+    print((out / "active.md").read_text())
+    print(f"active: {failures} failed case episode(s); outputs in {out} ({metrics['run']['wall_seconds']} s)")
+    return metrics
