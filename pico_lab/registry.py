@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from typing import Any, Callable, TypeVar
+from typing import Any, TypeVar
 
 #: Kinds of plugin that are composed from a Hydra config group.
 PLUGIN_KINDS: tuple[str, ...] = ("stage", "loss", "model", "backbone", "policy", "datamodule", "env")

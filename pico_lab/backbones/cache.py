@@ -186,7 +186,8 @@ class FeatureCache:
                 self._put(items[i], stored, fingerprints[i])
                 entries[i] = (stored, fingerprints[i])
         return [
-            torch.stack([entry[0][layer] for entry in entries]).to(images.device, torch.float32)
+            torch.stack([entry[0][layer].float() for entry in entries]).to(images.device)  # float32 first: a float16
+            # stack inside a bf16 autocast region (Trainer precision bf16-mixed) is an autocast error
             for layer in range(len(entries[0][0]))
         ]
 

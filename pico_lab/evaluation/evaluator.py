@@ -18,10 +18,10 @@ case for one machine, and for Lightning's Hydra launcher, which gives every rank
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
 import logging
 import math
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 
 import lightning as L

@@ -21,9 +21,9 @@ from torch import Tensor, nn
 from torchvision.transforms.functional import gaussian_blur
 
 from pico_lab.backbones.cache import FeatureCache, cache_key
+from pico_lab.data.batch_pairs import with_partners
 from pico_lab.models.base import AnomalyModel, WeightedLoss, top_k_mean
 from pico_lab.registry import register
-from pico_lab.data.batch_pairs import with_partners
 
 log = logging.getLogger(__name__)
 

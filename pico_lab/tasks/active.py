@@ -36,15 +36,35 @@ from pico_lab.tasks.common import ConfigError, output_dir
 log = logging.getLogger(__name__)
 
 
+def _targets(node) -> list[str]:
+    if isinstance(node, dict):
+        return ([node["_target_"]] if "_target_" in node else []) + [t for v in node.values() for t in _targets(v)]
+    if isinstance(node, list):
+        return [t for v in node for t in _targets(v)]
+    return []
+
+
 def _data_config(cfg: DictConfig) -> dict:
-    """The data config of the model: from the checkpoint when given (without building the model)."""
+    """The model's data config: from the checkpoint when given (read, not built: no model exists yet).
+
+    A ``model=`` chosen on the command line that the checkpoint was not built from fails here, before
+    any case is generated.
+    """
     if cfg.get("ckpt"):
         from pico_lab.models.loading import CheckpointError, read_checkpoint
+        from pico_lab.tasks.predict import chosen_model
 
         try:
-            return read_checkpoint(cfg.ckpt)["hyper_parameters"]["config"]["data"]
-        except (CheckpointError, KeyError) as err:
-            raise ConfigError(f"ckpt={cfg.ckpt}: {err}") from err
+            config = read_checkpoint(cfg.ckpt)["hyper_parameters"]["config"]
+        except CheckpointError as err:
+            raise ConfigError(str(err)) from err
+        wanted = chosen_model(cfg)
+        if wanted is not None and _targets(wanted) != _targets(config.get("model", {})):
+            raise ConfigError(f"checkpoint {cfg.ckpt} holds a model built from {_targets(config.get('model'))[:4]}…, "
+                              f"but the config asks for {_targets(wanted)[:4]}…")
+        if "data" not in config:
+            raise ConfigError(f"checkpoint {cfg.ckpt} stores no data config; expected one written by task=train")
+        return config["data"]
     return OmegaConf.to_container(cfg.data, resolve=True)
 
 

@@ -14,9 +14,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from pico_lab.data.batch_pairs import illumination_pairs, pose_pairs
 from pico_lab.models.base import WeightedLoss
 from pico_lab.registry import register
-from pico_lab.data.batch_pairs import illumination_pairs, pose_pairs
 
 
 @register("loss", "dir")

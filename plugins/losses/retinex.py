@@ -15,9 +15,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from pico_lab.data.batch_pairs import illumination_pairs
 from pico_lab.models.base import WeightedLoss
 from pico_lab.registry import register
-from pico_lab.data.batch_pairs import illumination_pairs
 
 
 def quantize_8bit(x: Tensor) -> Tensor:

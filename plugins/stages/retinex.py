@@ -27,10 +27,11 @@ log = logging.getLogger(__name__)
 @register("stage", "retinex")
 class RetinexStage(nn.Module):
     def __init__(self, scale: int = 8, width: int = 32, eps: float = 1e-3, frozen: bool = True,
-                 pretrain_steps: int = 200, pretrain_lr: float = 1e-3, loss: RetinexLoss | None = None) -> None:
+                 pretrain_steps: int = 100, pretrain_lr: float = 3e-3, pretrain_size: int | None = 128,
+                 loss: RetinexLoss | None = None) -> None:
         super().__init__()
         self.scale, self.eps, self.frozen = scale, eps, frozen
-        self.pretrain_steps, self.pretrain_lr = pretrain_steps, pretrain_lr
+        self.pretrain_steps, self.pretrain_lr, self.pretrain_size = pretrain_steps, pretrain_lr, pretrain_size
         self.loss = loss if loss is not None else RetinexLoss()
         self.net = nn.Sequential(
             nn.Conv2d(3, width, 3, padding=1), nn.GELU(),
@@ -70,8 +71,12 @@ class RetinexStage(nn.Module):
         while step < self.pretrain_steps:
             before = step
             for batch in batches:
-                light, reflectance = self.decompose(batch["image"])
-                terms = self.loss.terms(batch["image"].float(), light, reflectance, batch)
+                image = batch["image"].float()
+                if self.pretrain_size and image.shape[-1] > self.pretrain_size:
+                    # L is smooth by construction: fitting it at reduced size is ~4x cheaper per step.
+                    image = F.interpolate(image, size=(self.pretrain_size, self.pretrain_size), mode="area")
+                light, reflectance = self.decompose(image)
+                terms = self.loss.terms(image, light, reflectance, batch)
                 loss = self.loss.combine(terms)
                 if not torch.isfinite(loss):
                     raise FloatingPointError(f"retinex pretraining loss is {loss.item()} at step {step}")
@@ -80,6 +85,8 @@ class RetinexStage(nn.Module):
                 optimizer.step()
                 last = {k: float(v.detach()) for k, v in terms.items()}
                 step += 1
+                if step % 25 == 0 or step == self.pretrain_steps:
+                    log.info("Stage I pre-training step %d/%d: loss %.4f", step, self.pretrain_steps, float(loss.detach()))
                 if step >= self.pretrain_steps:
                     break
             if step == before:

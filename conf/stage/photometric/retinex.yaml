@@ -3,8 +3,9 @@ scale: 8
 width: 32
 eps: 1.0e-3
 frozen: true          # pre-train once, then freeze (the encoder feature cache applies)
-pretrain_steps: 200
-pretrain_lr: 1.0e-3
+pretrain_steps: 100
+pretrain_lr: 3.0e-3
+pretrain_size: 128     # fit the (smooth) illumination field at 128 px: ~4x cheaper
 loss:
   _target_: plugins.losses.retinex.RetinexLoss
   reconstruction: 1.0

@@ -1,0 +1,93 @@
+"""``python -m pico_lab +experiment=active`` end to end on a tiny PiCo-Sim set (real MuJoCo, Lightning).
+
+One run trains the (toy) default first, generates 2 hard cases per environment, runs all five
+policies on ``sim_arm`` and ``replay`` and writes the table, both figures and the strips.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+TINY = [
+    "+experiment=active", "model=toy", "data.image_size=64", "data.mask_size=64", "data.sim.categories=[Cube]",
+    "data.sim.good_objects=5", "data.sim.ng_objects=2", "data.sim.shadow_size=256", "+data.sim.cell.offsamples=0",
+    "data.render_processes=1", "data.num_workers=0", "data.batch_size=8", "trainer.max_steps=20",
+    "trainer.precision=32-true", "logger=none", "callbacks.evaluator.pixel=false",
+    "callbacks.evaluator.bootstrap_samples=0", "callbacks.evaluator.figures=false", "active.num_cases=2",
+    "active.strip_cases=1",
+]
+POLICIES = ["passive", "random", "coverage", "uncertainty_greedy", "oracle"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from conftest import run_cli
+
+    root = tmp_path_factory.mktemp("active")
+    result = run_cli(*TINY, f"paths.root_dir={root}", timeout=600)
+    assert result.returncode == 0, result.stderr[-4000:]
+    (out,) = sorted((root / "outputs" / "runs" / "active").iterdir())
+    return root, out, result
+
+
+def test_one_command_writes_the_table_both_figures_and_strips(run):
+    _, out, result = run
+    for name in ("active.md", "active.csv", "active.tex", "active_tests.md", "fig6a_uncertainty.png",
+                 "fig6b_accuracy.png", "calibration.json", "cases_sim_arm.json", "cases_replay.json"):
+        assert (out / name).is_file(), name
+    for env in ("sim_arm", "replay"):
+        for policy in POLICIES:
+            assert (out / "strips" / env / policy / f"{env}-0000.png").is_file(), (env, policy)
+    table = (out / "active.md").read_text()
+    assert "oracle (upper bound)" in table and "Acc@3 % [95% CI]" in table
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert len(metrics["rows"]) == 2 * (1 + 4 * 2)  # per env: passive once, the others under both rules
+    assert metrics["run"]["commit"] and metrics["run"]["wall_seconds"] > 0
+    assert "no ckpt given" in result.stdout  # the default model was trained first
+
+
+def test_cases_come_first_and_calibration_from_validation(run):
+    _, out, _ = run
+    ckpt = out / "train" / "checkpoints" / "last.ckpt"
+    assert ckpt.is_file()
+    for env in ("sim_arm", "replay"):
+        payload = json.loads((out / f"cases_{env}.json").read_text())
+        assert [c["label"] for c in payload["cases"]] == [1, 0]
+        assert payload["settings"]["seed"] == 0 and payload["settings_hash"]
+        assert (out / f"cases_{env}.json").stat().st_mtime < ckpt.stat().st_mtime  # fixed before the model existed
+    calibration = json.loads((out / "calibration.json").read_text())
+    assert calibration["split"] == "val" and calibration["threshold_source"] == "checkpoint"
+    assert calibration["tau"] > 0 and calibration["num_images"] > 0
+
+
+def test_every_episode_records_poses_uncertainty_scores_and_decisions(run):
+    _, out, _ = run
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(records) == 2 * len(POLICIES) * 2
+    for record in records:
+        assert record["failure"] is None
+        assert set(record["decisions"]) == {"min_uncertainty", "max_score"}
+        assert all(len(v) == 4 for v in record["decisions"].values())
+        assert all(set(step) >= {"pose", "uncertainty", "score"} for step in record["steps"])
+        assert record["correct"]["min_uncertainty"][-1] == int(record["decisions"]["min_uncertainty"][-1] ==
+                                                                record["label"])
+        if record["env"] == "sim_arm":
+            for step in record["steps"][1:]:
+                assert step["move"]["settle_seconds"] > 0 and step["move"]["orientation_error_deg"] < 1.0
+        if record["policy"] == "passive":
+            assert record["moves"] == 0
+        if record["policy"] != "oracle":
+            assert record["peeks"] == 0
+
+
+def test_a_checkpoint_that_does_not_match_the_model_config_is_a_clear_error(run):
+    from conftest import run_cli
+
+    root, out, _ = run
+    ckpt = out / "train" / "checkpoints" / "last.ckpt"
+    args = [a for a in TINY if a != "model=toy"]
+    result = run_cli(*args, "model=pico", f"ckpt={ckpt}", f"paths.root_dir={root}", timeout=300)
+    assert result.returncode != 0
+    assert "holds a model built from" in result.stdout + result.stderr
