@@ -5,16 +5,24 @@ from __future__ import annotations
 import pandas as pd
 
 TINY_PICO = [
-    "data=synthetic", "data.image_size=28", "data.train_objects=2", "data.test_objects=2", "data.views=4",
-    "trainer.max_steps=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=2",
-    "model.photometric.pretrain_steps=2", "hydra.sweeper.params.seed=0,1",
+    "data=synthetic",
+    "data.image_size=28",
+    "data.train_objects=2",
+    "data.test_objects=2",
+    "data.views=4",
+    "trainer.max_steps=2",
+    "trainer.limit_val_batches=1",
+    "trainer.limit_test_batches=2",
+    "model.photometric.pretrain_steps=2",
+    "hydra.sweeper.params.seed=0,1",
 ]
 
 
 def test_ablation_grid_writes_tables(cli, tmp_path):
     sweep = tmp_path / "sweep"
-    result = cli("+experiment=ablation", *TINY_PICO, f"hydra.sweep.dir={sweep}", f"paths.root_dir={tmp_path}",
-                 timeout=900)
+    result = cli(
+        "+experiment=ablation", *TINY_PICO, f"hydra.sweep.dir={sweep}", f"paths.root_dir={tmp_path}", timeout=900
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     for suffix in ("md", "csv", "tex"):
         assert (sweep / f"ablation.{suffix}").is_file(), suffix

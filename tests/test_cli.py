@@ -14,7 +14,9 @@ TINY = ["trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_
 
 def _single_run_experiments() -> list[str]:
     """Experiments that do not set their own sweep (grid experiments have their own tests)."""
-    return [o for o in group_options("experiment") if "sweeper" not in str(load_option("experiment", o).get("hydra", {}))]
+    return [
+        o for o in group_options("experiment") if "sweeper" not in str(load_option("experiment", o).get("hydra", {}))
+    ]
 
 
 def _run_dirs(root: Path, kind: str) -> list[Path]:
@@ -41,7 +43,9 @@ def test_test_task_reloads_checkpoint(cli, tmp_path):
     assert cli("+experiment=smoke", f"paths.root_dir={tmp_path}").returncode == 0
     (run,) = _run_dirs(tmp_path, "runs")
     trained = json.loads((run / "metrics.json").read_text())
-    result = cli("+experiment=smoke", "task=test", f"ckpt={run / 'checkpoints' / 'last.ckpt'}", f"paths.root_dir={tmp_path}")
+    result = cli(
+        "+experiment=smoke", "task=test", f"ckpt={run / 'checkpoints' / 'last.ckpt'}", f"paths.root_dir={tmp_path}"
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     tested = [p for p in _run_dirs(tmp_path, "runs") if p != run]
     assert json.loads((tested[0] / "metrics.json").read_text())["mean"] == trained["mean"]

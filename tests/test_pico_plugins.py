@@ -52,7 +52,9 @@ def test_la3_clamps_and_gates_and_stays_finite_on_extremes():
     attn = LA3Attention(32, heads=4, clamp=0.5)
     x = torch.randn(2, 16, 32) * 100
     with torch.no_grad():
-        inner = linear_attention(*(t.reshape(2, 16, 4, 8).transpose(1, 2) for t in attn.qkv(x).chunk(3, -1)), eps=attn.eps)
+        inner = linear_attention(
+            *(t.reshape(2, 16, 4, 8).transpose(1, 2) for t in attn.qkv(x).chunk(3, -1)), eps=attn.eps
+        )
         assert inner.abs().max() > 0.5  # the clamp has work to do
         out = attn(x)
     assert out.shape == x.shape and torch.isfinite(out).all()
@@ -215,8 +217,11 @@ class _PatchBackbone(nn.Module):
 
 def test_pipeline_shapes_and_scorer():
     model = CanonicalizationPipeline(
-        backbone=_PatchBackbone(), bottleneck=DualPathBottleneck(dim=32), decoder=LA3Decoder(dim=32, heads=4),
-        losses={"cosine": GlobalCosineHardMining()}, feature_cache=False,
+        backbone=_PatchBackbone(),
+        bottleneck=DualPathBottleneck(dim=32),
+        decoder=LA3Decoder(dim=32, heads=4),
+        losses={"cosine": GlobalCosineHardMining()},
+        feature_cache=False,
     ).eval()
     batch = {"image": torch.rand(2, 3, 64, 64), "mask": torch.zeros(2, 1, 96, 96), "path": ["a", "b"]}
     out = model.predict(batch)
@@ -232,8 +237,14 @@ def test_pipeline_shapes_and_scorer():
 
 def test_pipeline_rejects_stages_whose_shapes_do_not_fit():
     with pytest.raises(ValueError, match=r"decoder width 64 \(all must be 32\)"):
-        CanonicalizationPipeline(backbone=_PatchBackbone(32), bottleneck=NoisyBottleneckMLP(dim=32),
-                                 decoder=LinearAttentionDecoder(dim=64, heads=4))
+        CanonicalizationPipeline(
+            backbone=_PatchBackbone(32),
+            bottleneck=NoisyBottleneckMLP(dim=32),
+            decoder=LinearAttentionDecoder(dim=64, heads=4),
+        )
     with pytest.raises(ValueError, match=r"bottleneck does not accept encoder tokens of shape \(1, 4, 32\)"):
-        CanonicalizationPipeline(backbone=_PatchBackbone(32), bottleneck=NoisyBottleneckMLP(dim=48),
-                                 decoder=LinearAttentionDecoder(dim=32, heads=4))
+        CanonicalizationPipeline(
+            backbone=_PatchBackbone(32),
+            bottleneck=NoisyBottleneckMLP(dim=48),
+            decoder=LinearAttentionDecoder(dim=32, heads=4),
+        )

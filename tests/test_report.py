@@ -11,8 +11,12 @@ TABLE = [
 
 def test_report_rebuilds_run_and_sweep_without_retraining(cli, tmp_path):
     sweep = tmp_path / "sweep"
-    assert cli("-m", "+experiment=smoke", "seed=0,1", *TABLE, f"hydra.sweep.dir={sweep}",
-               f"paths.root_dir={tmp_path}").returncode == 0
+    assert (
+        cli(
+            "-m", "+experiment=smoke", "seed=0,1", *TABLE, f"hydra.sweep.dir={sweep}", f"paths.root_dir={tmp_path}"
+        ).returncode
+        == 0
+    )
     job = sweep / "+experiment=smoke,seed=0"
     original = (job / "metrics.json").read_text()
     for name in ("metrics.json", "metrics_per_class.md", "qualitative.png", "roc.png"):

@@ -41,8 +41,13 @@ def test_sigkill_mid_epoch_then_resume_equals_uninterrupted(cli, tmp_path):
 
     (tmp_path / "fault.py").write_text(KILLER)
     env = {"PYTHONPATH": str(tmp_path)}
-    killed = cli(*RUN, "+callbacks.killer._target_=fault.KillAtStep", "+callbacks.killer.step=12",
-                 f"paths.root_dir={crash_root}", env=env)
+    killed = cli(
+        *RUN,
+        "+callbacks.killer._target_=fault.KillAtStep",
+        "+callbacks.killer.step=12",
+        f"paths.root_dir={crash_root}",
+        env=env,
+    )
     assert killed.returncode == -9, f"expected SIGKILL, got {killed.returncode}: {killed.stderr[-2000:]}"
     (partial,) = (crash_root / "outputs" / "runs").rglob("last.ckpt")
     assert torch.load(partial, weights_only=True)["global_step"] == 10  # step-interval checkpoint, mid-epoch 2

@@ -36,12 +36,24 @@ def test_ddp_test_metrics_equal_single_process(cli, tmp_path, checkpoint):
     assert (table_a["pred_score"].to_numpy() == table_b["pred_score"].to_numpy()).all()
 
 
-@pytest.mark.parametrize("launcher", [["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],
-                                      ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"]])
+@pytest.mark.parametrize(
+    "launcher",
+    [
+        ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],
+        ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"],
+    ],
+)
 def test_sweep_launchers_run_every_job(cli, tmp_path, launcher):
     sweep = tmp_path / "sweep"
-    result = cli("-m", "+experiment=smoke", "seed=0,1", *launcher, f"hydra.sweep.dir={sweep}",
-                 f"paths.root_dir={tmp_path}", timeout=600)
+    result = cli(
+        "-m",
+        "+experiment=smoke",
+        "seed=0,1",
+        *launcher,
+        f"hydra.sweep.dir={sweep}",
+        f"paths.root_dir={tmp_path}",
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     done = sorted(p.parent.name for p in sweep.rglob("metrics.json"))
     assert done == ["+experiment=smoke,seed=0", "+experiment=smoke,seed=1"], done

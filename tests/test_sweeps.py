@@ -14,8 +14,14 @@ TABLE = [
 
 def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
     sweep = tmp_path / "sweep"
-    args = ["-m", "+experiment=smoke", "model.width=8,-1", *TABLE,
-            f"hydra.sweep.dir={sweep}", f"paths.root_dir={tmp_path}"]
+    args = [
+        "-m",
+        "+experiment=smoke",
+        "model.width=8,-1",
+        *TABLE,
+        f"hydra.sweep.dir={sweep}",
+        f"paths.root_dir={tmp_path}",
+    ]
     first = cli(*args)
     assert first.returncode != 0 and "1 job(s) failed" in first.stderr
     ok_job, bad_job = sweep / "+experiment=smoke,model.width=8", sweep / "+experiment=smoke,model.width=-1"

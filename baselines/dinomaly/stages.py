@@ -43,8 +43,20 @@ class LinearAttention(nn.Module):
 
 @register("stage", "linear_attention")
 class LinearAttentionDecoder(StackedDecoder):
-    def __init__(self, dim: int = 384, depth: int = 8, heads: int = 8, mlp_ratio: float = 4.0, qkv_bias: bool = True,
-                 norm_eps: float = 1e-8) -> None:
-        super().__init__(dim, partial(LinearAttention, heads=heads, qkv_bias=qkv_bias), depth=depth,
-                         mlp_ratio=mlp_ratio, norm_eps=norm_eps)
+    def __init__(
+        self,
+        dim: int = 384,
+        depth: int = 8,
+        heads: int = 8,
+        mlp_ratio: float = 4.0,
+        qkv_bias: bool = True,
+        norm_eps: float = 1e-8,
+    ) -> None:
+        super().__init__(
+            dim,
+            partial(LinearAttention, heads=heads, qkv_bias=qkv_bias),
+            depth=depth,
+            mlp_ratio=mlp_ratio,
+            norm_eps=norm_eps,
+        )
         init_weights(self)

@@ -4,7 +4,8 @@
 for the rest) for the encoder's full forward (all 12 ViT blocks) and for the whole PiCo and
 Dinomaly pipelines (Stage I, encoder to block 9, bottleneck, 8 decoder blocks, map at 256 px,
 Gaussian, top-1 % score). The ratio pipeline / encoder is the target (anomalib: 0.53 here; ≥ 0.6).
-Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3, Dinomaly) and softmax decoders.
+Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3,
+Dinomaly) and softmax decoders.
 """
 
 from __future__ import annotations
@@ -33,8 +34,9 @@ def _throughput(fn, images: torch.Tensor, repeats: int) -> float:
 def _model(cfg: DictConfig, overrides: list[str]):
     from pico_lab.configs import compose_config
 
-    composed = compose_config([*overrides, f"paths.output_dir={cfg.paths.output_dir}",
-                               f"paths.cache_dir={cfg.paths.cache_dir}"])
+    composed = compose_config(
+        [*overrides, f"paths.output_dir={cfg.paths.output_dir}", f"paths.cache_dir={cfg.paths.cache_dir}"]
+    )
     return instantiate(composed.model, _convert_="all").eval()
 
 
@@ -47,26 +49,46 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
 
     encoder = Dinov2ViTS14ImgFocus(layers=list(range(12)), precision="bf16", cache_dir=cfg.paths.cache_dir)
     full = _throughput(encoder, images, repeats)
-    rows = [{"suite": "inference", "name": "encoder full forward (12 blocks), 224 px", "value": round(full, 1),
-             "unit": "img/s"}]
+    rows = [
+        {
+            "suite": "inference",
+            "name": "encoder full forward (12 blocks), 224 px",
+            "value": round(full, 1),
+            "unit": "img/s",
+        }
+    ]
     mask = torch.zeros(batch, 1, 256, 256)
     for name in ("pico", "dinomaly"):
         model = _model(cfg, [f"model={name}"])
         speed = _throughput(lambda x, m=model: m.predict({"image": x, "mask": mask}), images, repeats)
         rows += [
             {"suite": "inference", "name": f"{name} pipeline, 224 px", "value": round(speed, 1), "unit": "img/s"},
-            {"suite": "inference", "name": f"{name} / encoder", "value": round(speed / full, 3),
-             "unit": "ratio (target ≥ 0.6; anomalib 0.53)"},
+            {
+                "suite": "inference",
+                "name": f"{name} / encoder",
+                "value": round(speed / full, 3),
+                "unit": "ratio (target ≥ 0.6; anomalib 0.53)",
+            },
         ]
-    for label, overrides in (("pico (LA3)", ["model=pico"]), ("dinomaly (linear)", ["model=dinomaly"]),
-                             ("softmax decoder", ["model=dinomaly", "stage/decoder@model.decoder=softmax_attention"])):
+    for label, overrides in (
+        ("pico (LA3)", ["model=pico"]),
+        ("dinomaly (linear)", ["model=dinomaly"]),
+        ("softmax decoder", ["model=dinomaly", "stage/decoder@model.decoder=softmax_attention"]),
+    ):
         model = _model(cfg, overrides)
         for size in (224, 322, 448):  # 322 = 23 x 14 (the issue's 320 rounded to the patch)
             x = torch.rand(2, 3, size, size, generator=generator)
-            speed = _throughput(lambda t, m=model: m.predict({"image": t, "mask": torch.zeros(2, 1, 256, 256)}),
-                                x, max(1, repeats // 2))
-            rows.append({"suite": "inference", "name": f"{label} at {size} px ({(size // 14) ** 2} tokens)",
-                         "value": round(1000 / speed, 1), "unit": "ms/img"})
+            speed = _throughput(
+                lambda t, m=model: m.predict({"image": t, "mask": torch.zeros(2, 1, 256, 256)}), x, max(1, repeats // 2)
+            )
+            rows.append(
+                {
+                    "suite": "inference",
+                    "name": f"{label} at {size} px ({(size // 14) ** 2} tokens)",
+                    "value": round(1000 / speed, 1),
+                    "unit": "ms/img",
+                }
+            )
     return rows
 
 
@@ -74,13 +96,28 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
 def training_memory(cfg: DictConfig) -> list[dict]:
     """Peak RSS of a short training + test run of the default config (a child process)."""
     steps = int(cfg.bench.get("memory_steps", 60))
-    command = [sys.executable, "-m", "pico_lab", f"trainer.max_steps={steps}", "trainer.limit_test_batches=10",
-               "logger=none", f"paths.root_dir={cfg.paths.output_dir}/memory_run", f"paths.cache_dir={cfg.paths.cache_dir}",
-               f"paths.data_dir={cfg.paths.data_dir}"]
+    command = [
+        sys.executable,
+        "-m",
+        "pico_lab",
+        f"trainer.max_steps={steps}",
+        "trainer.limit_test_batches=10",
+        "logger=none",
+        f"paths.root_dir={cfg.paths.output_dir}/memory_run",
+        f"paths.cache_dir={cfg.paths.cache_dir}",
+        f"paths.data_dir={cfg.paths.data_dir}",
+    ]
     start = time.perf_counter()
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         raise RuntimeError(f"memory run failed: {result.stderr[-2000:]}")
     peak_gib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # KiB on Linux
-    return [{"suite": "memory", "name": f"peak RSS, default config, {steps} training steps + test",
-             "value": round(peak_gib, 2), "unit": "GiB (target ≤ 2.5)", "seconds": round(time.perf_counter() - start)}]
+    return [
+        {
+            "suite": "memory",
+            "name": f"peak RSS, default config, {steps} training steps + test",
+            "value": round(peak_gib, 2),
+            "unit": "GiB (target ≤ 2.5)",
+            "seconds": round(time.perf_counter() - start),
+        }
+    ]

@@ -21,12 +21,17 @@ def _batches(n_batches: int, batch_size: int, size: int) -> list[dict]:
     batches = []
     for b in range(n_batches):
         paths = [f"bench://{b}/{i}" for i in range(batch_size)]
-        batches.append({
-            "image": torch.rand(batch_size, 3, size, size, generator=generator),
-            "mask": torch.zeros(batch_size, 1, 256, 256),
-            "path": paths, "category": ["bench"] * batch_size, "object": [f"o{b}"] * batch_size,
-            "view": ["A000", "A030"] * (batch_size // 2), "illumination": ["I01"] * batch_size,
-        })
+        batches.append(
+            {
+                "image": torch.rand(batch_size, 3, size, size, generator=generator),
+                "mask": torch.zeros(batch_size, 1, 256, 256),
+                "path": paths,
+                "category": ["bench"] * batch_size,
+                "object": [f"o{b}"] * batch_size,
+                "view": ["A000", "A030"] * (batch_size // 2),
+                "illumination": ["I01"] * batch_size,
+            }
+        )
     return batches
 
 
@@ -47,8 +52,11 @@ def _decoder_only(model, batch):
     latent = model.bottleneck(fused)
     from pico_lab.models.pipeline import fuse
 
-    outputs = {"latent": latent, "encoder_groups": groups,
-               "decoder_groups": fuse(model.decoder(latent), model.decoder_groups)}
+    outputs = {
+        "latent": latent,
+        "encoder_groups": groups,
+        "decoder_groups": fuse(model.decoder(latent), model.decoder_groups),
+    }
     return {name: loss.weight * loss(outputs, batch, 0) for name, loss in model.losses.items()}
 
 
@@ -59,8 +67,9 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
     n_batches, batch_size = int(cfg.bench.get("train_batches", 6)), 8
     rows = []
     for name in cfg.bench.get("train_models", ["pico", "dinomaly"]):
-        model_cfg = compose_config([f"model={name}", f"paths.output_dir={cfg.paths.output_dir}",
-                                    f"paths.cache_dir={cfg.paths.cache_dir}"]).model
+        model_cfg = compose_config(
+            [f"model={name}", f"paths.output_dir={cfg.paths.output_dir}", f"paths.cache_dir={cfg.paths.cache_dir}"]
+        ).model
         model = instantiate(model_cfg, _convert_="all")
         model.photometric.requires_grad_(False)  # as after Stage I pre-training: frozen
         model.train()
@@ -76,9 +85,21 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
             for b in batches:
                 b["_features"] = model.encoder.split(model.encoder(model.photometric(b["image"])))
         alone = _epoch(model, optimizer, batches, _decoder_only)
-        for label, value in (("no cache", no_cache), ("cache, first epoch", first), ("cache, later epochs", cached),
-                             ("bottleneck + decoder alone", alone)):
-            rows.append({"suite": "training", "name": f"{name}: {label}", "value": round(value, 1), "unit": "samples/s"})
-        rows.append({"suite": "training", "name": f"{name}: cached / decoder-alone time per sample",
-                     "value": round(alone / cached, 3), "unit": "ratio (target ≤ 1.10)"})
+        for label, value in (
+            ("no cache", no_cache),
+            ("cache, first epoch", first),
+            ("cache, later epochs", cached),
+            ("bottleneck + decoder alone", alone),
+        ):
+            rows.append(
+                {"suite": "training", "name": f"{name}: {label}", "value": round(value, 1), "unit": "samples/s"}
+            )
+        rows.append(
+            {
+                "suite": "training",
+                "name": f"{name}: cached / decoder-alone time per sample",
+                "value": round(alone / cached, 3),
+                "unit": "ratio (target ≤ 1.10)",
+            }
+        )
     return rows

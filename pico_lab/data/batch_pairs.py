@@ -10,8 +10,18 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-PAIR_FIELDS = ("image", "mask", "label", "object_label", "category", "object", "view", "illumination", "path",
-               "mask_path")
+PAIR_FIELDS = (
+    "image",
+    "mask",
+    "label",
+    "object_label",
+    "category",
+    "object",
+    "view",
+    "illumination",
+    "path",
+    "mask_path",
+)
 
 
 def with_partners(batch: dict) -> dict:

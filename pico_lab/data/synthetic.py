@@ -112,8 +112,9 @@ class SyntheticDataModule(L.LightningDataModule):
         if shuffle:  # on a resumed run the loader is built before Lightning's first set_epoch call
             sampler = EpochShuffleSampler(len(dataset), self.hparams.seed)
             sampler.set_epoch(self.trainer.current_epoch if self.trainer is not None else 0)
-        return StatefulDataLoader(dataset, batch_size=self.hparams.batch_size, sampler=sampler,
-                                  num_workers=self.hparams.num_workers)
+        return StatefulDataLoader(
+            dataset, batch_size=self.hparams.batch_size, sampler=sampler, num_workers=self.hparams.num_workers
+        )
 
     def train_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.train_set, shuffle=True)

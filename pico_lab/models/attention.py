@@ -51,8 +51,15 @@ class StackedDecoder(nn.Module):
     ``i``; the layer-group fusion then pairs them.
     """
 
-    def __init__(self, dim: int, attention: Callable[[int], nn.Module], depth: int = 8, mlp_ratio: float = 4.0,
-                 norm_eps: float = 1e-8, drop: float = 0.0) -> None:
+    def __init__(
+        self,
+        dim: int,
+        attention: Callable[[int], nn.Module],
+        depth: int = 8,
+        mlp_ratio: float = 4.0,
+        norm_eps: float = 1e-8,
+        drop: float = 0.0,
+    ) -> None:
         super().__init__()
         self.dim = dim
         self.blocks = nn.ModuleList(DecoderBlock(dim, attention, mlp_ratio, norm_eps, drop) for _ in range(depth))

@@ -72,8 +72,12 @@ def load_module(path: str | Path, expect_model: dict | None = None) -> AnomalyMo
         )
     check_targets(model_cfg, f"checkpoint {path}")
     model = instantiate(OmegaConf.create(model_cfg), _convert_="all")
-    module = AnomalyModule(model=model, optimizer=torch.optim.AdamW, config=config,
-                           threshold_quantile=checkpoint["hyper_parameters"].get("threshold_quantile", 0.99))
+    module = AnomalyModule(
+        model=model,
+        optimizer=torch.optim.AdamW,
+        config=config,
+        threshold_quantile=checkpoint["hyper_parameters"].get("threshold_quantile", 0.99),
+    )
     missing, unexpected = module.load_state_dict(checkpoint["state_dict"], strict=False)
     if missing or unexpected:
         raise CheckpointError(

@@ -130,8 +130,10 @@ class CanonicalizationPipeline(AnomalyModel):
     def _check_shapes(self) -> None:
         widths = list(self.backbone.out_channels)
         n_layers = len(widths)
-        for name, groups, n in (("encoder_groups", self.encoder_groups, n_layers),
-                                ("decoder_groups", self.decoder_groups, len(getattr(self.decoder, "blocks", [])))):
+        for name, groups, n in (
+            ("encoder_groups", self.encoder_groups, n_layers),
+            ("decoder_groups", self.decoder_groups, len(getattr(self.decoder, "blocks", []))),
+        ):
             bad = [i for g in groups for i in g if not 0 <= i < n]
             if bad:
                 raise ValueError(f"{name} {groups} index {bad} outside the {n} available layers")
@@ -145,7 +147,9 @@ class CanonicalizationPipeline(AnomalyModel):
             try:
                 z = self.bottleneck(probe)
             except RuntimeError as err:
-                raise ValueError(f"bottleneck does not accept encoder tokens of shape {tuple(probe.shape)}: {err}") from err
+                raise ValueError(
+                    f"bottleneck does not accept encoder tokens of shape {tuple(probe.shape)}: {err}"
+                ) from err
             self.bottleneck.train(was_training)
             decoder_width = getattr(self.decoder, "dim", None)
             if z.shape != probe.shape or decoder_width != width:
@@ -183,8 +187,9 @@ class CanonicalizationPipeline(AnomalyModel):
         if self.input_size and tuple(image.shape[-2:]) != (self.input_size, self.input_size):
             # The encoder's input size (224 = 16 x 16 patches of 14) whatever size the data has
             # (256 on M2AD / PiCo-Sim, as the paper's protocol); maps go back to the mask size.
-            image = F.interpolate(image, size=(self.input_size, self.input_size), mode="bilinear",
-                                  antialias=True, align_corners=False)
+            image = F.interpolate(
+                image, size=(self.input_size, self.input_size), mode="bilinear", antialias=True, align_corners=False
+            )
         outputs: dict = {"image": image}
         if hasattr(self.photometric, "decompose"):
             outputs["illumination"], x_norm = self.photometric.decompose(image)
@@ -211,8 +216,9 @@ class CanonicalizationPipeline(AnomalyModel):
             errors.append((enc - dec).pow(2).mean(dim=(1, 2)))
         token_map = torch.stack(distances).mean(dim=0).reshape(-1, 1, gh, gw)
         size = batch["mask"].shape[-2:] if "mask" in batch else batch["image"].shape[-2:]
-        anomaly_map = gaussian_smooth(F.interpolate(token_map, size=size, mode="bilinear", align_corners=False),
-                                      self.blur_sigma)
+        anomaly_map = gaussian_smooth(
+            F.interpolate(token_map, size=size, mode="bilinear", align_corners=False), self.blur_sigma
+        )
         return {
             "anomaly_map": anomaly_map,
             "pred_score": top_k_mean(anomaly_map, self.score_fraction),

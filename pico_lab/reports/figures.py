@@ -96,8 +96,13 @@ def roc_figure(pred: Predictions, path: Path) -> Path:
                 ax.plot(fpr, tpr, label=category, linewidth=1)
     for ax, title in zip(axes, ("object level (O-AUROC)", "view level (I-AUROC)")):
         ax.plot([0, 1], [0, 1], "k:", linewidth=0.8)
-        ax.set(title=title, xlabel="false positive rate", ylabel="true positive rate", xlim=(-0.02, 1.02),
-               ylim=(-0.02, 1.02))
+        ax.set(
+            title=title,
+            xlabel="false positive rate",
+            ylabel="true positive rate",
+            xlim=(-0.02, 1.02),
+            ylim=(-0.02, 1.02),
+        )
         ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -23,8 +23,13 @@ from pico_lab.reports.tables import mean_std, write_table
 log = logging.getLogger(__name__)
 
 
-def summary_frame(records: list[JobRecord], row_key: str, metrics: list[str], row_order: list[str] | None = None,
-                  labels: dict[str, str] | None = None) -> pd.DataFrame:
+def summary_frame(
+    records: list[JobRecord],
+    row_key: str,
+    metrics: list[str],
+    row_order: list[str] | None = None,
+    labels: dict[str, str] | None = None,
+) -> pd.DataFrame:
     """One row per ``row_key`` value: mean ± std over its jobs of each metric's class mean."""
     groups: dict[str, list[JobRecord]] = {}
     for record in records:
@@ -47,8 +52,15 @@ def summary_frame(records: list[JobRecord], row_key: str, metrics: list[str], ro
 class SweepTable(Callback):
     """Writes ``<name>.{md,csv,tex}`` and ``sweep_summary.md`` in the sweep dir after a multirun."""
 
-    def __init__(self, name: str, row_key: str, metrics: list[str] | None = None, row_order: list[str] | None = None,
-                 labels: dict[str, str] | None = None, caption: str = "") -> None:
+    def __init__(
+        self,
+        name: str,
+        row_key: str,
+        metrics: list[str] | None = None,
+        row_order: list[str] | None = None,
+        labels: dict[str, str] | None = None,
+        caption: str = "",
+    ) -> None:
         self.name, self.row_key, self.caption = name, row_key, caption
         self.metrics = list(metrics or ["O-AUROC", "I-AUROC", "AUPRO"])
         self.row_order, self.labels = list(row_order or []), dict(labels or {})
@@ -60,8 +72,10 @@ class SweepTable(Callback):
         frame = summary_frame(records, self.row_key, self.metrics, self.row_order, self.labels)
         paths = write_table(frame, sweep_dir, self.name, self.caption)
         lines = ["| job | status |", "|---|---|"]
-        lines += [f"| {r.directory.name} | {'ok' if r.ok else 'FAILED: ' + (r.error or '').splitlines()[-1][:200]} |"
-                  for r in records]
+        lines += [
+            f"| {r.directory.name} | {'ok' if r.ok else 'FAILED: ' + (r.error or '').splitlines()[-1][:200]} |"
+            for r in records
+        ]
         (sweep_dir / "sweep_summary.md").write_text("\n".join(lines) + "\n")
         return paths
 

@@ -47,9 +47,16 @@ def export_onnx(ckpt: str | Path, path: Path, opset: int = 18) -> tuple[ExportWr
     wrapper = ExportWrapper(module, map_size).eval()
     example = torch.rand(1, 3, size, size, generator=torch.Generator().manual_seed(0))
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.onnx.export(wrapper, (example,), str(path), input_names=["image"],
-                      output_names=["anomaly_map", "pred_score", "uncertainty"],
-                      dynamic_axes={"image": {0: "batch"}}, opset_version=opset, dynamo=False)
+    torch.onnx.export(
+        wrapper,
+        (example,),
+        str(path),
+        input_names=["image"],
+        output_names=["anomaly_map", "pred_score", "uncertainty"],
+        dynamic_axes={"image": {0: "batch"}},
+        opset_version=opset,
+        dynamo=False,
+    )
     return wrapper, example
 
 

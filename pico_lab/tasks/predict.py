@@ -100,19 +100,32 @@ def predict(cfg: DictConfig) -> list[dict]:
             result = module(batch)
         anomaly_map = result["anomaly_map"][0, 0].float().numpy()
         score, uncertainty = float(result["pred_score"][0]), float(result["uncertainty"][0])
-        stem = path.relative_to(cfg.input).with_suffix("").as_posix().replace("/", "__") if path != Path(cfg.input) \
+        stem = (
+            path.relative_to(cfg.input).with_suffix("").as_posix().replace("/", "__")
+            if path != Path(cfg.input)
             else path.stem
+        )
         colour = colourise(anomaly_map, float(anomaly_map.min()), max(threshold, float(anomaly_map.max())))
         cv2.imwrite(str(out / "maps" / f"{stem}.png"), colour)
         full = cv2.resize(colour, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
         base = cv2.cvtColor((rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
         cv2.imwrite(str(out / "overlays" / f"{stem}.png"), cv2.addWeighted(base, 0.55, full, 0.45, 0))
         decision = "n/a" if math.isnan(threshold) else ("anomalous" if score > threshold else "normal")
-        rows.append({"path": str(path), "score": score, "uncertainty": uncertainty, "threshold": threshold,
-                     "decision": decision, "width": rgb.shape[1], "height": rgb.shape[0]})
+        rows.append(
+            {
+                "path": str(path),
+                "score": score,
+                "uncertainty": uncertainty,
+                "threshold": threshold,
+                "decision": decision,
+                "width": rgb.shape[1],
+                "height": rgb.shape[0],
+            }
+        )
     with open(out / "predictions.csv", "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=["path", "score", "uncertainty", "threshold", "decision",
-                                                    "width", "height"])
+        writer = csv.DictWriter(
+            handle, fieldnames=["path", "score", "uncertainty", "threshold", "decision", "width", "height"]
+        )
         writer.writeheader()
         writer.writerows(rows)
     if skipped:

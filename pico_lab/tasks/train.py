@@ -32,8 +32,11 @@ def unfinished_run_checkpoint(cfg: DictConfig) -> Path | None:
     here = output_dir(cfg).resolve()
     runs = Path(cfg.paths.outputs_dir) / "runs" / cfg.experiment_name
     candidates = [
-        run for run in sorted(runs.glob("*"), reverse=True)
-        if run.resolve() != here and (run / "checkpoints" / "last.ckpt").is_file() and not (run / "metrics.json").exists()
+        run
+        for run in sorted(runs.glob("*"), reverse=True)
+        if run.resolve() != here
+        and (run / "checkpoints" / "last.ckpt").is_file()
+        and not (run / "metrics.json").exists()
     ]
     return candidates[0] / "checkpoints" / "last.ckpt" if candidates else None
 

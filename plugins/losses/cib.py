@@ -37,10 +37,14 @@ def condition_labels(batch: dict, num_views: int, view_step: int, num_illuminati
         views = [int(v[1:]) // view_step for v in batch["view"]]
         lights = [int(i[1:]) - 1 for i in batch["illumination"]]
     except (ValueError, TypeError) as err:
-        raise ValueError(f"cib: cannot parse view/illumination labels {batch['view'][:3]}, {batch['illumination'][:3]}"
-                         " (expected 'A030' and 'I07' style names)") from err
+        raise ValueError(
+            f"cib: cannot parse view/illumination labels {batch['view'][:3]}, {batch['illumination'][:3]}"
+            " (expected 'A030' and 'I07' style names)"
+        ) from err
     if max(views) >= num_views or max(lights) >= num_illuminations or min(lights) < 0:
-        raise ValueError(f"cib: condition label out of range (views < {num_views}, illuminations < {num_illuminations})")
+        raise ValueError(
+            f"cib: condition label out of range (views < {num_views}, illuminations < {num_illuminations})"
+        )
     return torch.tensor(views), torch.tensor(lights)
 
 
@@ -48,12 +52,22 @@ def condition_labels(batch: dict, num_views: int, view_step: int, num_illuminati
 class ConditionalInformationBottleneck(WeightedLoss):
     """``weight`` is beta. Reads ``outputs['latent']`` (B, N, C)."""
 
-    def __init__(self, weight: float = 0.1, dim: int = 384, hidden: int = 256, num_views: int = 12,
-                 view_step: int = 30, num_illuminations: int = 10, reversal_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        weight: float = 0.1,
+        dim: int = 384,
+        hidden: int = 256,
+        num_views: int = 12,
+        view_step: int = 30,
+        num_illuminations: int = 10,
+        reversal_scale: float = 1.0,
+    ) -> None:
         super().__init__(weight)
         self.num_views, self.view_step, self.num_illuminations = num_views, view_step, num_illuminations
         self.reversal_scale = reversal_scale
-        self.classifier = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, num_views + num_illuminations))
+        self.classifier = nn.Sequential(
+            nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, num_views + num_illuminations)
+        )
 
     def forward(self, outputs: dict, batch: dict, step: int) -> Tensor:
         z = outputs["latent"].float().mean(dim=1)

@@ -34,8 +34,14 @@ def total_variation(x: Tensor) -> Tensor:
     return (x[..., 1:, :] - x[..., :-1, :]).abs().mean() + (x[..., :, 1:] - x[..., :, :-1]).abs().mean()
 
 
-def retinex_terms(image: Tensor, illumination: Tensor, reflectance: Tensor, batch: dict | None,
-                  saturation: float = 0.98, target_mean: float = 0.5) -> dict[str, Tensor]:
+def retinex_terms(
+    image: Tensor,
+    illumination: Tensor,
+    reflectance: Tensor,
+    batch: dict | None,
+    saturation: float = 0.98,
+    target_mean: float = 0.5,
+) -> dict[str, Tensor]:
     valid = (image < saturation).float()
     reconstruction = ((render(reflectance, illumination) - image).abs() * valid).sum() / valid.sum().clamp_min(1)
     terms = {
@@ -56,12 +62,23 @@ def retinex_terms(image: Tensor, illumination: Tensor, reflectance: Tensor, batc
 class RetinexLoss(WeightedLoss):
     """Weighted sum of the Stage I terms; reads ``outputs['image']``, ``['illumination']``, ``['x_norm']``."""
 
-    def __init__(self, weight: float = 1.0, reconstruction: float = 1.0, smoothness: float = 0.1,
-                 exposure: float = 0.1, agreement: float = 1.0, saturation: float = 0.98,
-                 target_mean: float = 0.5) -> None:
+    def __init__(
+        self,
+        weight: float = 1.0,
+        reconstruction: float = 1.0,
+        smoothness: float = 0.1,
+        exposure: float = 0.1,
+        agreement: float = 1.0,
+        saturation: float = 0.98,
+        target_mean: float = 0.5,
+    ) -> None:
         super().__init__(weight)
-        self.weights = {"reconstruction": reconstruction, "smoothness": smoothness, "exposure": exposure,
-                        "agreement": agreement}
+        self.weights = {
+            "reconstruction": reconstruction,
+            "smoothness": smoothness,
+            "exposure": exposure,
+            "agreement": agreement,
+        }
         self.saturation, self.target_mean = saturation, target_mean
 
     def terms(self, image: Tensor, illumination: Tensor, reflectance: Tensor, batch: dict | None) -> dict[str, Tensor]:
@@ -72,6 +89,8 @@ class RetinexLoss(WeightedLoss):
 
     def forward(self, outputs: dict, batch: dict, step: int) -> Tensor:
         if "illumination" not in outputs:
-            raise KeyError("loss 'retinex' needs a photometric stage that predicts an illumination field "
-                           "(stage/photometric=retinex)")
+            raise KeyError(
+                "loss 'retinex' needs a photometric stage that predicts an illumination field "
+                "(stage/photometric=retinex)"
+            )
         return self.combine(self.terms(outputs["image"], outputs["illumination"], outputs["x_norm"], batch))

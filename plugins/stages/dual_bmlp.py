@@ -7,7 +7,8 @@ F_high expands C -> 4C -> C (fine detail), F_low compresses C -> C/r -> C (a low
 The paper does not say where PreNorm and DropPath sit; here LayerNorm normalises the input of
 both paths (pre-norm) and DropPath drops the expansion path F_high per sample during training
 (stochastic depth on the high-capacity branch; dropping both branches of a sample would zero z and
-make the decoder's LayerNorm degenerate, so the compression path always stays). As in Dinomaly's noisy bottleneck, dropout perturbs the input so
+make the decoder's LayerNorm degenerate, so the compression path always stays). As in Dinomaly's
+noisy bottleneck, dropout perturbs the input so
 the decoder cannot learn an identity map; there is no residual connection around the bottleneck.
 The ECA kernel size follows Wang et al. (2020): the odd integer nearest |log2(C)/gamma + b/gamma|.
 """
@@ -38,14 +39,23 @@ def drop_path(x: Tensor, p: float, training: bool) -> Tensor:
 
 @register("stage", "dual_bmlp")
 class DualPathBottleneck(nn.Module):
-    def __init__(self, dim: int = 384, expansion: int = 4, compression: int = 4, dropout: float = 0.2,
-                 drop_path: float = 0.1, eca_gamma: float = 2.0, eca_b: float = 1.0) -> None:
+    def __init__(
+        self,
+        dim: int = 384,
+        expansion: int = 4,
+        compression: int = 4,
+        dropout: float = 0.2,
+        drop_path: float = 0.1,
+        eca_gamma: float = 2.0,
+        eca_b: float = 1.0,
+    ) -> None:
         super().__init__()
         self.dim, self.drop_path = dim, drop_path
         self.norm = nn.LayerNorm(dim)
         self.drop = nn.Dropout(dropout)
-        self.high = nn.Sequential(nn.Linear(dim, dim * expansion), nn.GELU(), nn.Dropout(dropout),
-                                  nn.Linear(dim * expansion, dim))
+        self.high = nn.Sequential(
+            nn.Linear(dim, dim * expansion), nn.GELU(), nn.Dropout(dropout), nn.Linear(dim * expansion, dim)
+        )
         self.low = nn.Sequential(nn.Linear(dim, dim // compression), nn.GELU(), nn.Linear(dim // compression, dim))
         k = eca_kernel_size(dim, eca_gamma, eca_b)
         self.gate_conv = nn.Conv1d(1, 1, kernel_size=k, padding=k // 2, bias=False)

@@ -19,8 +19,15 @@ from pico_lab.registry import register
 
 
 class LA3Attention(nn.Module):
-    def __init__(self, dim: int, heads: int = 8, qkv_bias: bool = True, eps: float = 1e-6, clamp: float = 50.0,
-                 gate_reduction: int = 4) -> None:
+    def __init__(
+        self,
+        dim: int,
+        heads: int = 8,
+        qkv_bias: bool = True,
+        eps: float = 1e-6,
+        clamp: float = 50.0,
+        gate_reduction: int = 4,
+    ) -> None:
         super().__init__()
         if dim % heads:
             raise ValueError(f"LA3: width {dim} is not divisible by heads={heads}")
@@ -45,9 +52,20 @@ class LA3Attention(nn.Module):
 class LA3Decoder(StackedDecoder):
     """``depth`` pre-norm blocks whose token mixer is :class:`LA3Attention`."""
 
-    def __init__(self, dim: int = 384, depth: int = 8, heads: int = 8, mlp_ratio: float = 4.0, qkv_bias: bool = True,
-                 eps: float = 1e-6, clamp: float = 50.0, gate_reduction: int = 4, norm_eps: float = 1e-8) -> None:
-        attention = partial(LA3Attention, heads=heads, qkv_bias=qkv_bias, eps=eps, clamp=clamp,
-                            gate_reduction=gate_reduction)
+    def __init__(
+        self,
+        dim: int = 384,
+        depth: int = 8,
+        heads: int = 8,
+        mlp_ratio: float = 4.0,
+        qkv_bias: bool = True,
+        eps: float = 1e-6,
+        clamp: float = 50.0,
+        gate_reduction: int = 4,
+        norm_eps: float = 1e-8,
+    ) -> None:
+        attention = partial(
+            LA3Attention, heads=heads, qkv_bias=qkv_bias, eps=eps, clamp=clamp, gate_reduction=gate_reduction
+        )
         super().__init__(dim, attention, depth=depth, mlp_ratio=mlp_ratio, norm_eps=norm_eps)
         init_weights(self)

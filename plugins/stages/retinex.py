@@ -26,17 +26,28 @@ log = logging.getLogger(__name__)
 
 @register("stage", "retinex")
 class RetinexStage(nn.Module):
-    def __init__(self, scale: int = 8, width: int = 32, eps: float = 1e-3, frozen: bool = True,
-                 pretrain_steps: int = 100, pretrain_lr: float = 3e-3, pretrain_size: int | None = 128,
-                 loss: RetinexLoss | None = None) -> None:
+    def __init__(
+        self,
+        scale: int = 8,
+        width: int = 32,
+        eps: float = 1e-3,
+        frozen: bool = True,
+        pretrain_steps: int = 100,
+        pretrain_lr: float = 3e-3,
+        pretrain_size: int | None = 128,
+        loss: RetinexLoss | None = None,
+    ) -> None:
         super().__init__()
         self.scale, self.eps, self.frozen = scale, eps, frozen
         self.pretrain_steps, self.pretrain_lr, self.pretrain_size = pretrain_steps, pretrain_lr, pretrain_size
         self.loss = loss if loss is not None else RetinexLoss()
         self.net = nn.Sequential(
-            nn.Conv2d(3, width, 3, padding=1), nn.GELU(),
-            nn.Conv2d(width, width, 3, padding=2, dilation=2), nn.GELU(),
-            nn.Conv2d(width, width, 3, padding=4, dilation=4), nn.GELU(),
+            nn.Conv2d(3, width, 3, padding=1),
+            nn.GELU(),
+            nn.Conv2d(width, width, 3, padding=2, dilation=2),
+            nn.GELU(),
+            nn.Conv2d(width, width, 3, padding=4, dilation=4),
+            nn.GELU(),
             nn.Conv2d(width, 3, 1),
         )
         nn.init.zeros_(self.net[-1].weight)
@@ -86,7 +97,9 @@ class RetinexStage(nn.Module):
                 last = {k: float(v.detach()) for k, v in terms.items()}
                 step += 1
                 if step % 25 == 0 or step == self.pretrain_steps:
-                    log.info("Stage I pre-training step %d/%d: loss %.4f", step, self.pretrain_steps, float(loss.detach()))
+                    log.info(
+                        "Stage I pre-training step %d/%d: loss %.4f", step, self.pretrain_steps, float(loss.detach())
+                    )
                 if step >= self.pretrain_steps:
                     break
             if step == before:

@@ -26,8 +26,20 @@ class SoftmaxAttention(nn.Module):
 
 @register("stage", "softmax_attention")
 class SoftmaxAttentionDecoder(StackedDecoder):
-    def __init__(self, dim: int = 384, depth: int = 8, heads: int = 6, mlp_ratio: float = 4.0, qkv_bias: bool = True,
-                 norm_eps: float = 1e-8) -> None:
-        super().__init__(dim, partial(SoftmaxAttention, heads=heads, qkv_bias=qkv_bias), depth=depth,
-                         mlp_ratio=mlp_ratio, norm_eps=norm_eps)
+    def __init__(
+        self,
+        dim: int = 384,
+        depth: int = 8,
+        heads: int = 6,
+        mlp_ratio: float = 4.0,
+        qkv_bias: bool = True,
+        norm_eps: float = 1e-8,
+    ) -> None:
+        super().__init__(
+            dim,
+            partial(SoftmaxAttention, heads=heads, qkv_bias=qkv_bias),
+            depth=depth,
+            mlp_ratio=mlp_ratio,
+            norm_eps=norm_eps,
+        )
         init_weights(self)
