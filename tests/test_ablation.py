@@ -14,7 +14,7 @@ TINY_PICO = [
     "trainer.limit_val_batches=1",
     "trainer.limit_test_batches=2",
     "model.photometric.pretrain_steps=2",
-    "hydra.sweeper.params.seed=0,1",
+    'hydra.sweeper.params.seed="0,1"',
 ]
 
 

@@ -19,8 +19,17 @@ FAR = Pose(0.0, (180.0, 0.0))  # upside down at the inspection point: beyond wha
 
 def _case(pose: Pose | None = None, status: str = "Good") -> Case:
     pose = pose or Pose(0.0)
-    return Case("test-0", "sim_arm", "Car", f"{status}/0000", int(status == "NG"), pose, "I07", "test",
-                recipe={"status": status, "index": 0, "seed": 0})
+    return Case(
+        "test-0",
+        "sim_arm",
+        "Car",
+        f"{status}/0000",
+        int(status == "NG"),
+        pose,
+        "I07",
+        "test",
+        recipe={"status": status, "index": 0, "seed": 0},
+    )
 
 
 @pytest.fixture(scope="module")

@@ -11,11 +11,25 @@ import json
 import pytest
 
 TINY = [
-    "+experiment=active", "model=toy", "data.image_size=64", "data.mask_size=64", "data.sim.categories=[Cube]",
-    "data.sim.good_objects=5", "data.sim.ng_objects=2", "data.sim.shadow_size=256", "+data.sim.cell.offsamples=0",
-    "data.render_processes=1", "data.num_workers=0", "data.batch_size=8", "trainer.max_steps=20",
-    "trainer.precision=32-true", "logger=none", "callbacks.evaluator.pixel=false",
-    "callbacks.evaluator.bootstrap_samples=0", "callbacks.evaluator.figures=false", "active.num_cases=2",
+    "+experiment=active",
+    "model=toy",
+    "data.image_size=64",
+    "data.mask_size=64",
+    "data.sim.categories=[Cube]",
+    "data.sim.good_objects=5",
+    "data.sim.ng_objects=2",
+    "data.sim.shadow_size=256",
+    "+data.sim.cell.offsamples=0",
+    "data.render_processes=1",
+    "data.num_workers=0",
+    "data.batch_size=8",
+    "trainer.max_steps=20",
+    "trainer.precision=32-true",
+    "logger=none",
+    "callbacks.evaluator.pixel=false",
+    "callbacks.evaluator.bootstrap_samples=0",
+    "callbacks.evaluator.figures=false",
+    "active.num_cases=2",
     "active.strip_cases=1",
 ]
 POLICIES = ["passive", "random", "coverage", "uncertainty_greedy", "oracle"]
@@ -34,8 +48,17 @@ def run(tmp_path_factory):
 
 def test_one_command_writes_the_table_both_figures_and_strips(run):
     _, out, result = run
-    for name in ("active.md", "active.csv", "active.tex", "active_tests.md", "fig6a_uncertainty.png",
-                 "fig6b_accuracy.png", "calibration.json", "cases_sim_arm.json", "cases_replay.json"):
+    for name in (
+        "active.md",
+        "active.csv",
+        "active.tex",
+        "active_tests.md",
+        "fig6a_uncertainty.png",
+        "fig6b_accuracy.png",
+        "calibration.json",
+        "cases_sim_arm.json",
+        "cases_replay.json",
+    ):
         assert (out / name).is_file(), name
     for env in ("sim_arm", "replay"):
         for policy in POLICIES:
@@ -71,8 +94,9 @@ def test_every_episode_records_poses_uncertainty_scores_and_decisions(run):
         assert set(record["decisions"]) == {"min_uncertainty", "max_score"}
         assert all(len(v) == 4 for v in record["decisions"].values())
         assert all(set(step) >= {"pose", "uncertainty", "score"} for step in record["steps"])
-        assert record["correct"]["min_uncertainty"][-1] == int(record["decisions"]["min_uncertainty"][-1] ==
-                                                                record["label"])
+        assert record["correct"]["min_uncertainty"][-1] == int(
+            record["decisions"]["min_uncertainty"][-1] == record["label"]
+        )
         if record["env"] == "sim_arm":
             for step in record["steps"][1:]:
                 assert step["move"]["settle_seconds"] > 0 and step["move"]["orientation_error_deg"] < 1.0

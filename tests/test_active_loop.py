@@ -79,13 +79,27 @@ def trained(tmp_path_factory):
     for i in range(2):
         _write(data, "NG", f"{100 + i:03d}", 100 + i, glare=True)
     out = root / "run"
-    cfg = compose_config([
-        "model=toy", "data=m2ad", f"data.root={data}", f"data.image_size={SIZE}", f"data.mask_size={SIZE}",
-        "data.num_workers=0", "data.batch_size=8", "data.val_fraction=0.3", "trainer.max_epochs=12",
-        "logger=none", "callbacks.evaluator.pixel=false", "callbacks.evaluator.figures=false",
-        "callbacks.evaluator.bootstrap_samples=0", "callbacks.evaluator.per_image=false",
-        "~callbacks.progress_bar", f"paths.output_dir={out}", f"paths.root_dir={root}",
-    ])
+    cfg = compose_config(
+        [
+            "model=toy",
+            "data=m2ad",
+            f"data.root={data}",
+            f"data.image_size={SIZE}",
+            f"data.mask_size={SIZE}",
+            "data.num_workers=0",
+            "data.batch_size=8",
+            "data.val_fraction=0.3",
+            "trainer.max_epochs=12",
+            "logger=none",
+            "callbacks.evaluator.pixel=false",
+            "callbacks.evaluator.figures=false",
+            "callbacks.evaluator.bootstrap_samples=0",
+            "callbacks.evaluator.per_image=false",
+            "~callbacks.progress_bar",
+            f"paths.output_dir={out}",
+            f"paths.root_dir={root}",
+        ]
+    )
     with open_dict(cfg):
         del cfg["hydra"]  # a run outside the Hydra app: the resolved config must not reference it
     train(cfg)
@@ -100,13 +114,28 @@ def trained(tmp_path_factory):
     env = ReplayEnv()
     env.setup(EnvContext(data=config))
     goods = sorted(obj for _, obj in env._objects if obj.startswith("Good/"))
-    return {"scorer": scorer, "calibration": calibration, "env": env, "datamodule": datamodule, "goods": goods,
-            "data": config}
+    return {
+        "scorer": scorer,
+        "calibration": calibration,
+        "env": env,
+        "datamodule": datamodule,
+        "goods": goods,
+        "data": config,
+    }
 
 
 def _case(obj: str, view: int, light: str, label: int) -> Case:
-    return Case(f"t-{obj}-{view}-{light}", "replay", "Plate", obj, label, Pose(view), light, "test",
-                recipe={"illumination": light})
+    return Case(
+        f"t-{obj}-{view}-{light}",
+        "replay",
+        "Plate",
+        obj,
+        label,
+        Pose(view),
+        light,
+        "test",
+        recipe={"illumination": light},
+    )
 
 
 def _settings(trained, **kw) -> LoopSettings:
@@ -185,8 +214,7 @@ class _Spy(Policy):
         return self.inner.select(history, options, peek)
 
 
-@pytest.mark.parametrize("policy", [PassivePolicy, RandomPolicy, CoveragePolicy, UncertaintyGreedyPolicy,
-                                    OraclePolicy])
+@pytest.mark.parametrize("policy", [PassivePolicy, RandomPolicy, CoveragePolicy, UncertaintyGreedyPolicy, OraclePolicy])
 def test_a_policy_never_sees_an_observation_it_has_not_moved_to(trained, policy):
     env, scorer = trained["env"], trained["scorer"]
     spy = _Spy(policy())
@@ -200,7 +228,7 @@ def test_a_policy_never_sees_an_observation_it_has_not_moved_to(trained, policy)
         peeked = [p for kind, p in env.log if kind == "peek"]
         assert observed == visited  # every captured view is one the arm moved to (or started at)
         for k, shown in enumerate(spy.shown):
-            assert list(shown) == visited[:k + 1]  # the policy is told only about visited views
+            assert list(shown) == visited[: k + 1]  # the policy is told only about visited views
         if policy is OraclePolicy:
             assert peeked and result.peeks == len(set(peeked))
         else:

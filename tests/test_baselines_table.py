@@ -1,4 +1,8 @@
-"""The Table 1 comparison: arithmetic on hand-made job dirs, and ``+experiment=baselines`` end to end."""
+"""The Table 1 comparison: arithmetic on hand-made job dirs, and ``+experiment=baselines`` end to end.
+
+The end-to-end test runs every method once (one seed, to stay in the test budget); merging seeds and
+their interval are checked on the hand-made sweep.
+"""
 
 from __future__ import annotations
 
@@ -85,7 +89,7 @@ TINY = [
     "trainer.limit_val_batches=1",
     "trainer.limit_test_batches=2",
     "callbacks.evaluator.bootstrap_samples=0",
-    'hydra.sweeper.params.seed="0,1"',
+    'hydra.sweeper.params.seed="0"',
     "hydra.sweep.subdir=${hydra.job.num}",
 ]
 
@@ -105,9 +109,10 @@ def test_baselines_experiment_runs_the_grid_and_writes_table_1(cli, tmp_path):
     methods = ["Dinomaly", "RD++", "MSFlow", "INP-Former", "PiCo"]
     assert [c.split(" (")[0] for c in table.columns] == [*methods, "Improvement"]
     assert list(table.index) == ["stripes", "waves", "Average", "± (95 % t-interval over seeds)", "runs"]
-    assert (table.loc["runs"].iloc[:5] == "2/2").all(), table.loc["runs"].tolist()
+    assert (table.loc["runs"].iloc[:5] == "1/1").all(), table.loc["runs"].tolist()
+    assert (table.loc["± (95 % t-interval over seeds)"].iloc[:5] == "n/a/n/a/n/a").all()  # one seed: no interval
     assert all(len(cell.split("/")) == 3 for cell in table.loc["Average"].iloc[:5])
     for suffix in ("md", "tex"):
         assert (sweep / f"baselines.{suffix}").is_file()
     jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
-    assert len(jobs) == 10
+    assert len(jobs) == 5

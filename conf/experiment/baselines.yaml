@@ -5,8 +5,8 @@
 # seeds, improvement of PiCo vs Dinomaly) and baselines_long.csv in the sweep dir.
 #   python -m pico_lab +experiment=baselines
 #   python -m pico_lab +experiment=baselines protocol=official            # each method's own schedule
-#   python -m pico_lab +experiment=baselines 'hydra.sweeper.params.+data.categories=[Cube],[Dice]'
-#        # class-separated: one model per class (list every class), merged into one table
+#   python -m pico_lab +experiment=baselines 'data.categories=[Cube],[Dice],[Ring],[Tube],[Holder],[Car]'
+#        # class-separated: one model per class (list every class of the set), merged into one table
 defaults:
   - override /data: pico_sim
   - override /model: pico

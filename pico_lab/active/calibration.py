@@ -56,8 +56,10 @@ def calibrate(
     if not 0.0 < tau_quantile < 1.0:
         raise ValueError(f"active.tau_quantile must be in (0, 1), got {tau_quantile}")
     if not records:
-        raise ValueError(f"the {split} split is empty: tau and the threshold need normal validation images "
-                         "(set data.val_fraction > 0)")
+        raise ValueError(
+            f"the {split} split is empty: tau and the threshold need normal validation images "
+            "(set data.val_fraction > 0)"
+        )
     abnormal = [r.path for r in records if r.label or r.object_label]
     if abnormal:
         raise ValueError(f"calibration images must be normal; {len(abnormal)} are not, e.g. {abnormal[0]}")
@@ -75,9 +77,15 @@ def calibrate(
     if not math.isfinite(threshold):
         threshold, source = recomputed, "validation"
     return Calibration(
-        tau=float(np.quantile(u, tau_quantile)), tau_quantile=tau_quantile, threshold=threshold,
-        threshold_source=source, threshold_quantile=threshold_quantile, split=split, num_images=len(records),
-        objects=sorted({f"{r.category}/{r.object}" for r in records}), prior=dict(prior),
+        tau=float(np.quantile(u, tau_quantile)),
+        tau_quantile=tau_quantile,
+        threshold=threshold,
+        threshold_source=source,
+        threshold_quantile=threshold_quantile,
+        split=split,
+        num_images=len(records),
+        objects=sorted({f"{r.category}/{r.object}" for r in records}),
+        prior=dict(prior),
         uncertainty_quantiles={f"q{int(q * 100):02d}": float(np.quantile(u, q)) for q in (0.05, 0.5, 0.9, 0.95, 0.99)},
         recomputed_threshold=recomputed,
     )

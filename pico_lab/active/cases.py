@@ -38,16 +38,32 @@ class Case:
 
     def to_dict(self) -> dict:
         return {
-            "case_id": self.case_id, "env": self.env, "category": self.category, "object": self.object,
-            "label": self.label, "initial_pose": self.initial_pose.to_dict(), "rig": self.rig,
-            "reason": self.reason, "truth": self.truth, "recipe": self.recipe,
+            "case_id": self.case_id,
+            "env": self.env,
+            "category": self.category,
+            "object": self.object,
+            "label": self.label,
+            "initial_pose": self.initial_pose.to_dict(),
+            "rig": self.rig,
+            "reason": self.reason,
+            "truth": self.truth,
+            "recipe": self.recipe,
         }
 
     @classmethod
     def from_dict(cls, values: dict) -> Case:
-        return cls(values["case_id"], values["env"], values["category"], values["object"], int(values["label"]),
-                   Pose.from_dict(values["initial_pose"]), values["rig"], values["reason"],
-                   dict(values.get("truth") or {}), dict(values.get("recipe") or {}))
+        return cls(
+            values["case_id"],
+            values["env"],
+            values["category"],
+            values["object"],
+            int(values["label"]),
+            Pose.from_dict(values["initial_pose"]),
+            values["rig"],
+            values["reason"],
+            dict(values.get("truth") or {}),
+            dict(values.get("recipe") or {}),
+        )
 
 
 def settings_hash(settings: dict) -> str:
@@ -57,8 +73,13 @@ def settings_hash(settings: dict) -> str:
 
 def write_cases(path: Path, cases: list[Case], settings: dict, stats: dict) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"settings": settings, "settings_hash": settings_hash(settings), "generator_stats": stats,
-               "num_cases": len(cases), "cases": [c.to_dict() for c in cases]}
+    payload = {
+        "settings": settings,
+        "settings_hash": settings_hash(settings),
+        "generator_stats": stats,
+        "num_cases": len(cases),
+        "cases": [c.to_dict() for c in cases],
+    }
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(payload, indent=1))
     tmp.replace(path)
@@ -71,9 +92,13 @@ def read_cases(path: Path, settings: dict | None = None) -> tuple[list[Case], di
         payload = json.loads(Path(path).read_text())
         cases = [Case.from_dict(c) for c in payload["cases"]]
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"case file {path} cannot be read ({type(err).__name__}: {err}); expected a cases.json "
-                         "written by the active task") from err
+        raise ValueError(
+            f"case file {path} cannot be read ({type(err).__name__}: {err}); expected a cases.json "
+            "written by the active task"
+        ) from err
     if settings is not None and payload.get("settings_hash") != settings_hash(settings):
-        raise ValueError(f"case file {path} was generated with other settings (hash "
-                         f"{str(payload.get('settings_hash'))[:10]} != {settings_hash(settings)[:10]})")
+        raise ValueError(
+            f"case file {path} was generated with other settings (hash "
+            f"{str(payload.get('settings_hash'))[:10]} != {settings_hash(settings)[:10]})"
+        )
     return cases, payload

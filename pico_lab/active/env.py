@@ -138,5 +138,7 @@ class ActiveEnv(ABC):
         if self.case is None:
             raise EnvError(f"{self.name}: reset the environment to a case before moving")
         if pose not in self.candidates():
-            raise ValueError(f"{self.name}: pose {pose.label()} is not a candidate pose of case {self.case.case_id}; "
-                             f"candidates: {[p.label() for p in self.candidates()]}")
+            raise ValueError(
+                f"{self.name}: pose {pose.label()} is not a candidate pose of case {self.case.case_id}; "
+                f"candidates: {[p.label() for p in self.candidates()]}"
+            )

@@ -21,8 +21,13 @@ from pico_lab.active.loop import CaseResult  # noqa: E402
 from pico_lab.active.poses import Pose  # noqa: E402
 from pico_lab.active.summary import wilson_interval  # noqa: E402
 
-COLOURS = {"uncertainty_greedy": "tab:red", "oracle": "tab:purple", "random": "tab:blue", "coverage": "tab:green",
-           "passive": "tab:gray"}
+COLOURS = {
+    "uncertainty_greedy": "tab:red",
+    "oracle": "tab:purple",
+    "random": "tab:blue",
+    "coverage": "tab:green",
+    "passive": "tab:gray",
+}
 FOCUS = "uncertainty_greedy"
 
 
@@ -30,8 +35,9 @@ def _colour(name: str, k: int) -> str:
     return COLOURS.get(name.split(" ")[0], f"C{k % 10}")
 
 
-def uncertainty_figure(results: dict[str, dict[str, list[CaseResult]]], taus: dict[str, float], max_moves: int,
-                       path: Path) -> Path:
+def uncertainty_figure(
+    results: dict[str, dict[str, list[CaseResult]]], taus: dict[str, float], max_moves: int, path: Path
+) -> Path:
     """(a) U per step for each environment (one panel each)."""
     envs = list(results)
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False)
@@ -43,15 +49,33 @@ def uncertainty_figure(results: dict[str, dict[str, list[CaseResult]]], taus: di
                 continue
             values = [[r.uncertainty_at(s) for r in done] for s in steps]
             if policy == FOCUS:
-                ax.boxplot(values, positions=steps, widths=0.35, showfliers=True, patch_artist=True,
-                           boxprops={"facecolor": "mistyrose", "edgecolor": COLOURS[FOCUS]},
-                           medianprops={"color": COLOURS[FOCUS]}, flierprops={"markersize": 3})
-            ax.plot(steps, [np.median(v) for v in values], marker="o", color=_colour(policy, k),
-                    label=f"{policy} (median)", linewidth=1.5 if policy == FOCUS else 1.0)
+                ax.boxplot(
+                    values,
+                    positions=steps,
+                    widths=0.35,
+                    showfliers=True,
+                    patch_artist=True,
+                    boxprops={"facecolor": "mistyrose", "edgecolor": COLOURS[FOCUS]},
+                    medianprops={"color": COLOURS[FOCUS]},
+                    flierprops={"markersize": 3},
+                )
+            ax.plot(
+                steps,
+                [np.median(v) for v in values],
+                marker="o",
+                color=_colour(policy, k),
+                label=f"{policy} (median)",
+                linewidth=1.5 if policy == FOCUS else 1.0,
+            )
         if env in taus:
             ax.axhline(taus[env], color="black", linestyle="--", linewidth=1, label=r"$\tau$ (validation)")
-        ax.set(title=f"(a) uncertainty collapse — {env}", xlabel="re-orientations", ylabel=r"$\mathcal{U}$ of the "
-               "current view", xticks=steps)
+        ax.set(
+            title=f"(a) uncertainty collapse — {env}",
+            xlabel="re-orientations",
+            ylabel=r"$\mathcal{U}$ of the "
+            "current view",
+            xticks=steps,
+        )
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -59,8 +83,13 @@ def uncertainty_figure(results: dict[str, dict[str, list[CaseResult]]], taus: di
     return path
 
 
-def accuracy_figure(results: dict[str, dict[str, list[CaseResult]]], rule: str, max_moves: int, path: Path,
-                    passive_extra: dict[str, dict[str, list[int]]] | None = None) -> Path:
+def accuracy_figure(
+    results: dict[str, dict[str, list[CaseResult]]],
+    rule: str,
+    max_moves: int,
+    path: Path,
+    passive_extra: dict[str, dict[str, list[int]]] | None = None,
+) -> Path:
     """(b) accuracy per step vs the passive baselines, one panel per environment."""
     envs = list(results)
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False)
@@ -73,17 +102,39 @@ def accuracy_figure(results: dict[str, dict[str, list[CaseResult]]], rule: str, 
             correct = np.array([r.correct(rule) for r in done])
             acc = correct.mean(axis=0)
             if policy.startswith("passive"):
-                ax.axhline(acc[0], color=_colour(policy, k), linestyle=":", linewidth=1.2,
-                           label=f"{policy} {100 * acc[0]:.1f}%")
+                ax.axhline(
+                    acc[0],
+                    color=_colour(policy, k),
+                    linestyle=":",
+                    linewidth=1.2,
+                    label=f"{policy} {100 * acc[0]:.1f}%",
+                )
                 continue
             low, high = zip(*(wilson_interval(int(c), len(done)) for c in correct.sum(axis=0)))
-            ax.errorbar(steps + 0.06 * (k - 2), acc, yerr=[acc - np.array(low), np.array(high) - acc], marker="o", capsize=3,
-                        color=_colour(policy, k), label=policy + (" (upper bound)" if policy == "oracle" else ""))
+            ax.errorbar(
+                steps + 0.06 * (k - 2),
+                acc,
+                yerr=[acc - np.array(low), np.array(high) - acc],
+                marker="o",
+                capsize=3,
+                color=_colour(policy, k),
+                label=policy + (" (upper bound)" if policy == "oracle" else ""),
+            )
         for k, (name, outcomes) in enumerate((passive_extra or {}).get(env, {}).items()):
-            ax.axhline(np.mean(outcomes), color=f"C{(k + 5) % 10}", linestyle=":", linewidth=1.2,
-                       label=f"passive ({name}) {100 * np.mean(outcomes):.1f}%")
-        ax.set(title=f"(b) accuracy per step — {env}", xlabel="re-orientations", ylabel="accuracy", xticks=steps,
-               ylim=(0, 1.02))
+            ax.axhline(
+                np.mean(outcomes),
+                color=f"C{(k + 5) % 10}",
+                linestyle=":",
+                linewidth=1.2,
+                label=f"passive ({name}) {100 * np.mean(outcomes):.1f}%",
+            )
+        ax.set(
+            title=f"(b) accuracy per step — {env}",
+            xlabel="re-orientations",
+            ylabel="accuracy",
+            xticks=steps,
+            ylim=(0, 1.02),
+        )
         ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -117,8 +168,11 @@ def case_strip(result: CaseResult, rule: str, threshold: float, tau: float, path
     verdict = {None: "failed", 1: "anomalous", 0: "normal"}[decision]
     truth = "defective" if result.label else "normal"
     ok = "correct" if decision == result.label else "wrong"
-    fig.suptitle(f"{result.case_id} ({result.category}, {truth}, start: {result.reason}) — {result.policy}: "
-                 f"{verdict} ({ok}), stop={result.stop}", fontsize=9)
+    fig.suptitle(
+        f"{result.case_id} ({result.category}, {truth}, start: {result.reason}) — {result.policy}: "
+        f"{verdict} ({ok}), stop={result.stop}",
+        fontsize=9,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)

@@ -51,13 +51,19 @@ class HardCaseCriteria:
         return cls(**values)
 
 
-def view_stats(rgb: np.ndarray, defect_mask: np.ndarray | None, object_mask: np.ndarray | None,
-               criteria: HardCaseCriteria, shadowless: np.ndarray | None = None) -> dict:
+def view_stats(
+    rgb: np.ndarray,
+    defect_mask: np.ndarray | None,
+    object_mask: np.ndarray | None,
+    criteria: HardCaseCriteria,
+    shadowless: np.ndarray | None = None,
+) -> dict:
     """Ground-truth statistics of one view (see the module docstring); masks are (H, W) bool."""
     for name, image in (("rgb", rgb), ("shadowless", shadowless)):
         if image is not None and (image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8):
-            raise ValueError(f"view_stats: {name} must be an (H, W, 3) uint8 RGB image, got {image.shape} "
-                             f"{image.dtype}")
+            raise ValueError(
+                f"view_stats: {name} must be an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}"
+            )
     glare = rgb.min(axis=2) >= criteria.glare_level
     luma = rgb.astype(np.float32) @ LUMA
     if shadowless is None:
@@ -80,8 +86,10 @@ def view_stats(rgb: np.ndarray, defect_mask: np.ndarray | None, object_mask: np.
 
 
 def defect_visible(stats: dict, criteria: HardCaseCriteria) -> bool:
-    return stats.get("defect_pixels", 0) >= criteria.visible_pixels and \
-        stats.get("defect_glare", 0.0) < criteria.defect_glare_fraction
+    return (
+        stats.get("defect_pixels", 0) >= criteria.visible_pixels
+        and stats.get("defect_glare", 0.0) < criteria.defect_glare_fraction
+    )
 
 
 def hard_reason(stats: dict, label: int, criteria: HardCaseCriteria) -> str | None:
@@ -99,8 +107,9 @@ def hard_reason(stats: dict, label: int, criteria: HardCaseCriteria) -> str | No
     return None
 
 
-def pick_hard_start(per_pose: dict[str, dict], label: int, criteria: HardCaseCriteria,
-                    rng: np.random.Generator) -> tuple[str, str] | None:
+def pick_hard_start(
+    per_pose: dict[str, dict], label: int, criteria: HardCaseCriteria, rng: np.random.Generator
+) -> tuple[str, str] | None:
     """(pose key, reason) of a hard starting view drawn with ``rng``; None when there is none (or,
     for a defective object, when no pose shows the defect and solvability is required)."""
     if label and criteria.require_solvable and not any(defect_visible(s, criteria) for s in per_pose.values()):

@@ -99,8 +99,9 @@ class CaseResult:
         return out
 
 
-def decide(uncertainty: Sequence[float], scores: Sequence[float], budget: int, tau: float, threshold: float,
-           rule: str) -> tuple[int, int]:
+def decide(
+    uncertainty: Sequence[float], scores: Sequence[float], budget: int, tau: float, threshold: float, rule: str
+) -> tuple[int, int]:
     """(decision, index of the deciding view) using the views visited within ``budget`` moves."""
     if rule not in RULES:
         raise ValueError(f"decision rule must be one of {RULES}, got {rule!r}")
@@ -122,16 +123,27 @@ def case_rng(seed: int, case_id: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(case_id.encode())])
 
 
-def run_case(env: ActiveEnv, policy: Policy, policy_name: str, scorer: ModelScorer, case: Case,
-             settings: LoopSettings, seed: int = 0, keep_images: bool = False) -> CaseResult:
+def run_case(
+    env: ActiveEnv,
+    policy: Policy,
+    policy_name: str,
+    scorer: ModelScorer,
+    case: Case,
+    settings: LoopSettings,
+    seed: int = 0,
+    keep_images: bool = False,
+) -> CaseResult:
     """One episode of Algorithm 1; environment and policy failures are recorded, not raised."""
     result = CaseResult(case.case_id, case.env, policy_name, case.category, case.label, case.reason)
     start = time.perf_counter()
 
     def record(observation, scored: Scored, move: dict | None, began: float) -> None:
         pixels = int(observation.mask.sum()) if observation.mask is not None else None
-        result.steps.append(StepRecord(observation.pose.to_dict(), scored.uncertainty, scored.score, pixels, move,
-                                       time.perf_counter() - began))
+        result.steps.append(
+            StepRecord(
+                observation.pose.to_dict(), scored.uncertainty, scored.score, pixels, move, time.perf_counter() - began
+            )
+        )
         if keep_images:
             result.images.append((observation.image, scored.anomaly_map))
 
@@ -170,9 +182,11 @@ def run_case(env: ActiveEnv, policy: Policy, policy_name: str, scorer: ModelScor
                 break
             if pose not in options:
                 shown = pose.label() if hasattr(pose, "label") else repr(pose)
-                raise PolicyError(f"policy {policy_name!r} returned pose {shown} "
-                                  f"which is not among the {len(options)} candidate poses "
-                                  f"({', '.join(p.label() for p in options)})")
+                raise PolicyError(
+                    f"policy {policy_name!r} returned pose {shown} "
+                    f"which is not among the {len(options)} candidate poses "
+                    f"({', '.join(p.label() for p in options)})"
+                )
             report, observation = env.move(pose)
             if not report.ok:
                 result.failed_moves.append(report.to_dict())

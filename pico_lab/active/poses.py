@@ -123,8 +123,10 @@ def candidate_poses(
     tilt_list = [tuple(float(t) for t in tilt) for tilt in tilts]
     bad = [t for t in tilt_list if len(t) != 2 or max(abs(t[0]), abs(t[1])) > max_tilt_deg]
     if bad:
-        raise ValueError(f"{where}.tilts {bad}: each is [about_x, about_y] with |tilt| <= {max_tilt_deg:g} degrees "
-                         "(the training jitter)")
+        raise ValueError(
+            f"{where}.tilts {bad}: each is [about_x, about_y] with |tilt| <= {max_tilt_deg:g} degrees "
+            "(the training jitter)"
+        )
     poses = [Pose(a, t) for a in chosen for t in tilt_list]
     if not poses:
         raise ValueError(f"{where}: no candidate poses (views {views}, angles {angles})")

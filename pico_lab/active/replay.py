@@ -38,8 +38,13 @@ class ReplayEnv(ActiveEnv):
 
     name = "replay"
 
-    def __init__(self, root: str | None = None, categories: list[str] | None = None,
-                 illuminations: list[str] | None = None, criteria: dict | None = None) -> None:
+    def __init__(
+        self,
+        root: str | None = None,
+        categories: list[str] | None = None,
+        illuminations: list[str] | None = None,
+        criteria: dict | None = None,
+    ) -> None:
         super().__init__()
         self.root = root
         self.categories = list(categories) if categories else None
@@ -57,9 +62,17 @@ class ReplayEnv(ActiveEnv):
             root = str(self.root)
         else:
             root = self._data_root(data)
-        _, test = scan_m2ad(root, self.categories or data.get("categories"), data.get("views"),
-                            self.illuminations or data.get("illuminations"), float(data.get("train_ratio", 0.6)),
-                            int(data.get("split_seed", 42)), "header", False, "raise")
+        _, test = scan_m2ad(
+            root,
+            self.categories or data.get("categories"),
+            data.get("views"),
+            self.illuminations or data.get("illuminations"),
+            float(data.get("train_ratio", 0.6)),
+            int(data.get("split_seed", 42)),
+            "header",
+            False,
+            "raise",
+        )
         self._objects = defaultdict(dict)
         for record in test:
             self._objects[(record.category, record.object)][(record.view, record.illumination)] = record
@@ -77,12 +90,20 @@ class ReplayEnv(ActiveEnv):
 
             sim = SimDatasetConfig.from_dict(data["sim"])
             return str(ensure_dataset(sim, data["data_dir"], int(data.get("render_processes", 1))))
-        raise EnvError(f"replay: the checkpoint's data config ({data.get('_target_')}) names no M2AD-layout root; "
-                       "set env.root=/path/to/M2AD")
+        raise EnvError(
+            f"replay: the checkpoint's data config ({data.get('_target_')}) names no M2AD-layout root; "
+            "set env.root=/path/to/M2AD"
+        )
 
     def settings(self) -> dict:
-        return {"env": self.name, "root": self._source, "categories": self.categories,
-                "illuminations": self.illuminations, "criteria": dataclasses.asdict(self.criteria), "generator": 1}
+        return {
+            "env": self.name,
+            "root": self._source,
+            "categories": self.categories,
+            "illuminations": self.illuminations,
+            "criteria": dataclasses.asdict(self.criteria),
+            "generator": 1,
+        }
 
     def _views(self, key: tuple[str, str], light: str) -> list[Pose]:
         return sorted({Pose.from_view(v) for v, i in self._objects[key] if i == light}, key=lambda p: p.angle_deg)
@@ -119,8 +140,9 @@ class ReplayEnv(ActiveEnv):
                 mask = read_mask(record.mask_path) if record.mask_path else None
                 if label and mask is None:
                     mask = np.zeros(read_rgb(record.path).shape[:2], bool)
-                per_pose[pose.key] = view_stats(np.ascontiguousarray(read_rgb(record.path)), mask if label else None,
-                                                None, self.criteria)
+                per_pose[pose.key] = view_stats(
+                    np.ascontiguousarray(read_rgb(record.path)), mask if label else None, None, self.criteria
+                )
             picked = pick_hard_start(per_pose, label, self.criteria, rng)
             if picked is None:
                 solvable = any(defect_visible(s, self.criteria) for s in per_pose.values())
@@ -130,15 +152,26 @@ class ReplayEnv(ActiveEnv):
             status = obj.split("/")[0]
             stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
             visible = [p for p, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
-            found[label].append(Case("", self.name, category, obj, int(label), poses[pose_key], light, reason,
-                                     {"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
-                                     {"illumination": light}))
+            found[label].append(
+                Case(
+                    "",
+                    self.name,
+                    category,
+                    obj,
+                    int(label),
+                    poses[pose_key],
+                    light,
+                    reason,
+                    {"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
+                    {"illumination": light},
+                )
+            )
         if any(len(found[k]) < wanted[k] for k in wanted):
             raise EnvError(
                 f"replay: the test split of {self._source} yields only {len(found[1])} defective / {len(found[0])} "
                 f"normal hard cases ({num_cases} wanted; {stats}); relax env.criteria or lower active.num_cases"
             )
-        cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]):]
+        cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]) :]
         cases = [dataclasses.replace(c, case_id=f"{self.name}-{k:04d}") for k, c in enumerate(cases)]
         stats["seconds"] = round(time.perf_counter() - start, 1)
         return cases, stats

@@ -19,28 +19,45 @@ from pico_lab.active.loop import RULES, CaseResult
 from pico_lab.active.summary import compare, percent_with_interval, policy_summary, wilson_interval
 from pico_lab.reports.tables import write_table
 
-COMPARISONS = (("uncertainty_greedy", "random"), ("uncertainty_greedy", "coverage"),
-               ("uncertainty_greedy", "passive"), ("oracle", "uncertainty_greedy"))
+COMPARISONS = (
+    ("uncertainty_greedy", "random"),
+    ("uncertainty_greedy", "coverage"),
+    ("uncertainty_greedy", "passive"),
+    ("oracle", "uncertainty_greedy"),
+)
 
 
-def _rows(results: dict[str, dict[str, list[CaseResult]]], extra: dict[str, dict[str, list[int]]],
-          max_moves: int, rules: tuple[str, ...]) -> list[dict]:
+def _rows(
+    results: dict[str, dict[str, list[CaseResult]]],
+    extra: dict[str, dict[str, list[int]]],
+    max_moves: int,
+    rules: tuple[str, ...],
+) -> list[dict]:
     rows = []
     for env, by_policy in results.items():
         for policy, cases in by_policy.items():
-            for rule in (rules[:1] if policy == "passive" else rules):
-                row = {"env": env, "policy": policy, "rule": "any" if policy == "passive" else rule,
-                       **policy_summary(cases, rule, max_moves)}
+            for rule in rules[:1] if policy == "passive" else rules:
+                row = {
+                    "env": env,
+                    "policy": policy,
+                    "rule": "any" if policy == "passive" else rule,
+                    **policy_summary(cases, rule, max_moves),
+                }
                 rows.append(row)
         for name, outcomes in extra.get(env, {}).items():
             n, correct = len(outcomes), int(sum(outcomes))
             low, high = wilson_interval(correct, n)
             row = {"env": env, "policy": f"passive ({name})", "rule": "any", "n": n, "failures": 0}
             for k in range(max_moves + 1):
-                row.update({f"acc@{k}": correct / n if n else math.nan, f"acc@{k}_low": low, f"acc@{k}_high": high,
-                            f"U@{k}": math.nan})
-            row.update({"mean_moves": 0.0, "stopped_by_tau": math.nan, "failed_moves": 0,
-                        "seconds_per_case": math.nan})
+                row.update(
+                    {
+                        f"acc@{k}": correct / n if n else math.nan,
+                        f"acc@{k}_low": low,
+                        f"acc@{k}_high": high,
+                        f"U@{k}": math.nan,
+                    }
+                )
+            row.update({"mean_moves": 0.0, "stopped_by_tau": math.nan, "failed_moves": 0, "seconds_per_case": math.nan})
             rows.append(row)
     return rows
 
@@ -51,8 +68,9 @@ def _formatted(rows: list[dict], max_moves: int) -> pd.DataFrame:
         label = row["policy"] + (" (upper bound)" if row["policy"] == "oracle" else "")
         out = {"Env": row["env"], "Policy": label, "Rule": row["rule"], "n": row["n"]}
         for k in range(max_moves + 1):
-            out[f"Acc@{k} % [95% CI]"] = percent_with_interval(row[f"acc@{k}"], row[f"acc@{k}_low"],
-                                                             row[f"acc@{k}_high"])
+            out[f"Acc@{k} % [95% CI]"] = percent_with_interval(
+                row[f"acc@{k}"], row[f"acc@{k}_low"], row[f"acc@{k}_high"]
+            )
         out["Moves"] = f"{row['mean_moves']:.2f}"
         for k in range(max_moves + 1):
             out[f"U@{k}"] = "–" if math.isnan(row[f"U@{k}"]) else f"{row[f'U@{k}']:.4g}"
@@ -70,17 +88,32 @@ def _tests(results: dict[str, dict[str, list[CaseResult]]], max_moves: int, rule
                 continue
             for rule in rules:
                 test = compare(by_policy[first], by_policy[second], rule, max_moves)
-                rows.append({"Env": env, "Comparison": f"{first} vs {second}", "Rule": rule, "n": test["n"],
-                             f"Acc first @{max_moves}": f"{100 * test['accuracy_first']:.1f}",
-                             f"Acc second @{max_moves}": f"{100 * test['accuracy_second']:.1f}",
-                             "Only first right": test["only_first_correct"],
-                             "Only second right": test["only_second_correct"],
-                             "McNemar p (exact)": f"{test['p_value']:.3g}"})
+                rows.append(
+                    {
+                        "Env": env,
+                        "Comparison": f"{first} vs {second}",
+                        "Rule": rule,
+                        "n": test["n"],
+                        f"Acc first @{max_moves}": f"{100 * test['accuracy_first']:.1f}",
+                        f"Acc second @{max_moves}": f"{100 * test['accuracy_second']:.1f}",
+                        "Only first right": test["only_first_correct"],
+                        "Only second right": test["only_second_correct"],
+                        "McNemar p (exact)": f"{test['p_value']:.3g}",
+                    }
+                )
     return pd.DataFrame(rows)
 
 
-def write_report(out: Path, results: dict[str, dict[str, list[CaseResult]]], extra: dict[str, dict[str, list[int]]],
-                 calibration: dict, max_moves: int, rule: str, strip_cases: int, caption: str = "") -> dict:
+def write_report(
+    out: Path,
+    results: dict[str, dict[str, list[CaseResult]]],
+    extra: dict[str, dict[str, list[int]]],
+    calibration: dict,
+    max_moves: int,
+    rule: str,
+    strip_cases: int,
+    caption: str = "",
+) -> dict:
     """Write every table and figure into ``out``; returns the metrics dict (also ``metrics.json``)."""
     rules = (rule,) + tuple(r for r in RULES if r != rule)
     rows = _rows(results, extra, max_moves, rules)
@@ -95,12 +128,20 @@ def write_report(out: Path, results: dict[str, dict[str, list[CaseResult]]], ext
     for env, by_policy in results.items():
         for policy, cases in by_policy.items():
             for result in cases[:strip_cases]:
-                path = case_strip(result, rule, calibration["threshold"], calibration["tau"],
-                                  out / "strips" / env / policy / f"{result.case_id}.png")
+                path = case_strip(
+                    result,
+                    rule,
+                    calibration["threshold"],
+                    calibration["tau"],
+                    out / "strips" / env / policy / f"{result.case_id}.png",
+                )
                 if path is not None:
                     written.append(path)
     metrics = {
-        "rule": rule, "max_moves": max_moves, "tau": calibration["tau"], "threshold": calibration["threshold"],
+        "rule": rule,
+        "max_moves": max_moves,
+        "tau": calibration["tau"],
+        "threshold": calibration["threshold"],
         "rows": [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()} for row in rows],
         "files": sorted(str(p.relative_to(out)) for p in written),
     }

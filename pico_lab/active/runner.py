@@ -36,18 +36,35 @@ def prepare_cases(env: ActiveEnv, num_cases: int, seed: int, cases_dir: Path | N
     start = time.perf_counter()
     print(f"{env.name}: generating {num_cases} hard cases from ground truth (seed {seed}) ...", flush=True)
     cases, stats = env.generate_cases(num_cases, seed)
-    print(f"{env.name}: {len(cases)} cases after surveying {stats.get('surveyed')} objects "
-          f"({time.perf_counter() - start:.1f} s): {stats.get('reasons')}", flush=True)
+    print(
+        f"{env.name}: {len(cases)} cases after surveying {stats.get('surveyed')} objects "
+        f"({time.perf_counter() - start:.1f} s): {stats.get('reasons')}",
+        flush=True,
+    )
     if cached is not None:
         write_cases(cached, cases, settings, stats)
-    payload = {"settings": settings, "settings_hash": settings_hash(settings), "generator_stats": stats,
-               "num_cases": len(cases), "cases": [c.to_dict() for c in cases]}
+    payload = {
+        "settings": settings,
+        "settings_hash": settings_hash(settings),
+        "generator_stats": stats,
+        "num_cases": len(cases),
+        "cases": [c.to_dict() for c in cases],
+    }
     return cases, payload
 
 
-def run_policy(env: ActiveEnv, policy: Policy, name: str, scorer: ModelScorer, cases: list[Case],
-               settings: LoopSettings, seed: int, keep_images: int = 0, passive_scorers: dict | None = None,
-               results_file: Path | None = None) -> tuple[list[CaseResult], dict[str, list[int]]]:
+def run_policy(
+    env: ActiveEnv,
+    policy: Policy,
+    name: str,
+    scorer: ModelScorer,
+    cases: list[Case],
+    settings: LoopSettings,
+    seed: int,
+    keep_images: int = 0,
+    passive_scorers: dict | None = None,
+    results_file: Path | None = None,
+) -> tuple[list[CaseResult], dict[str, list[int]]]:
     """Every case with one policy. ``passive_scorers`` (name -> (scorer, threshold)): other models that
     decide at each starting view (the passive baselines); returns their per-case correctness too."""
     results, extra = [], {n: [] for n in (passive_scorers or {})}

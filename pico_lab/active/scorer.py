@@ -35,8 +35,14 @@ def autocast_from_precision(precision: str | None) -> str:
 class ModelScorer:
     """Scores uint8 RGB images with an ``AnomalyModule`` (eval mode, no gradients)."""
 
-    def __init__(self, module, image_size: int | tuple[int, int], mask_size: int | tuple[int, int],
-                 autocast: str = "fp32", batch_size: int = 16) -> None:
+    def __init__(
+        self,
+        module,
+        image_size: int | tuple[int, int],
+        mask_size: int | tuple[int, int],
+        autocast: str = "fp32",
+        batch_size: int = 16,
+    ) -> None:
         if autocast not in AUTOCAST[1:]:
             raise ValueError(f"scorer autocast must be one of {AUTOCAST[1:]}, got {autocast!r}")
         self.module = module.eval()
@@ -56,9 +62,11 @@ class ModelScorer:
     def score(self, images: list[np.ndarray]) -> list[Scored]:
         out: list[Scored] = []
         for start in range(0, len(images), self.batch_size):
-            chunk = images[start:start + self.batch_size]
-            batch = {"image": torch.stack([self.prepare(i) for i in chunk]),
-                     "mask": torch.zeros(len(chunk), 1, *self.mask_size)}
+            chunk = images[start : start + self.batch_size]
+            batch = {
+                "image": torch.stack([self.prepare(i) for i in chunk]),
+                "mask": torch.zeros(len(chunk), 1, *self.mask_size),
+            }
             cast = torch.autocast("cpu", dtype=torch.bfloat16) if self.autocast == "bf16" else contextlib.nullcontext()
             with torch.no_grad(), cast:
                 result = self.module.model.predict(batch)

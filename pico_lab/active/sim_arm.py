@@ -131,25 +131,34 @@ class SimArmEnv(ActiveEnv):
                 raise ValueError(f"env.rigs: {unknown} unknown; known rigs: {', '.join(LIGHT_RIGS)}")
         untrained = sorted({r for rig in self.rigs for r in rig.split("+")} - set(self.sim.illuminations))
         if untrained:
-            log.warning("sim_arm: rigs %s were not in the training illuminations %s", untrained,
-                        list(self.sim.illuminations))
+            log.warning(
+                "sim_arm: rigs %s were not in the training illuminations %s", untrained, list(self.sim.illuminations)
+            )
         categories = self.categories or list(self.sim.categories)
         unknown = [c for c in categories if c not in self.sim.categories]
         if unknown:
-            raise ValueError(f"env.categories {unknown} are not classes the model was trained on "
-                             f"({list(self.sim.categories)})")
+            raise ValueError(
+                f"env.categories {unknown} are not classes the model was trained on ({list(self.sim.categories)})"
+            )
         self.categories = categories
         if self.object_seed == self.sim.seed:
-            raise ValueError(f"env.object_seed={self.object_seed} equals the data set's seed: the case objects "
-                             "would be the training objects; pick another seed namespace")
+            raise ValueError(
+                f"env.object_seed={self.object_seed} equals the data set's seed: the case objects "
+                "would be the training objects; pick another seed namespace"
+            )
         max_tilt = self.max_tilt_deg if self.max_tilt_deg is not None else 3.0 * self.sim.view_tilt_deg
         self._poses = candidate_poses(self.sim.views, self.angles, self.tilts, self.per_gap, max_tilt, "env")
 
     def settings(self) -> dict:
         return {
-            "env": self.name, "poses": [p.key for p in self._poses], "rigs": self.rigs, "categories": self.categories,
-            "object_seed": self.object_seed, "criteria": dataclasses.asdict(self.criteria),
-            "sim_hash": self.sim.config_hash() if self.sim else None, "generator": 1,
+            "env": self.name,
+            "poses": [p.key for p in self._poses],
+            "rigs": self.rigs,
+            "categories": self.categories,
+            "object_seed": self.object_seed,
+            "criteria": dataclasses.asdict(self.criteria),
+            "sim_hash": self.sim.config_hash() if self.sim else None,
+            "generator": 1,
         }
 
     def candidates(self) -> list[Pose]:
@@ -174,8 +183,9 @@ class SimArmEnv(ActiveEnv):
                 raise EnvError(f"sim_arm: cannot build a cell for category {category!r}: {err}") from err
             cell.settle_gripper()
             renderer = CellRenderer(cell, backend=self.sim.gl_backend)
-            self._stations[category] = _Station(cell, renderer, ArmIK(cell), DefectSampler(cell,
-                                                                                           self.sim.defect_config()))
+            self._stations[category] = _Station(
+                cell, renderer, ArmIK(cell), DefectSampler(cell, self.sim.defect_config())
+            )
         return self._stations[category]
 
     def close(self) -> None:
@@ -196,8 +206,9 @@ class SimArmEnv(ActiveEnv):
 
         sim = self.sim
         rng = self._object_rng(category, status, index, seed)
-        obj = template(category).instance(rng, sim.scale_jitter, sim.color_jitter, sim.grasp_yaw_deg,
-                                          sim.grasp_tilt_deg)
+        obj = template(category).instance(
+            rng, sim.scale_jitter, sim.color_jitter, sim.grasp_yaw_deg, sim.grasp_tilt_deg
+        )
         cell = station.cell
         try:
             cell.apply_object(obj)
@@ -271,8 +282,13 @@ class SimArmEnv(ActiveEnv):
                 continue
             station.cell.set_arm_qpos(q)
             defect, obj = self._masks(station)
-            per_pose[pose.key] = view_stats(station.renderer.rgb(), defect if label else None, obj, self.criteria,
-                                            shadowless=self._shadowless_rgb(station))
+            per_pose[pose.key] = view_stats(
+                station.renderer.rgb(),
+                defect if label else None,
+                obj,
+                self.criteria,
+                shadowless=self._shadowless_rgb(station),
+            )
         return per_pose
 
     @staticmethod
@@ -323,12 +339,20 @@ class SimArmEnv(ActiveEnv):
                 pose = next(p for p in self._poses if p.key == pose_key)
                 stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
                 visible = [k for k, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
-                found[label].append(Case(
-                    case_id="", env=self.name, category=category, object=f"{status}/{index:04d}", label=label,
-                    initial_pose=pose, rig=rig, reason=reason,
-                    truth={"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
-                    recipe={"status": status, "index": index, "seed": seed},
-                ))
+                found[label].append(
+                    Case(
+                        case_id="",
+                        env=self.name,
+                        category=category,
+                        object=f"{status}/{index:04d}",
+                        label=label,
+                        initial_pose=pose,
+                        rig=rig,
+                        reason=reason,
+                        truth={"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
+                        recipe={"status": status, "index": index, "seed": seed},
+                    )
+                )
         missing = {k: wanted[k] - len(v) for k, v in found.items() if len(v) < wanted[k]}
         if missing:
             raise EnvError(
@@ -336,7 +360,7 @@ class SimArmEnv(ActiveEnv):
                 f"{stats['surveyed']} objects ({stats}); relax env.criteria or add env.rigs"
             )
         # Interleave defective and normal cases so that any prefix (active.num_cases) stays balanced.
-        cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]):]
+        cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]) :]
         cases = [dataclasses.replace(c, case_id=f"{self.name}-{k:04d}") for k, c in enumerate(cases)]
         stats["seconds"] = round(time.perf_counter() - start, 1)
         return cases, stats
@@ -349,15 +373,17 @@ class SimArmEnv(ActiveEnv):
             raise EnvError("sim_arm: call setup() before reset")
         recipe = case.recipe
         station = self._station(case.category)
-        self._object, _ = self._make_object(station, case.category, recipe["status"], int(recipe["index"]),
-                                            int(recipe["seed"]))
+        self._object, _ = self._make_object(
+            station, case.category, recipe["status"], int(recipe["index"]), int(recipe["seed"])
+        )
         cell = station.cell
         self._set_lights(cell, case.rig)
         try:
             q = self._solve(station, case.initial_pose)
         except (IKError, ValueError) as err:
-            raise EnvError(f"sim_arm: case {case.case_id}: starting pose {case.initial_pose.label()} unreachable: "
-                           f"{err}") from err
+            raise EnvError(
+                f"sim_arm: case {case.case_id}: starting pose {case.initial_pose.label()} unreachable: {err}"
+            ) from err
         cell.data.qvel[:] = 0.0
         cell.set_arm_qpos(q)
         cell.data.ctrl[cell.index.arm_actuators] = q
@@ -368,8 +394,10 @@ class SimArmEnv(ActiveEnv):
             mujoco.mj_step(cell.model, cell.data)
         orientation, position = self._pose_error(case.initial_pose)
         if orientation > self.orientation_tolerance_deg or position > self.position_tolerance_mm:
-            raise EnvError(f"sim_arm: case {case.case_id}: the object is not held at its starting pose after the "
-                           f"grasp settled (orientation error {orientation:.2f} deg, position error {position:.1f} mm)")
+            raise EnvError(
+                f"sim_arm: case {case.case_id}: the object is not held at its starting pose after the "
+                f"grasp settled (orientation error {orientation:.2f} deg, position error {position:.1f} mm)"
+            )
 
     def _pose_error(self, pose: Pose) -> tuple[float, float]:
         """(orientation error in degrees, position error in mm) of the held object vs ``pose``."""
@@ -400,8 +428,13 @@ class SimArmEnv(ActiveEnv):
             q = self._solve(station, pose)
         except (IKError, ValueError) as err:
             raise EnvError(f"sim_arm: pose {pose.label()} unreachable: {err}") from err
-        saved = (cell.data.qpos.copy(), cell.data.qvel.copy(), cell.data.ctrl.copy(), cell.data.act.copy(),
-                 cell.data.time)
+        saved = (
+            cell.data.qpos.copy(),
+            cell.data.qvel.copy(),
+            cell.data.ctrl.copy(),
+            cell.data.act.copy(),
+            cell.data.time,
+        )
         try:
             cell.set_arm_qpos(q)
             image = station.renderer.rgb()
@@ -427,12 +460,23 @@ class SimArmEnv(ActiveEnv):
         result = drive_to(station.cell, q, self.move_seconds, self.joint_tolerance, self.speed_tolerance)
         done = time.perf_counter()
         orientation, position = self._pose_error(pose)
-        report = MoveReport(pose, True, "", result.seconds, result.steps, orientation, position, iterations,
-                            {"ik": planned - start, "physics": done - planned})
+        report = MoveReport(
+            pose,
+            True,
+            "",
+            result.seconds,
+            result.steps,
+            orientation,
+            position,
+            iterations,
+            {"ik": planned - start, "physics": done - planned},
+        )
         problems = []
         if not result.settled:
-            problems.append(f"not settled within {self.move_seconds:g} s (joint error {result.max_joint_error:.1e} "
-                            f"rad, speed {result.max_joint_speed:.1e} rad/s)")
+            problems.append(
+                f"not settled within {self.move_seconds:g} s (joint error {result.max_joint_error:.1e} "
+                f"rad, speed {result.max_joint_speed:.1e} rad/s)"
+            )
         if orientation > self.orientation_tolerance_deg:
             problems.append(f"orientation error {orientation:.2f} deg > {self.orientation_tolerance_deg:g}")
         if position > self.position_tolerance_mm:
@@ -452,4 +496,3 @@ class SimArmEnv(ActiveEnv):
     def held_pose_error(self) -> tuple[float, float]:
         """(orientation deg, position mm) error of the held object vs the current pose."""
         return self._pose_error(self.pose)
-

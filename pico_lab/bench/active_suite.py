@@ -30,8 +30,15 @@ def _module(cfg: DictConfig):
 
     if cfg.bench.get("active_ckpt"):
         return load_module(cfg.bench.active_ckpt), "checkpoint"
-    composed = compose_config(["model=pico", "data=pico_sim", "data.image_size=224",
-                               f"paths.output_dir={cfg.paths.output_dir}", f"paths.cache_dir={cfg.paths.cache_dir}"])
+    composed = compose_config(
+        [
+            "model=pico",
+            "data=pico_sim",
+            "data.image_size=224",
+            f"paths.output_dir={cfg.paths.output_dir}",
+            f"paths.cache_dir={cfg.paths.cache_dir}",
+        ]
+    )
     model = instantiate(composed.model, _convert_="all")
     return AnomalyModule(model=model, optimizer=torch.optim.AdamW).eval(), "untrained pico (same cost)"
 
@@ -68,9 +75,20 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     policy = UncertaintyGreedyPolicy()
     policy.setup(Calibration(-math.inf, 0.9, 0.0, "bench", 0.99, "none", 0))
     settings = LoopSettings(-math.inf, 0.0, 3)
-    cases = [Case(f"bench-{k}", "sim_arm", categories[k % len(categories)], f"{status}/{k:04d}", int(status == "NG"),
-                  Pose(30.0 * k), "I07" if k % 2 else "I04", "bench", recipe={"status": status, "index": k, "seed": 0})
-             for k, status in zip(range(n_cases), ["NG", "Good"] * n_cases)]
+    cases = [
+        Case(
+            f"bench-{k}",
+            "sim_arm",
+            categories[k % len(categories)],
+            f"{status}/{k:04d}",
+            int(status == "NG"),
+            Pose(30.0 * k),
+            "I07" if k % 2 else "I04",
+            "bench",
+            recipe={"status": status, "index": k, "seed": 0},
+        )
+        for k, status in zip(range(n_cases), ["NG", "Good"] * n_cases)
+    ]
     try:
         for category in categories:  # build every cell (compile, gripper, renderer) before timing
             env._station(category)
@@ -92,22 +110,39 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     def ms(key):
         return round(1e3 * float(np.mean([m["timings"].get(key, 0.0) for m in moves])), 1)
 
-    context = {"cases": len(results), "moves": len(moves), "model": source, "image_px": sim.image_size,
-               "shadow_map": sim.shadow_size}
+    context = {
+        "cases": len(results),
+        "moves": len(moves),
+        "model": source,
+        "image_px": sim.image_size,
+        "shadow_map": sim.shadow_size,
+    }
     rows = [
         {"name": "sim_arm: seconds per case (reset + 4 views + 3 moves)", "value": round(per_case, 3), "unit": "s"},
-        {"name": "sim_arm: seconds per move (IK + physics + render + inference)", "value": round(per_move, 3),
-         "unit": "s"},
+        {
+            "name": "sim_arm: seconds per move (IK + physics + render + inference)",
+            "value": round(per_move, 3),
+            "unit": "s",
+        },
         {"name": "  IK (mink) per move", "value": ms("ik"), "unit": "ms"},
         {"name": "  physics (drive_to) per move", "value": ms("physics"), "unit": "ms"},
         {"name": "  render per observation", "value": ms("observe"), "unit": "ms"},
         {"name": "  inference per observation", "value": round(1e3 * float(np.mean(inference)), 1), "unit": "ms"},
-        {"name": "simulated settle time per move", "value": round(float(np.mean([m["settle_seconds"] for m in moves])),
-                                                                   3), "unit": "s (sim)"},
-        {"name": "final orientation error (max over moves)",
-         "value": round(float(np.max([m["orientation_error_deg"] for m in moves])), 3), "unit": "deg"},
+        {
+            "name": "simulated settle time per move",
+            "value": round(float(np.mean([m["settle_seconds"] for m in moves])), 3),
+            "unit": "s (sim)",
+        },
+        {
+            "name": "final orientation error (max over moves)",
+            "value": round(float(np.max([m["orientation_error_deg"] for m in moves])), 3),
+            "unit": "deg",
+        },
         {"name": "hard-case generation per surveyed object", "value": round(survey, 2), "unit": "s"},
-        {"name": "projected 200-case run of one policy", "value": round(200 * per_case / 60, 1),
-         "unit": "min (target <= 10)"},
+        {
+            "name": "projected 200-case run of one policy",
+            "value": round(200 * per_case / 60, 1),
+            "unit": "min (target <= 10)",
+        },
     ]
     return [{"suite": "active", **row, **context} for row in rows]

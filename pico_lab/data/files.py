@@ -35,6 +35,8 @@ def png_size(path: Path, check_end: bool = True) -> tuple[int, int]:
                 raise FileCheckError("empty_file", "file is empty (0 bytes); expected a PNG image")
             if head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
                 raise FileCheckError("unreadable", "not a PNG file (bad signature or header)")
+            if len(head) < 24:  # found by tests/test_fuzz_and_numerics.py
+                raise FileCheckError("truncated", "PNG is truncated (header shorter than 24 bytes)")
             width, height = struct.unpack(">II", head[16:24])
             if check_end:
                 handle.seek(0, os.SEEK_END)

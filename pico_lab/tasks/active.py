@@ -60,8 +60,10 @@ def _data_config(cfg: DictConfig) -> dict:
             raise ConfigError(str(err)) from err
         wanted = chosen_model(cfg)
         if wanted is not None and _targets(wanted) != _targets(config.get("model", {})):
-            raise ConfigError(f"checkpoint {cfg.ckpt} holds a model built from {_targets(config.get('model'))[:4]}…, "
-                              f"but the config asks for {_targets(wanted)[:4]}…")
+            raise ConfigError(
+                f"checkpoint {cfg.ckpt} holds a model built from {_targets(config.get('model'))[:4]}…, "
+                f"but the config asks for {_targets(wanted)[:4]}…"
+            )
         if "data" not in config:
             raise ConfigError(f"checkpoint {cfg.ckpt} stores no data config; expected one written by task=train")
         return config["data"]
@@ -77,8 +79,10 @@ def _instantiate_plugins(node, kind: str) -> dict:
         target = spec.get("_target_") if hasattr(spec, "get") else None
         entry = registry.find_target(target) if target else None
         if entry is None or entry.kind != kind:
-            raise ConfigError(f"active.{kind}s.{name}: _target_ {target!r} is not a registered {kind} plugin "
-                              f"(known: {', '.join(registry.names(kind))})")
+            raise ConfigError(
+                f"active.{kind}s.{name}: _target_ {target!r} is not a registered {kind} plugin "
+                f"(known: {', '.join(registry.names(kind))})"
+            )
         try:
             out[name] = instantiate(spec, _convert_="all")
         except Exception as err:  # noqa: BLE001 - Hydra wraps constructor errors; show the cause
@@ -156,8 +160,12 @@ def active(cfg: DictConfig) -> dict:
     try:
         for name, env in envs.items():
             env.setup(EnvContext(data=data, data_dir=str(cfg.paths.data_dir)))
-            env_cases, payload = prepare_cases(env, int(settings.num_cases), int(settings.case_seed),
-                                               Path(settings.cases_dir) if settings.cases_dir else None)
+            env_cases, payload = prepare_cases(
+                env,
+                int(settings.num_cases),
+                int(settings.case_seed),
+                Path(settings.cases_dir) if settings.cases_dir else None,
+            )
             cases[name] = env_cases
             (out / f"cases_{name}.json").write_text(json.dumps(payload, indent=1))
     except (EnvError, ValueError) as err:
@@ -176,8 +184,10 @@ def active(cfg: DictConfig) -> dict:
             continue
         threshold = float(other.image_threshold)
         if not math.isfinite(threshold):
-            raise ConfigError(f"active.passive_models.{name}: {path} has no validation threshold (image_threshold "
-                              "is NaN); retrain it with task=train")
+            raise ConfigError(
+                f"active.passive_models.{name}: {path} has no validation threshold (image_threshold "
+                "is NaN); retrain it with task=train"
+            )
         passive[name] = (_scorer(other, settings), threshold)
 
     # 4. calibration on the validation split (normal data only)
@@ -190,13 +200,26 @@ def active(cfg: DictConfig) -> dict:
         raise ConfigError(str(err)) from err
     datamodule = instantiate(OmegaConf.create(data_cfg), _convert_="all")
     datamodule.setup("validate")
-    calibration = calibrate(scorer, list(datamodule.val_records), float(settings.tau_quantile),
-                            float(module.image_threshold), float(module.threshold_quantile))
+    calibration = calibrate(
+        scorer,
+        list(datamodule.val_records),
+        float(settings.tau_quantile),
+        float(module.image_threshold),
+        float(module.threshold_quantile),
+    )
     (out / "calibration.json").write_text(json.dumps(calibration.to_dict(), indent=2))
-    print(f"active: tau = {calibration.tau:.5g} (q{settings.tau_quantile} of U over {calibration.num_images} "
-          f"validation images), threshold = {calibration.threshold:.5g} ({calibration.threshold_source})", flush=True)
-    loop = LoopSettings(calibration.tau, calibration.threshold, int(settings.max_moves), str(settings.decision_rule),
-                        int(settings.max_failed_moves))
+    print(
+        f"active: tau = {calibration.tau:.5g} (q{settings.tau_quantile} of U over {calibration.num_images} "
+        f"validation images), threshold = {calibration.threshold:.5g} ({calibration.threshold_source})",
+        flush=True,
+    )
+    loop = LoopSettings(
+        calibration.tau,
+        calibration.threshold,
+        int(settings.max_moves),
+        str(settings.decision_rule),
+        int(settings.max_failed_moves),
+    )
 
     # 5. every policy on every environment
     results: dict = {}
@@ -211,9 +234,18 @@ def active(cfg: DictConfig) -> dict:
                 policy.setup(calibration)
                 start = time.perf_counter()
                 print(f"active: {env_name} / {policy_name} on {len(cases[env_name])} cases", flush=True)
-                res, more = run_policy(env, policy, policy_name, scorer, cases[env_name], loop, int(cfg.seed),
-                                       int(settings.strip_cases), passive if policy_name == "passive" else None,
-                                       results_file)
+                res, more = run_policy(
+                    env,
+                    policy,
+                    policy_name,
+                    scorer,
+                    cases[env_name],
+                    loop,
+                    int(cfg.seed),
+                    int(settings.strip_cases),
+                    passive if policy_name == "passive" else None,
+                    results_file,
+                )
                 results[env_name][policy_name] = res
                 extra[env_name].update(more)
                 timings[f"{env_name}/{policy_name}"] = round(time.perf_counter() - start, 1)
@@ -222,11 +254,25 @@ def active(cfg: DictConfig) -> dict:
             env.close()
 
     # 6. report
-    metrics = write_report(out, results, extra, calibration.to_dict(), loop.max_moves, loop.rule,
-                           int(settings.strip_cases), caption=str(settings.caption))
-    metrics["run"] = {"ckpt": str(ckpt), "commit": _git_commit(), "machine": platform.platform(),
-                      "processor": platform.processor() or platform.machine(), "policy_seconds": timings,
-                      "wall_seconds": round(time.perf_counter() - wall, 1), "num_cases": int(settings.num_cases)}
+    metrics = write_report(
+        out,
+        results,
+        extra,
+        calibration.to_dict(),
+        loop.max_moves,
+        loop.rule,
+        int(settings.strip_cases),
+        caption=str(settings.caption),
+    )
+    metrics["run"] = {
+        "ckpt": str(ckpt),
+        "commit": _git_commit(),
+        "machine": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "policy_seconds": timings,
+        "wall_seconds": round(time.perf_counter() - wall, 1),
+        "num_cases": int(settings.num_cases),
+    }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     failures = sum(r.failure is not None for by in results.values() for rs in by.values() for r in rs)
     print((out / "active.md").read_text())

@@ -70,8 +70,9 @@ class UncertaintyGreedyPolicy(Policy):
         return self._fallback if math.isnan(value) else value
 
     def expected_uncertainty(self, pose: Pose, history: Sequence[Seen]) -> float:
-        weights = np.array([math.exp(-pose_distance(pose, s.pose) ** 2 / (2 * self.length_scale_deg ** 2))
-                            for s in history])
+        weights = np.array(
+            [math.exp(-(pose_distance(pose, s.pose) ** 2) / (2 * self.length_scale_deg**2)) for s in history]
+        )
         residuals = np.array([s.uncertainty - self.prior(s.pose) for s in history])
         return self.prior(pose) + float(weights @ residuals) / (self.prior_strength + float(weights.sum()))
 
