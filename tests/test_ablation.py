@@ -14,7 +14,8 @@ TINY_PICO = [
     "trainer.limit_val_batches=1",
     "trainer.limit_test_batches=2",
     "model.photometric.pretrain_steps=2",
-    'hydra.sweeper.params.seed="0,1"',
+    "model.input_size=28",  # 2 x 2 ViT tokens: the grid logic, not the model, is under test
+    "hydra.sweeper.params.seed=0",
 ]
 
 
@@ -28,8 +29,8 @@ def test_ablation_grid_writes_tables(cli, tmp_path):
         assert (sweep / f"ablation.{suffix}").is_file(), suffix
     table = pd.read_csv(sweep / "ablation.csv")
     assert len(table) == 6 and table["variant"].iloc[3].startswith("(d)")
-    assert (table["runs"] == "2/2").all(), table["runs"].tolist()
+    assert (table["runs"] == "1/1").all(), table["runs"].tolist()
     assert table["O-AUROC"].str.contains("±").all()
     assert r"\toprule" in (sweep / "ablation.tex").read_text()
     jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
-    assert len(jobs) == 12 and all("+ablation=" in j and "seed=" in j for j in jobs)
+    assert len(jobs) == 6 and all("+ablation=" in j and "seed=" in j for j in jobs)

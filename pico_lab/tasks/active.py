@@ -119,21 +119,41 @@ def _scorer(module, settings):
     return ModelScorer(module, image_size, data.get("mask_size", image_size), autocast, int(settings.batch_size))
 
 
-def _load(path: str, cfg: DictConfig):
+def _load(path: str, cfg: DictConfig | None):
+    """The module of a checkpoint; with ``cfg``, checked against a ``model=`` given on the command line."""
     from pico_lab.models.loading import CheckpointError, load_module
     from pico_lab.tasks.predict import chosen_model
 
     try:
-        return load_module(path, expect_model=chosen_model(cfg))
+        return load_module(path, expect_model=chosen_model(cfg) if cfg is not None else None)
     except CheckpointError as err:
         raise ConfigError(str(err)) from err
 
 
+def _command() -> str:
+    """The command line of this run (Hydra's task overrides)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    return " ".join(["python -m pico_lab", *overrides])
+
+
+def torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
 def _git_commit() -> str:
+    """HEAD's id, with ``-dirty`` when tracked files differ from it."""
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10).stdout.strip()
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return (head or "unknown") + ("-dirty" if dirty else "")
 
 
 @register("task", "active")
@@ -179,7 +199,7 @@ def active(cfg: DictConfig) -> dict:
     scorer = _scorer(module, settings)
     passive = {}
     for name, path in (settings.passive_models or {}).items():
-        other = _load(str(path), cfg) if path else None
+        other = _load(str(path), None) if path else None  # baselines are other models by design
         if other is None:
             continue
         threshold = float(other.image_threshold)
@@ -273,7 +293,15 @@ def active(cfg: DictConfig) -> dict:
         "wall_seconds": round(time.perf_counter() - wall, 1),
         "num_cases": int(settings.num_cases),
     }
+    metrics["run"]["command"] = _command()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    (out / "run.md").write_text(
+        f"# Active evaluation run\n\n- command: `{metrics['run']['command']}`\n- commit: {metrics['run']['commit']}\n"
+        f"- machine: {metrics['run']['machine']} ({metrics['run']['processor']}, {torch_threads()} torch threads)\n"
+        f"- wall time: {metrics['run']['wall_seconds']} s (per policy: {timings})\n- checkpoint: {ckpt}\n"
+        f"- tau = {calibration.tau:.6g} (q{settings.tau_quantile} of U on {calibration.num_images} validation images), "
+        f"threshold = {calibration.threshold:.6g} ({calibration.threshold_source})\n"
+    )
     failures = sum(r.failure is not None for by in results.values() for rs in by.values() for r in rs)
     print((out / "active.md").read_text())
     print(f"active: {failures} failed case episode(s); outputs in {out} ({metrics['run']['wall_seconds']} s)")
