@@ -13,10 +13,10 @@ TINY = ["trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_
 
 
 def _single_run_experiments() -> list[str]:
-    """Experiments that do not set their own sweep (grid experiments have their own tests)."""
-    return [
-        o for o in group_options("experiment") if "sweeper" not in str(load_option("experiment", o).get("hydra", {}))
-    ]
+    """Training experiments without a sweep of their own (grid experiments and other tasks, e.g.
+    ``active``, have their own tests with tiny overrides)."""
+    options = {o: load_option("experiment", o) for o in group_options("experiment")}
+    return [o for o, c in options.items() if "sweeper" not in str(c.get("hydra", {})) and c.get("task", "train") == "train"]
 
 
 def _run_dirs(root: Path, kind: str) -> list[Path]:

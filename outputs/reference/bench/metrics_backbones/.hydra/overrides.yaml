@@ -1,0 +1,2 @@
+- task=bench
+- bench.suites=[metrics,backbones]
