@@ -16,7 +16,9 @@ def _single_run_experiments() -> list[str]:
     """Training experiments without a sweep of their own (grid experiments and other tasks, e.g.
     ``active``, have their own tests with tiny overrides)."""
     options = {o: load_option("experiment", o) for o in group_options("experiment")}
-    return [o for o, c in options.items() if "sweeper" not in str(c.get("hydra", {})) and c.get("task", "train") == "train"]
+    return [
+        o for o, c in options.items() if "sweeper" not in str(c.get("hydra", {})) and c.get("task", "train") == "train"
+    ]
 
 
 def _run_dirs(root: Path, kind: str) -> list[Path]:
