@@ -13,7 +13,6 @@ TINY_PICO = [
     "trainer.max_steps=2",
     "trainer.limit_val_batches=1",
     "trainer.limit_test_batches=2",
-    "model.photometric.pretrain_steps=2",
     "model.input_size=28",  # 2 x 2 ViT tokens: the grid logic, not the model, is under test
     "hydra.sweeper.params.seed=0",
 ]

@@ -15,3 +15,4 @@ score_fraction: 0.01
 blur_sigma: 4.0
 feature_cache: true
 cache_storage: memory
+input_size: 224         # encoder input (16 x 16 patches of 14); data of another size is resized
