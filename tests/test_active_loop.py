@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from omegaconf import open_dict
 
-from pico_lab.active.calibration import calibrate
+from pico_lab.active.calibration import Calibration, calibrate
 from pico_lab.active.cases import Case
 from pico_lab.active.env import EnvContext
 from pico_lab.active.loop import LoopSettings, decide, run_case
-from pico_lab.active.policy import Policy
+from pico_lab.active.policy import Policy, PolicyContext, Seen
 from pico_lab.active.poses import Pose
 from pico_lab.active.replay import ReplayEnv
 from pico_lab.active.runner import run_policy
@@ -264,3 +264,30 @@ def test_replay_hard_cases_come_from_ground_truth_and_are_balanced(trained):
             assert case.reason == "occluded" and start["defect_pixels"] == 0 and case.truth["visible_poses"] == ["0"]
         else:
             assert case.reason == "glare" and start["object_glare"] >= 0.03 and case.initial_pose.angle_deg <= 120
+
+
+def _context(rig: str = "I07") -> PolicyContext:
+    return PolicyContext("Plate", rig, Pose(0.0), tuple(Pose(a) for a in range(0, 360, 30)))
+
+
+def test_uncertainty_greedy_expects_the_validation_prior_updated_by_what_it_has_seen():
+    prior = {"I07": {"A000": 1.0, "A060": 0.2, "A120": 0.6, "A180": 0.3, "A240": 0.9, "A300": 0.8}}
+    policy = UncertaintyGreedyPolicy(length_scale_deg=45.0, prior_strength=1.0)
+    policy.setup(Calibration(0.1, 0.9, 0.5, "test", 0.99, "val", 6, prior=prior))
+    policy.reset(_context(), np.random.default_rng(0))
+    assert policy.prior(Pose(30.0)) == pytest.approx(0.6)  # interpolated between A000 and A060
+    options = [Pose(a) for a in range(30, 360, 30)]
+    start = [Seen(Pose(0.0), 1.0, 0.1)]  # exactly as expected: no correction
+    assert policy.select(start, options) == Pose(60.0)
+    surprised = [*start, Seen(Pose(60.0), 5.0, 0.1)]  # far worse than expected there: avoid its neighbourhood
+    assert policy.select(surprised, [p for p in options if p != Pose(60.0)]) == Pose(180.0)
+    policy.reset(_context("I01+I07"), np.random.default_rng(0))  # no prior for a combination: its known part
+    assert policy.prior(Pose(60.0)) == pytest.approx(0.2)
+
+
+def test_coverage_moves_to_the_pose_farthest_from_everything_seen():
+    policy = CoveragePolicy()
+    options = [Pose(a) for a in range(30, 360, 30)]
+    assert policy.select([Seen(Pose(0.0), 1, 0)], options) == Pose(180.0)
+    seen = [Seen(Pose(0.0), 1, 0), Seen(Pose(180.0), 1, 0)]
+    assert policy.select(seen, [p for p in options if p != Pose(180.0)]) in (Pose(90.0), Pose(270.0))
