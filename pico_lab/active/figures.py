@@ -1,7 +1,8 @@
 """Fig. 6 of the paper from closed-loop results, and per-case strips.
 
-- ``fig6a_uncertainty.png``: (a) U of the current view after k moves, per policy (box plots for the
-  uncertainty-driven policy, medians for the others), with tau: the "uncertainty collapse".
+- ``fig6a_uncertainty.png``: (a) U of the view the decision is made at with a budget of k moves, per
+  policy (box plots for the uncertainty-driven policy, medians for the others), with tau: the
+  "uncertainty collapse".
 - ``fig6b_accuracy.png``: (b) accuracy after k moves with 95 % Wilson intervals, active policies
   as lines, passive models (deciding at the starting view) as horizontal lines.
 - ``strips/<env>/<policy>/<case>.png``: the views a policy chose, each with its anomaly map, U and score.
@@ -36,9 +37,9 @@ def _colour(name: str, k: int) -> str:
 
 
 def uncertainty_figure(
-    results: dict[str, dict[str, list[CaseResult]]], taus: dict[str, float], max_moves: int, path: Path
+    results: dict[str, dict[str, list[CaseResult]]], taus: dict[str, float], max_moves: int, path: Path, rule: str
 ) -> Path:
-    """(a) U per step for each environment (one panel each)."""
+    """(a) U of the deciding view per step (budget of k moves) for each environment (one panel each)."""
     envs = list(results)
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False)
     steps = np.arange(max_moves + 1)
@@ -47,7 +48,7 @@ def uncertainty_figure(
             done = [r for r in cases if r.failure is None]
             if not done or policy.startswith("passive"):
                 continue
-            values = [[r.uncertainty_at(s) for r in done] for s in steps]
+            values = [[r.uncertainty_at(s, rule) for r in done] for s in steps]
             if policy == FOCUS:
                 ax.boxplot(
                     values,
@@ -72,8 +73,7 @@ def uncertainty_figure(
         ax.set(
             title=f"(a) uncertainty collapse — {env}",
             xlabel="re-orientations",
-            ylabel=r"$\mathcal{U}$ of the "
-            "current view",
+            ylabel=r"$\mathcal{U}$ at the deciding view",
             xticks=steps,
         )
         ax.legend(fontsize=7)

@@ -87,9 +87,11 @@ class CaseResult:
     def correct(self, rule: str) -> list[int]:
         return [int(d == self.label) for d in self.decisions.get(rule, [])]
 
-    def uncertainty_at(self, k: int) -> float:
-        """U of the current view after k moves (the last view when the loop stopped earlier)."""
-        return self.steps[min(k, len(self.steps) - 1)].uncertainty if self.steps else math.nan
+    def uncertainty_at(self, k: int, rule: str) -> float:
+        """U of the view the decision is made at with a budget of k moves (Fig. 6a's "collapse")."""
+        if not self.steps or rule not in self.decided_at:
+            return math.nan
+        return self.steps[self.decided_at[rule][k]].uncertainty
 
     def to_dict(self) -> dict:
         out = asdict(self)

@@ -2,8 +2,8 @@
 
 ``active.{md,csv,tex}``: one row per environment x policy x decision rule (passive rows once: with a
 single view both rules agree) — accuracy after 0..T moves with 95 % Wilson intervals, mean moves,
-mean U of the current view per step, failures, seconds per case. ``active_tests.{md,csv,tex}``: exact
-McNemar tests after T moves. ``active_long.csv``: the same numbers unformatted.
+mean U of the deciding view per step (budget of k moves), failures, seconds per case.
+``active_tests.{md,csv,tex}``: exact McNemar tests after T moves. ``active_long.csv``: the same numbers unformatted.
 """
 
 from __future__ import annotations
@@ -123,7 +123,7 @@ def write_report(
     if not tests.empty:
         written += write_table(tests, out, "active_tests", f"Paired exact McNemar tests after {max_moves} moves")
     taus = {env: calibration["tau"] for env in results}
-    written.append(uncertainty_figure(results, taus, max_moves, out / "fig6a_uncertainty.png"))
+    written.append(uncertainty_figure(results, taus, max_moves, out / "fig6a_uncertainty.png", rule))
     written.append(accuracy_figure(results, rule, max_moves, out / "fig6b_accuracy.png", extra))
     for env, by_policy in results.items():
         for policy, cases in by_policy.items():

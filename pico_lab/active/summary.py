@@ -48,10 +48,15 @@ def policy_summary(results: list[CaseResult], rule: str, max_moves: int, confide
         low, high = wilson_interval(correct, len(done), confidence)
         row[f"acc@{k}"] = correct / len(done) if done else math.nan
         row[f"acc@{k}_low"], row[f"acc@{k}_high"] = low, high
-        row[f"U@{k}"] = float(np.mean([r.uncertainty_at(k) for r in done])) if done else math.nan
+        row[f"U@{k}"] = float(np.mean([r.uncertainty_at(k, rule) for r in done])) if done else math.nan
     row["mean_moves"] = float(np.mean([r.moves for r in done])) if done else math.nan
     row["stopped_by_tau"] = sum(r.stop == "tau" for r in done)
     row["failed_moves"] = sum(len(r.failed_moves) for r in results)
+    moves = [s.move for r in done for s in r.steps if s.move]
+    settle = [m["settle_seconds"] for m in moves if m.get("settle_seconds")]
+    errors = [m["orientation_error_deg"] for m in moves if m.get("orientation_error_deg") is not None]
+    row["mean_settle_seconds"] = float(np.mean(settle)) if settle else math.nan  # simulated time per move
+    row["max_orientation_error_deg"] = float(np.max(errors)) if errors else math.nan
     row["seconds_per_case"] = float(np.mean([r.seconds for r in results])) if results else math.nan
     return row
 
