@@ -10,7 +10,7 @@ defaults:
 experiment_name: ablation
 trainer:
   max_epochs: -1
-  max_steps: 400
+  max_steps: 300          # the main job's budget
   precision: bf16-mixed
 
 hydra:

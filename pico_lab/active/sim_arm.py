@@ -207,7 +207,8 @@ class SimArmEnv(ActiveEnv):
         sim = self.sim
         rng = self._object_rng(category, status, index, seed)
         obj = template(category).instance(
-            rng, sim.scale_jitter, sim.color_jitter, sim.grasp_yaw_deg, sim.grasp_tilt_deg
+            rng, sim.scale_jitter, sim.color_jitter, sim.grasp_yaw_deg, sim.grasp_tilt_deg,
+            color_variants=sim.color_variants,
         )
         cell = station.cell
         try:

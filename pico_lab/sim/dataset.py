@@ -41,7 +41,7 @@ from pico_lab.data.writer import remove_stale_temp, write_json_atomic, write_png
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 3  # bump whenever a code change alters the rendered bytes (it is part of the hash)
+GENERATOR_VERSION = 4  # bump whenever a code change alters the rendered bytes (it is part of the hash)
 M2AD_VIEWS = tuple(range(0, 360, 30))
 SMALL_CATEGORIES = ("Cube", "Dice", "Ring", "Tube", "Holder", "Car")
 
@@ -67,6 +67,7 @@ class SimDatasetConfig:
     view_tilt_deg: float = 1.5  # per-view jitter of the arm pose on top of the object's grasp tilt
     scale_jitter: float = 0.06
     color_jitter: float = 0.08
+    color_variants: int | None = 1  # palette colours per material slot (None: all; see objects.py)
     grasp_yaw_deg: float = 6.0
     grasp_tilt_deg: float = 4.0
     min_mask_pixels: int = 12  # a view showing fewer defect pixels gets an empty mask
@@ -204,7 +205,8 @@ def _render_object(
 
     rng = object_rng(cfg.seed, category, status, index)
     obj = template(category).instance(
-        rng, cfg.scale_jitter, cfg.color_jitter, cfg.grasp_yaw_deg, cfg.grasp_tilt_deg, cr.cell.cfg.texture_size
+        rng, cfg.scale_jitter, cfg.color_jitter, cfg.grasp_yaw_deg, cfg.grasp_tilt_deg, cr.cell.cfg.texture_size,
+        cfg.color_variants,
     )
     cell, renderer = cr.cell, cr.renderer
     cell.apply_object(obj)

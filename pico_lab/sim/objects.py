@@ -120,8 +120,13 @@ class ObjectTemplate:
         grasp_yaw_deg: float = 6.0,
         grasp_tilt_deg: float = 4.0,
         texture_size: int = 128,
+        color_variants: int | None = 1,
     ) -> ObjectInstance:
-        """Sample an object (``rng=None``: the nominal one, no jitter)."""
+        """Sample an object (``rng=None``: the nominal one, no jitter).
+
+        ``color_variants``: how many of each slot's palette colours objects are drawn from (1: one
+        product colour per class, varied only by ``color_jitter``; ``None``: the whole palette).
+        """
         if rng is None:
             p = {k: (lo + hi) / 2 for k, (lo, hi) in self.params.items()}
             scale = 1.0
@@ -139,7 +144,8 @@ class ObjectTemplate:
                 colors[slot] = tuple(float(c) for c in base)
                 specular[slot] = (look.specular, look.shininess)
             else:
-                base = look.colors[int(rng.integers(len(look.colors)))]
+                palette = look.colors[:color_variants] if color_variants else look.colors
+                base = palette[int(rng.integers(len(palette)))]
                 colors[slot] = _jitter_color(rng, base, color_jitter)
                 specular[slot] = (
                     float(np.clip(look.specular + rng.uniform(-0.1, 0.1), 0.0, 1.0)),
