@@ -248,3 +248,18 @@ def test_pipeline_rejects_stages_whose_shapes_do_not_fit():
             bottleneck=NoisyBottleneckMLP(dim=48),
             decoder=LinearAttentionDecoder(dim=32, heads=4),
         )
+
+
+@pytest.mark.parametrize("shape, sigma", [((3, 1, 256, 256), 4.0), ((2, 1, 64, 80), 4.0), ((2, 1, 20, 20), 4.0)])
+def test_gaussian_smooth_matches_torchvision_blur(shape, sigma):
+    from torchvision.transforms.functional import gaussian_blur
+
+    from pico_lab.models.pipeline import gaussian_smooth
+
+    maps = torch.rand(*shape, generator=torch.Generator().manual_seed(0))
+    kernel = 2 * int(4 * sigma + 0.5) + 1
+    expected = gaussian_blur(maps, [kernel, kernel], [sigma, sigma])
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        smoothed = gaussian_smooth(maps, sigma)
+    assert smoothed.dtype == torch.float32
+    assert torch.allclose(smoothed, expected, atol=1e-5)

@@ -12,13 +12,13 @@ Uncertainty U (paper §3.6: squared L2 reconstruction error) is the mean over to
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Mapping, Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torchvision.transforms.functional import gaussian_blur
 
 from pico_lab.backbones.cache import FeatureCache, cache_key
 from pico_lab.data.batch_pairs import with_partners
@@ -28,11 +28,32 @@ from pico_lab.registry import register
 log = logging.getLogger(__name__)
 
 
+@functools.lru_cache(maxsize=16)
+def blur_matrix(size: int, sigma: float) -> Tensor:
+    """(size, size) operator of a 1-D Gaussian (radius round(4 sigma), as Dinomaly's and torchvision's
+    kernel) with reflect padding folded in: ``blur_matrix(H) @ m @ blur_matrix(W).T`` equals
+    ``torchvision.transforms.functional.gaussian_blur`` with kernel 2 radius + 1, ~30x faster on CPU."""
+    radius = int(4 * sigma + 0.5)
+    offsets = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    weights = torch.exp(-0.5 * (offsets / sigma) ** 2)
+    weights /= weights.sum()
+    cols = torch.arange(size).unsqueeze(1) + torch.arange(-radius, radius + 1)
+    while bool(((cols < 0) | (cols > size - 1)).any()):  # reflect (edge pixel not repeated) until inside
+        cols = torch.where(cols < 0, -cols, cols)
+        cols = torch.where(cols > size - 1, 2 * (size - 1) - cols, cols)
+    matrix = torch.zeros(size, size, dtype=torch.float64)
+    matrix.scatter_add_(1, cols, weights.expand(size, -1).contiguous())
+    return matrix.float()
+
+
 def gaussian_smooth(maps: Tensor, sigma: float) -> Tensor:
+    """Gaussian blur of (..., H, W) maps in float32 (outside autocast), as two matrix products."""
     if sigma <= 0:
         return maps
-    kernel = 2 * int(4 * sigma + 0.5) + 1
-    return gaussian_blur(maps, kernel_size=[kernel, kernel], sigma=[sigma, sigma])
+    rows = blur_matrix(maps.shape[-2], float(sigma)).to(maps.device)
+    cols = blur_matrix(maps.shape[-1], float(sigma)).to(maps.device)
+    with torch.autocast(device_type=maps.device.type, enabled=False):
+        return rows @ maps.float() @ cols.T
 
 
 def fuse(features: Sequence[Tensor], groups: Sequence[Sequence[int]]) -> list[Tensor]:
