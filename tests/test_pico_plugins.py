@@ -263,3 +263,33 @@ def test_gaussian_smooth_matches_torchvision_blur(shape, sigma):
         smoothed = gaussian_smooth(maps, sigma)
     assert smoothed.dtype == torch.float32
     assert torch.allclose(smoothed, expected, atol=1e-5)
+
+
+@pytest.mark.filterwarnings("ignore:Found .* module\\(s\\) in eval mode:UserWarning")
+def test_fit_end_frees_the_feature_cache():
+    import functools
+
+    import lightning as L
+
+    from pico_lab.data.synthetic import SyntheticDataModule
+    from pico_lab.models.module import AnomalyModule
+
+    model = CanonicalizationPipeline(
+        backbone=_PatchBackbone(),
+        bottleneck=DualPathBottleneck(dim=32),
+        decoder=LA3Decoder(dim=32, heads=4, depth=2),
+        losses={"cosine": GlobalCosineHardMining()},
+        decoder_groups=[[0], [1]],
+    )
+    seen = []
+    module = AnomalyModule(model, functools.partial(torch.optim.AdamW, lr=1e-3))
+    module.on_train_epoch_end = lambda: seen.append(model._cache.stats()["memory_items"])
+    data = SyntheticDataModule(image_size=64, categories=("stripes",), train_objects=2, views=2, illuminations=2,
+                               batch_size=4)  # fmt: skip
+    trainer = L.Trainer(
+        accelerator="cpu", max_epochs=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+        enable_model_summary=False, limit_val_batches=0, num_sanity_val_steps=0,
+    )  # fmt: skip
+    trainer.fit(module, datamodule=data)
+    assert seen == [8]  # every training image was cached during the epoch ...
+    assert model._cache is None  # ... and dropped when fit ended

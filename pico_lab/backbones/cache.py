@@ -25,6 +25,8 @@ encoder) are refused: cached features would cut that stage's gradients.
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import hashlib
 import json
 import logging
@@ -202,6 +204,12 @@ class FeatureCache:
         }
 
     def clear(self) -> None:
-        """Forget the in-memory entries (disk files stay: delete ``directory`` to drop them)."""
+        """Forget the in-memory entries and hand their pages back to the OS (disk files stay: delete
+        ``directory`` to drop them)."""
         self._memory.clear()
         self._memory_bytes = 0
+        gc.collect()
+        try:  # glibc keeps freed small blocks in its arenas; malloc_trim returns them (RSS drops)
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
+        except (OSError, AttributeError):
+            pass

@@ -96,6 +96,12 @@ class AnomalyModule(L.LightningModule):
         if datamodule is not None:
             self.model.prepare(datamodule.train_dataloader())
 
+    def on_fit_end(self) -> None:
+        """Testing never reads cached training features: free them before the test set is run."""
+        release = getattr(self.model, "release_feature_cache", None)
+        if release is not None:
+            release()
+
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
         terms = self.model.compute_losses(batch, step=self.global_step)
         for name, value in terms.items():

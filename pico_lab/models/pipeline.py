@@ -227,6 +227,12 @@ class CanonicalizationPipeline(AnomalyModel):
         return outputs
 
     # -- scoring -----------------------------------------------------------------------------------
+    def release_feature_cache(self) -> None:
+        """Drop cached training features (PiCo-Sim small: ~0.9 GB); the next training step rebuilds them."""
+        if self._cache is not None:
+            self._cache.clear()
+            self._cache = None
+
     def predict(self, batch: dict) -> dict[str, Tensor]:
         outputs = self(batch)
         gh, gw = outputs["grid"]
