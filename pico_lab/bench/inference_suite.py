@@ -4,6 +4,9 @@
 for the rest) for the encoder's full forward (all 12 ViT blocks) and for the whole PiCo and
 Dinomaly pipelines (Stage I, encoder to block 9, bottleneck, 8 decoder blocks, map at 256 px,
 Gaussian, top-1 % score). The ratio pipeline / encoder is the target (anomalib: 0.53 here; ≥ 0.6).
+Side by side, same images and autocast: anomalib's own Dinomaly (``DinomalyModel``, eval: map and
+score) on the same weights, its encoder alone, their ratio and ours / anomalib's
+(:mod:`pico_lab.bench.anomalib_dinomaly`; optional extra ``bench``, else one row says it is missing).
 Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3,
 Dinomaly) and softmax decoders.
 """
@@ -18,6 +21,7 @@ import time
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
+from timm.data import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 
 from pico_lab.registry import register
 
@@ -40,6 +44,53 @@ def _model(cfg: DictConfig, overrides: list[str]):
     return instantiate(composed.model, _convert_="all").eval()
 
 
+def anomalib_rows(images: torch.Tensor, repeats: int, cache_dir: str | None, dinomaly_speed: float) -> list[dict]:
+    """anomalib's Dinomaly and its encoder on ``images`` (as our rows: ``_throughput``, bf16 autocast).
+
+    anomalib normalises in its PreProcessor, outside the torch model; our pipelines normalise inside,
+    so the ImageNet normalisation is timed here too. One row instead when anomalib is not installed.
+    """
+    from pico_lab.bench import anomalib_dinomaly as adapter
+
+    if not adapter.anomalib_available():
+        return [{"suite": "inference", "name": f"anomalib not installed ({adapter.INSTALL_HINT})", "value": "-"}]
+    from importlib.metadata import version
+
+    model = adapter.build_anomalib_dinomaly(cache_dir)
+    mean = torch.tensor(IMAGENET_DEFAULT_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_DEFAULT_STD).view(1, 3, 1, 1)
+    full = _throughput(lambda x: model((x - mean) / std).anomaly_map, images, repeats)
+    encoder = _throughput(lambda x: model.encoder((x - mean) / std), images, repeats)
+    label = f"anomalib {version('anomalib')} Dinomaly"
+    size = images.shape[-1]
+    return [
+        {
+            "suite": "inference",
+            "name": f"{label} full forward (eval: map + score), {size} px",
+            "value": round(full, 1),
+            "unit": "img/s",
+        },
+        {
+            "suite": "inference",
+            "name": f"{label} encoder forward (all 12 blocks run; tokens of 2..9), {size} px",
+            "value": round(encoder, 1),
+            "unit": "img/s",
+        },
+        {
+            "suite": "inference",
+            "name": f"{label} / its encoder",
+            "value": round(full / encoder, 3),
+            "unit": "ratio (earlier here: 0.53)",
+        },
+        {
+            "suite": "inference",
+            "name": f"dinomaly pipeline / {label}",
+            "value": round(dinomaly_speed / full, 3),
+            "unit": "speed ratio (> 1: ours faster)",
+        },
+    ]
+
+
 @register("bench", "inference")
 def inference_throughput(cfg: DictConfig) -> list[dict]:
     repeats, batch = int(cfg.bench.get("repeats", 5)), 8
@@ -58,9 +109,10 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
         }
     ]
     mask = torch.zeros(batch, 1, 256, 256)
+    speeds: dict[str, float] = {}
     for name in ("pico", "dinomaly"):
         model = _model(cfg, [f"model={name}"])
-        speed = _throughput(lambda x, m=model: m.predict({"image": x, "mask": mask}), images, repeats)
+        speed = speeds[name] = _throughput(lambda x, m=model: m.predict({"image": x, "mask": mask}), images, repeats)
         rows += [
             {"suite": "inference", "name": f"{name} pipeline, 224 px", "value": round(speed, 1), "unit": "img/s"},
             {
@@ -70,13 +122,15 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
                 "unit": "ratio (target ≥ 0.6; anomalib 0.53)",
             },
         ]
+    rows += anomalib_rows(images, repeats, cfg.paths.cache_dir, speeds["dinomaly"])
     for label, overrides in (
         ("pico (LA3)", ["model=pico"]),
         ("dinomaly (linear)", ["model=dinomaly"]),
         ("softmax decoder", ["model=dinomaly", "stage/decoder@model.decoder=softmax_attention"]),
     ):
-        model = _model(cfg, overrides)
         for size in (224, 322, 448):  # 322 = 23 x 14 (the issue's 320 rounded to the patch)
+            # the pipelines resize their input to model.input_size (224 in the configs): set it to the size
+            model = _model(cfg, [*overrides, f"model.input_size={size}"])
             x = torch.rand(2, 3, size, size, generator=generator)
             speed = _throughput(
                 lambda t, m=model: m.predict({"image": t, "mask": torch.zeros(2, 1, 256, 256)}), x, max(1, repeats // 2)

@@ -1,0 +1,60 @@
+"""anomalib's Dinomaly on our weights (bench extra): the encoder load is exact; the side-by-side rows."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus, build_imgfocus_vit
+from pico_lab.bench import anomalib_dinomaly, inference_suite
+
+
+@pytest.fixture(scope="module")
+def anomalib_model() -> torch.nn.Module:
+    pytest.importorskip("anomalib")
+    return anomalib_dinomaly.build_anomalib_dinomaly()
+
+
+def test_anomalib_encoder_tokens_equal_ours(anomalib_model: torch.nn.Module) -> None:
+    ours = Dinov2ViTS14ImgFocus(layers=list(range(12)), precision="fp32")
+    images = torch.rand(2, 3, 224, 224, generator=torch.Generator().manual_seed(0))
+    normalised = (images - ours.mean) / ours.std
+    vit = anomalib_model.encoder.feature_extractor
+    with torch.no_grad():
+        mine = ours(images)
+        theirs = vit.forward_intermediates(
+            normalised, indices=list(range(12)), norm=False, output_fmt="NLC", intermediates_only=True
+        )
+        used = anomalib_model.encoder(normalised)  # what DinomalyModel feeds its bottleneck: [CLS, patches]
+        final_ours, final_theirs = build_imgfocus_vit().norm(mine[11]), vit.norm(theirs[11])
+    errors = [(a - b).abs().max().item() for a, b in zip(mine, theirs)]
+    assert all(t.shape == (2, 256, 384) for t in theirs)
+    assert max(errors) < 1e-4, f"max |ours - anomalib| per block: {errors}"
+    assert (final_ours - final_theirs).abs().max().item() < 1e-4  # the final (normed) tokens
+    for i in anomalib_model.target_layers:
+        assert used[f"blocks.{i}"].shape == (2, 257, 384)
+        assert (used[f"blocks.{i}"][:, 1:] - mine[i]).abs().max().item() < 1e-4
+
+
+def test_anomalib_forward_gives_a_map_and_a_score(anomalib_model: torch.nn.Module) -> None:
+    assert not anomalib_model.training
+    images = torch.rand(2, 3, 224, 224, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        out = anomalib_model(images)
+    assert out.anomaly_map.shape == (2, 1, 224, 224) and out.pred_score.shape == (2,)
+    assert torch.isfinite(out.anomaly_map.float()).all() and torch.isfinite(out.pred_score.float()).all()
+
+
+def test_anomalib_rows(anomalib_model: torch.nn.Module, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(anomalib_dinomaly, "build_anomalib_dinomaly", lambda cache_dir=None: anomalib_model)
+    images = torch.rand(2, 3, 224, 224, generator=torch.Generator().manual_seed(2))
+    rows = inference_suite.anomalib_rows(images, repeats=1, cache_dir=None, dinomaly_speed=10.0)
+    assert len(rows) == 4 and all(r["suite"] == "inference" and r["value"] > 0 for r in rows)
+    assert rows[2]["value"] == pytest.approx(rows[0]["value"] / rows[1]["value"], rel=0.05, abs=1e-3)
+    assert rows[3]["value"] == pytest.approx(10.0 / rows[0]["value"], rel=0.05, abs=1e-3)
+
+
+def test_missing_anomalib_gives_one_row(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(anomalib_dinomaly, "anomalib_available", lambda: False)
+    rows = inference_suite.anomalib_rows(torch.rand(1, 3, 224, 224), repeats=1, cache_dir=None, dinomaly_speed=1.0)
+    assert rows == [{"suite": "inference", "name": "anomalib not installed (pip install -e '.[bench]')", "value": "-"}]
