@@ -110,3 +110,12 @@ def test_light_rigs_change_the_image(car):
                 assert np.abs(images[a] - images[b]).mean() > 3.0, (a, b)
     with pytest.raises(KeyError, match="known rigs|cell rigs"):
         cell.set_rig("I99")
+
+
+def test_color_variants_limits_objects_to_the_first_palette_colours():
+    look = template("Car").looks["body"]
+    one = {template("Car").instance(np.random.default_rng(i), color_variants=1).colors["body"] for i in range(20)}
+    every = {template("Car").instance(np.random.default_rng(i), color_variants=None).colors["body"] for i in range(20)}
+    nearest = lambda c: int(np.argmin([np.abs(np.subtract(c, p)).sum() for p in look.colors]))  # noqa: E731
+    assert {nearest(c) for c in one} == {0}  # jittered around the first palette colour only
+    assert len({nearest(c) for c in every}) == len(look.colors) > 1
