@@ -8,8 +8,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
-from baselines.dinomaly.stages import LinearAttention, LinearAttentionDecoder, NoisyBottleneckMLP
-from pico_lab.models.attention import elu_feature_map, linear_attention
+from baselines.dinomaly.stages import LinearAttentionDecoder, NoisyBottleneckMLP
+from pico_lab.models.attention import MultiHeadAttention, elu_feature_map, linear_attention
 from pico_lab.models.pipeline import CanonicalizationPipeline
 from plugins.losses.cib import ConditionalInformationBottleneck, _GradientReversal
 from plugins.losses.dir import DisentangledInvarianceRegulariser
@@ -29,7 +29,7 @@ def test_linear_attention_equals_explicit_quadratic_formula():
     assert torch.allclose(linear_attention(q, k, v), explicit, atol=1e-10)
 
 
-@pytest.mark.parametrize("module", [LA3Attention(64, heads=4), LinearAttention(64, heads=4)])
+@pytest.mark.parametrize("module", [LA3Attention(64, heads=4), MultiHeadAttention(64, heads=4)])
 def test_attention_cost_grows_linearly_in_tokens(module):
     def flops(n: int) -> int:
         with FlopCounterMode(display=False) as counter:

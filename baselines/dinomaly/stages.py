@@ -8,11 +8,9 @@
 
 from __future__ import annotations
 
-from functools import partial
-
 from torch import Tensor, nn
 
-from pico_lab.models.attention import StackedDecoder, init_weights, linear_attention, merge_heads, split_heads
+from pico_lab.models.attention import AttentionDecoder, init_weights, linear_attention
 from pico_lab.registry import register
 
 
@@ -29,34 +27,8 @@ class NoisyBottleneckMLP(nn.Module):
         return self.drop(self.fc2(self.drop(self.act(self.fc1(self.drop(x))))))
 
 
-class LinearAttention(nn.Module):
-    def __init__(self, dim: int, heads: int = 8, qkv_bias: bool = True) -> None:
-        super().__init__()
-        self.heads = heads
-        self.qkv = nn.Linear(dim, dim * 3, bias=qkv_bias)
-        self.proj = nn.Linear(dim, dim)
-
-    def forward(self, x: Tensor) -> Tensor:
-        q, k, v = (split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1))
-        return self.proj(merge_heads(linear_attention(q, k, v)))
-
-
 @register("stage", "linear_attention")
-class LinearAttentionDecoder(StackedDecoder):
-    def __init__(
-        self,
-        dim: int = 384,
-        depth: int = 8,
-        heads: int = 8,
-        mlp_ratio: float = 4.0,
-        qkv_bias: bool = True,
-        norm_eps: float = 1e-8,
-    ) -> None:
-        super().__init__(
-            dim,
-            partial(LinearAttention, heads=heads, qkv_bias=qkv_bias),
-            depth=depth,
-            mlp_ratio=mlp_ratio,
-            norm_eps=norm_eps,
-        )
-        init_weights(self)
+class LinearAttentionDecoder(AttentionDecoder):
+    """Dinomaly's decoder: :class:`~pico_lab.models.attention.AttentionDecoder` with ELU + 1 linear attention."""
+
+    attend = staticmethod(linear_attention)

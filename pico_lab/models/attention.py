@@ -7,6 +7,7 @@ pre-norm attention and MLP (ratio 4, GELU), both with residuals, LayerNorm eps 1
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import torch
 from torch import Tensor, nn
@@ -105,3 +106,49 @@ def linear_attention(q: Tensor, k: Tensor, v: Tensor, eps: float = 0.0) -> Tenso
     kv = torch.einsum("bhnd,bhne->bhde", k, v)
     normaliser = torch.einsum("bhnd,bhd->bhn", q, k.sum(dim=2)) + eps
     return torch.einsum("bhnd,bhde->bhne", q, kv) / normaliser.unsqueeze(-1)
+
+
+class MultiHeadAttention(nn.Module):
+    """qkv projection, a head-wise token mixer ``attend(q, k, v)`` on (B, H, N, d), output projection.
+
+    ``attend``: :func:`linear_attention` (Dinomaly's LinearAttention2) or
+    ``torch.nn.functional.scaled_dot_product_attention`` (softmax); subclasses may post-process
+    :meth:`mix` (LA3's clamp and gate).
+    """
+
+    def __init__(
+        self, dim: int, heads: int = 8, qkv_bias: bool = True, attend: Callable[..., Tensor] = linear_attention
+    ) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"attention width {dim} is not divisible by heads={heads}")
+        self.heads, self.attend = heads, attend
+        self.qkv = nn.Linear(dim, dim * 3, bias=qkv_bias)
+        self.proj = nn.Linear(dim, dim)
+
+    def mix(self, x: Tensor) -> Tensor:
+        """The mixed tokens, heads merged, before the output projection."""
+        q, k, v = (split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1))
+        return merge_heads(self.attend(q, k, v))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.proj(self.mix(x))
+
+
+class AttentionDecoder(StackedDecoder):
+    """``depth`` pre-norm blocks whose token mixer is :class:`MultiHeadAttention` with ``attend``."""
+
+    attend: Callable[..., Tensor] = staticmethod(linear_attention)
+
+    def __init__(
+        self,
+        dim: int = 384,
+        depth: int = 8,
+        heads: int = 8,
+        mlp_ratio: float = 4.0,
+        qkv_bias: bool = True,
+        norm_eps: float = 1e-8,
+    ) -> None:
+        attention = partial(MultiHeadAttention, heads=heads, qkv_bias=qkv_bias, attend=type(self).attend)
+        super().__init__(dim, attention, depth=depth, mlp_ratio=mlp_ratio, norm_eps=norm_eps)
+        init_weights(self)

@@ -14,11 +14,13 @@ from functools import partial
 import torch
 from torch import Tensor, nn
 
-from pico_lab.models.attention import StackedDecoder, init_weights, linear_attention, merge_heads, split_heads
+from pico_lab.models.attention import MultiHeadAttention, StackedDecoder, init_weights, linear_attention
 from pico_lab.registry import register
 
 
-class LA3Attention(nn.Module):
+class LA3Attention(MultiHeadAttention):
+    """Linear attention accumulated in fp32, clamped, then gated per channel (W_CAG) before the projection."""
+
     def __init__(
         self,
         dim: int,
@@ -28,22 +30,20 @@ class LA3Attention(nn.Module):
         clamp: float = 50.0,
         gate_reduction: int = 4,
     ) -> None:
-        super().__init__()
-        if dim % heads:
-            raise ValueError(f"LA3: width {dim} is not divisible by heads={heads}")
-        self.heads, self.eps, self.clamp = heads, eps, clamp
-        self.qkv = nn.Linear(dim, dim * 3, bias=qkv_bias)
-        self.proj = nn.Linear(dim, dim)
+        super().__init__(dim, heads, qkv_bias, attend=self._attend)
+        self.eps, self.clamp = eps, clamp
         self.gate = nn.Sequential(
             nn.Linear(dim, dim // gate_reduction), nn.GELU(), nn.Linear(dim // gate_reduction, dim), nn.Sigmoid()
         )
 
-    def forward(self, x: Tensor) -> Tensor:
-        q, k, v = (split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1))
+    def _attend(self, q: Tensor, k: Tensor, v: Tensor) -> Tensor:
         # The kernel sums are accumulated in fp32 even under bf16 autocast (N can be thousands).
-        with torch.autocast(device_type=x.device.type, enabled=False):
+        with torch.autocast(device_type=q.device.type, enabled=False):
             out = linear_attention(q.float(), k.float(), v.float(), eps=self.eps)
-        out = merge_heads(out.clamp(-self.clamp, self.clamp)).to(x.dtype)
+        return out.clamp(-self.clamp, self.clamp).to(q.dtype)
+
+    def forward(self, x: Tensor) -> Tensor:
+        out = self.mix(x)
         gate = self.gate(out.mean(dim=1, keepdim=True))  # W_CAG: (B, 1, C)
         return self.proj(out * gate)
 
