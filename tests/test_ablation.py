@@ -29,7 +29,15 @@ def test_ablation_grid_writes_tables(cli, tmp_path):
     table = pd.read_csv(sweep / "ablation.csv")
     assert len(table) == 6 and table["variant"].iloc[3].startswith("(d)")
     assert (table["runs"] == "1/1").all(), table["runs"].tolist()
-    assert table["O-AUROC"].str.contains("±").all()
+    values = pd.to_numeric(table["O-AUROC"])  # one seed per variant: the mean alone, no "± std"
+    assert values.between(0, 100).all()
     assert r"\toprule" in (sweep / "ablation.tex").read_text()
     jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
     assert len(jobs) == 6 and all("+ablation=" in j and "seed=" in j for j in jobs)
+
+
+def test_mean_std_has_no_spread_for_one_value():
+    from pico_lab.reports.tables import mean_std
+
+    assert mean_std([0.5]) == "50.0"
+    assert mean_std([0.5, 0.7]) == "60.0 ± 14.1"

@@ -11,7 +11,8 @@ def write_table(frame: pd.DataFrame, directory: Path, name: str, caption: str = 
     """``name.md``, ``name.csv`` and ``name.tex`` in ``directory``; returns the paths."""
     directory.mkdir(parents=True, exist_ok=True)
     paths = [directory / f"{name}.md", directory / f"{name}.csv", directory / f"{name}.tex"]
-    paths[0].write_text((f"{caption}\n\n" if caption else "") + frame.to_markdown(index=False) + "\n")
+    markdown = frame.to_markdown(index=False, disable_numparse=True)  # keep '55.0', not 55
+    paths[0].write_text((f"{caption}\n\n" if caption else "") + markdown + "\n")
     frame.to_csv(paths[1], index=False)
     latex = frame.style.hide(axis="index").to_latex(hrules=True, column_format="l" + "c" * (frame.shape[1] - 1))
     if caption:
@@ -21,7 +22,8 @@ def write_table(frame: pd.DataFrame, directory: Path, name: str, caption: str = 
 
 
 def mean_std(values: list[float], scale: float = 100.0, digits: int = 1) -> str:
-    """'mean ± std' of a list (std over seeds, ddof=1; '±0.0' for a single value), scaled to percent."""
+    """'mean ± std' of a list (std over seeds, ddof=1), scaled to percent; one value has no spread: 'mean'."""
     series = pd.Series(values, dtype=float) * scale
-    std = series.std(ddof=1) if len(series) > 1 else 0.0
-    return f"{series.mean():.{digits}f} ± {std:.{digits}f}"
+    if len(series) == 1:
+        return f"{series.mean():.{digits}f}"
+    return f"{series.mean():.{digits}f} ± {series.std(ddof=1):.{digits}f}"

@@ -1,0 +1,3 @@
+- +ablation=a_bmlp
+- seed=0
+- +experiment=ablation
