@@ -1,0 +1,2 @@
+- task=bench
+- +bench.active_ckpt=outputs/reference/main_job/checkpoints/last.ckpt
