@@ -28,7 +28,8 @@ def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
     assert (ok_job / "metrics.json").is_file() and not (bad_job / "metrics.json").exists()
     assert "width" in (bad_job / "error.txt").read_text() or "Error" in (bad_job / "error.txt").read_text()
     table = pd.read_csv(sweep / "widths.csv").set_index("variant")
-    assert table.loc[-1, "O-AUROC"] == "failed" and "±" in table.loc[8, "O-AUROC"]
+    assert table.loc[-1, "O-AUROC"] == "failed"
+    assert 0 <= float(table.loc[8, "O-AUROC"]) <= 100  # one job per row: the mean alone
     assert "FAILED" in (sweep / "sweep_summary.md").read_text()
 
     stamp = (ok_job / "metrics.json").stat().st_mtime_ns
