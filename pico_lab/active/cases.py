@@ -71,15 +71,20 @@ def settings_hash(settings: dict) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def write_cases(path: Path, cases: list[Case], settings: dict, stats: dict) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
+def cases_payload(cases: list[Case], settings: dict, stats: dict) -> dict:
+    """What a cases file holds: the generator settings (and their hash), its stats and the cases."""
+    return {
         "settings": settings,
         "settings_hash": settings_hash(settings),
         "generator_stats": stats,
         "num_cases": len(cases),
         "cases": [c.to_dict() for c in cases],
     }
+
+
+def write_cases(path: Path, cases: list[Case], settings: dict, stats: dict) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = cases_payload(cases, settings, stats)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(payload, indent=1))
     tmp.replace(path)

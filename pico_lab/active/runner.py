@@ -12,7 +12,7 @@ import logging
 import time
 from pathlib import Path
 
-from pico_lab.active.cases import Case, read_cases, settings_hash, write_cases
+from pico_lab.active.cases import Case, cases_payload, read_cases, settings_hash, write_cases
 from pico_lab.active.env import ActiveEnv
 from pico_lab.active.loop import CaseResult, LoopSettings, run_case
 from pico_lab.active.policy import Policy
@@ -43,14 +43,7 @@ def prepare_cases(env: ActiveEnv, num_cases: int, seed: int, cases_dir: Path | N
     )
     if cached is not None:
         write_cases(cached, cases, settings, stats)
-    payload = {
-        "settings": settings,
-        "settings_hash": settings_hash(settings),
-        "generator_stats": stats,
-        "num_cases": len(cases),
-        "cases": [c.to_dict() for c in cases],
-    }
-    return cases, payload
+    return cases, cases_payload(cases, settings, stats)
 
 
 def run_policy(
