@@ -184,18 +184,22 @@ def test_retinex_pretraining_makes_reflectance_illumination_invariant():
         "view": ["A000"] * 8,
         "illumination": ["I01"] * 4 + ["I02"] * 4,
     }
-    stage = RetinexStage(scale=8, width=16, pretrain_steps=150, pretrain_lr=3e-3)
+    stage = RetinexStage(grid=4, width=16, pretrain_steps=150, pretrain_lr=3e-3)
 
-    def disagreement() -> float:
+    def disagreement() -> tuple[float, float]:
+        """Relative disagreement of the two lightings' reflectance (scale-free) and mean R."""
         with torch.no_grad():
             r = stage(batch["image"])
-        return (r[:4] - r[4:]).abs().mean().item()
+        return ((r[:4] - r[4:]).abs().sum() / (0.5 * (r[:4] + r[4:])).sum()).item(), r.mean().item()
 
-    before = disagreement()
+    before, _ = disagreement()
     stage.pretrain([batch])
-    after = disagreement()
+    after, mean_reflectance = disagreement()
     assert bool(stage.pretrained) and not any(p.requires_grad for p in stage.parameters())
     assert after < 0.5 * before, f"reflectance of the two lightings should agree better: {before:.3f} -> {after:.3f}"
+    # No collapse to R -> 0 (L -> inf), which an absolute |R_a - R_b| rewards: R keeps the images' mean intensity.
+    assert float(stage.exposure) == pytest.approx(batch["image"].mean().item(), abs=1e-6)
+    assert mean_reflectance == pytest.approx(float(stage.exposure), abs=0.03), f"mean R {mean_reflectance:.3f}"
 
 
 class _PatchBackbone(nn.Module):

@@ -2,5 +2,4 @@ _target_: plugins.losses.retinex.RetinexLoss
 weight: 1.0
 reconstruction: 1.0
 smoothness: 0.1
-exposure: 0.1
 agreement: 1.0

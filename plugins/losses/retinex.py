@@ -1,13 +1,16 @@
 """Retinex losses of Stage I (paper §3.2, inspired by DI-Retinex, Sun et al. 2024).
 
 Image formation: I = clip(Q(R ⊙ L)), Q = 8-bit quantisation (straight-through gradient), clip to
-[0, 1]. With R = clamp(I ⊘ (L + eps), 0, 1):
+[0, 1]. With R = clamp(I ⊘ L, 0, 1) and L's scale fixed by the stage
+(:class:`plugins.stages.retinex.RetinexStage`):
 - reconstruction: |clip(Q(R ⊙ L)) - I| on pixels that are not saturated (I < sat) — a saturated
   pixel carries no reflectance information, so it constrains nothing;
 - smoothness: total variation of L (illumination is smooth; texture belongs to R);
-- exposure: (mean R - target)^2 per image, which fixes the scale ambiguity of R ⊙ L;
 - agreement: |R_a - R_b| between aligned illumination pairs (same object and view), on pixels
-  unsaturated in both.
+  unsaturated in both, with R = I ⊘ L before clamping (a clamped R = 1 in both images would
+  "agree" for free). It needs L's scale fixed (the stage does it): with a free scale, |R_a - R_b|
+  is minimised by R -> 0 (L -> inf), a collapse that left R at mean 0.035 (near-black encoder
+  inputs) in the first reference runs.
 """
 
 from __future__ import annotations
@@ -35,26 +38,17 @@ def total_variation(x: Tensor) -> Tensor:
 
 
 def retinex_terms(
-    image: Tensor,
-    illumination: Tensor,
-    reflectance: Tensor,
-    batch: dict | None,
-    saturation: float = 0.98,
-    target_mean: float = 0.5,
+    image: Tensor, illumination: Tensor, reflectance: Tensor, batch: dict | None, saturation: float = 0.98
 ) -> dict[str, Tensor]:
     valid = (image < saturation).float()
     reconstruction = ((render(reflectance, illumination) - image).abs() * valid).sum() / valid.sum().clamp_min(1)
-    terms = {
-        "reconstruction": reconstruction,
-        "smoothness": total_variation(illumination),
-        "exposure": (reflectance.mean(dim=(1, 2, 3)) - target_mean).pow(2).mean(),
-    }
+    terms = {"reconstruction": reconstruction, "smoothness": total_variation(illumination)}
     if batch is not None:
         a, b = illumination_pairs(batch)
         if len(a):
             both = valid[a] * valid[b]
-            diff = (reflectance[a] - reflectance[b]).abs() * both
-            terms["agreement"] = diff.sum() / both.sum().clamp_min(1)
+            ratio = image / illumination  # R before clamping
+            terms["agreement"] = ((ratio[a] - ratio[b]).abs() * both).sum() / both.sum().clamp_min(1)
     return terms
 
 
@@ -67,22 +61,15 @@ class RetinexLoss(WeightedLoss):
         weight: float = 1.0,
         reconstruction: float = 1.0,
         smoothness: float = 0.1,
-        exposure: float = 0.1,
         agreement: float = 1.0,
         saturation: float = 0.98,
-        target_mean: float = 0.5,
     ) -> None:
         super().__init__(weight)
-        self.weights = {
-            "reconstruction": reconstruction,
-            "smoothness": smoothness,
-            "exposure": exposure,
-            "agreement": agreement,
-        }
-        self.saturation, self.target_mean = saturation, target_mean
+        self.weights = {"reconstruction": reconstruction, "smoothness": smoothness, "agreement": agreement}
+        self.saturation = saturation
 
     def terms(self, image: Tensor, illumination: Tensor, reflectance: Tensor, batch: dict | None) -> dict[str, Tensor]:
-        return retinex_terms(image, illumination, reflectance, batch, self.saturation, self.target_mean)
+        return retinex_terms(image, illumination, reflectance, batch, self.saturation)
 
     def combine(self, terms: dict[str, Tensor]) -> Tensor:
         return sum(self.weights[name] * value for name, value in terms.items())

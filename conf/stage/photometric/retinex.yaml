@@ -1,5 +1,5 @@
 _target_: plugins.stages.retinex.RetinexStage
-scale: 8
+grid: 28              # illumination field resolution (28 x 28 at any input size; 8 px cells at 224)
 width: 32
 eps: 1.0e-3
 frozen: true          # pre-train once, then freeze (the encoder feature cache applies)
@@ -10,5 +10,4 @@ loss:
   _target_: plugins.losses.retinex.RetinexLoss
   reconstruction: 1.0
   smoothness: 0.1
-  exposure: 0.1
   agreement: 1.0
