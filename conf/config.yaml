@@ -35,3 +35,11 @@ module:                # arguments of pico_lab.models.module.AnomalyModule besid
 bench:
   suites: []           # empty: every registered suite
   repeats: 5
+  training_scale:      # suite training_scale: training cost vs data and vs tokens, LA3 vs softmax decoder
+    base_batches: 4    # 1x data = base_batches batches of batch_size images at data_size px
+    batch_size: 8
+    data_size: 224
+    data_multiples: [1, 2, 4]
+    sizes: [224, 448]  # training step per image at these sizes (448 px: 4x the tokens of 224)
+    token_batches: 2
+    token_batch_size: 4

@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 
 import torch
-from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from pico_lab.registry import register
@@ -46,6 +45,25 @@ def _epoch(model, optimizer, batches: list[dict], step_fn) -> float:
     return sum(len(b["path"]) for b in batches) / (time.perf_counter() - start)
 
 
+def _losses(model, batch: dict) -> dict:
+    """One training step's weighted losses (the pipeline's own ``compute_losses``)."""
+    return model.compute_losses(batch, 0)
+
+
+def _for_training(model) -> torch.optim.Optimizer:
+    """Train mode, Stage I frozen (as after its pre-training); the optimiser of the trainable stages."""
+    model.photometric.requires_grad_(False)
+    model.train()
+    return torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
+
+
+def _precompute_features(model, batches: list[dict]) -> None:
+    """Encoder features of each batch (images at the model's input size) for :func:`_decoder_only`."""
+    with torch.no_grad():
+        for b in batches:
+            b["_features"] = model.encoder.split(model.encoder(model.photometric(b["image"])))
+
+
 def _decoder_only(model, batch):
     """Losses from precomputed encoder features: the bottleneck + decoder step alone."""
     fused, groups = batch["_features"]
@@ -62,28 +80,21 @@ def _decoder_only(model, batch):
 
 @register("bench", "training")
 def training_throughput(cfg: DictConfig) -> list[dict]:
-    from pico_lab.configs import compose_config
+    from pico_lab.bench.inference_suite import _model
 
     n_batches, batch_size = int(cfg.bench.get("train_batches", 6)), 8
     rows = []
     for name in cfg.bench.get("train_models", ["pico", "dinomaly"]):
-        model_cfg = compose_config(
-            [f"model={name}", f"paths.output_dir={cfg.paths.output_dir}", f"paths.cache_dir={cfg.paths.cache_dir}"]
-        ).model
-        model = instantiate(model_cfg, _convert_="all")
-        model.photometric.requires_grad_(False)  # as after Stage I pre-training: frozen
-        model.train()
-        optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
+        model = _model(cfg, [f"model={name}"])
+        optimizer = _for_training(model)
         batches = _batches(n_batches, batch_size, 224)
-        _epoch(model, optimizer, batches[:1], lambda m, b: m.compute_losses(b, 0))  # warm-up
+        _epoch(model, optimizer, batches[:1], _losses)  # warm-up
         model.use_feature_cache = False
-        no_cache = _epoch(model, optimizer, batches, lambda m, b: m.compute_losses(b, 0))
+        no_cache = _epoch(model, optimizer, batches, _losses)
         model.use_feature_cache = True
-        first = _epoch(model, optimizer, batches, lambda m, b: m.compute_losses(b, 0))
-        cached = _epoch(model, optimizer, batches, lambda m, b: m.compute_losses(b, 0))
-        with torch.no_grad():
-            for b in batches:
-                b["_features"] = model.encoder.split(model.encoder(model.photometric(b["image"])))
+        first = _epoch(model, optimizer, batches, _losses)
+        cached = _epoch(model, optimizer, batches, _losses)
+        _precompute_features(model, batches)
         alone = _epoch(model, optimizer, batches, _decoder_only)
         for label, value in (
             ("no cache", no_cache),
