@@ -118,3 +118,43 @@ def test_a_checkpoint_that_does_not_match_the_model_config_is_a_clear_error(run)
     result = run_cli(*args, "model=pico", f"ckpt={ckpt}", f"paths.root_dir={root}", timeout=300)
     assert result.returncode != 0
     assert "holds a model built from" in result.stdout + result.stderr
+
+
+def test_an_env_short_of_cases_runs_fewer_one_with_none_is_recorded_and_the_run_goes_on(run):
+    """replay asked for more hard cases than the tiny test split holds runs the balanced part of them;
+    an env that can make none (no normal view is hard under these criteria) is recorded as not run;
+    a passive baseline row comes from another checkpoint (``+active.passive_models.NAME=PATH``)."""
+    from conftest import run_cli
+
+    root, out, _ = run
+    ckpt = out / "train" / "checkpoints" / "last.ckpt"
+    result = run_cli(
+        *TINY,
+        f"ckpt={ckpt}",
+        "~active.envs.sim_arm",
+        "+env@active.envs.strict=replay",
+        "+active.envs.strict.criteria.object_glare_fraction=2.0",
+        "+active.envs.strict.criteria.object_shadow_fraction=2.0",
+        "active.num_cases=40",
+        *[f"~active.policies.{policy}" for policy in POLICIES if policy != "passive"],
+        f"+active.passive_models.other={ckpt}",
+        f"paths.root_dir={root}",
+        "hydra.run.dir=${paths.outputs_dir}/short",
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    short = root / "outputs" / "short"
+    metrics = json.loads((short / "metrics.json").read_text())
+    replay, strict = metrics["envs"]["replay"], metrics["envs"]["strict"]
+    assert replay["requested"] == 40 and 2 <= replay["cases"] < 40 and replay["cases"] % 2 == 0
+    assert replay["short"].startswith(f"{replay['cases']} of 40 requested cases")
+    assert "hard cases were found" in replay["short"]
+    assert strict["cases"] == 0 and "0 of 40 requested cases" in strict["failure"]
+    assert {row["env"] for row in metrics["rows"]} == {"replay"}
+    assert [row["policy"] for row in metrics["rows"]] == ["passive", "passive (other)"]
+    assert all(row["n"] == replay["cases"] for row in metrics["rows"])
+    table, record = (short / "active.md").read_text(), (short / "run.md").read_text()
+    for text in (table, record):
+        assert f"replay: {replay['short']}" in text and "strict: not run: 0 of 40 requested cases" in text
+    assert f"- commit (at the start): {metrics['run']['commit']}" in record and "- wall time: " in record
+    assert not (short / "cases_strict.json").exists()

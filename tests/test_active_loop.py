@@ -14,7 +14,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from omegaconf import open_dict
+from omegaconf import OmegaConf, open_dict
 
 from pico_lab.active.calibration import Calibration, calibrate
 from pico_lab.active.cases import Case
@@ -264,6 +264,79 @@ def test_replay_hard_cases_come_from_ground_truth_and_are_balanced(trained):
             assert case.reason == "occluded" and start["defect_pixels"] == 0 and case.truth["visible_poses"] == ["0"]
         else:
             assert case.reason == "glare" and start["object_glare"] >= 0.03 and case.initial_pose.angle_deg <= 120
+
+
+def test_replay_short_of_cases_gives_the_balanced_part_it_can_make(trained):
+    from pico_lab.active.env import TooFewCases
+    from pico_lab.active.runner import prepare_cases
+
+    env = ReplayEnv(illuminations=["I02"], criteria={"visible_pixels": 30, "hidden_pixels": 10})
+    env.setup(EnvContext(data=trained["data"]))
+    with pytest.raises(TooFewCases) as short:
+        env.generate_cases(200, seed=0)
+    found = {label: len(cases) for label, cases in short.value.found.items()}
+    assert 0 < min(found.values()) < 100 and short.value.wanted == {1: 100, 0: 100}
+    cases, payload = prepare_cases(env, 200, 0, None)
+    assert len(cases) == 2 * min(found.values()) and [c.label for c in cases[:2]] == [1, 0]
+    assert payload["generator_stats"]["short"].startswith(f"{len(cases)} of 200 requested cases")
+    exact, _ = env.generate_cases(len(cases), seed=0)  # the cases a smaller request makes
+    assert [c.to_dict() for c in exact] == [c.to_dict() for c in cases]
+
+
+def test_a_baseline_checkpoint_gives_passive_rows(trained, tmp_path):
+    """RD++ fitted for 2 steps by task=train, loaded as ``active.passive_models.rdpp`` would be: it
+    scores every case's starting view with its own preprocessing and validation threshold."""
+    from pico_lab.active.report import write_report
+    from pico_lab.tasks.active import _load, _scorer
+    from pico_lab.tasks.train import train
+
+    cfg = compose_config(
+        [
+            "model=rdpp",
+            "data=m2ad",
+            f"data.root={trained['data']['root']}",
+            "data.image_size=64",
+            "data.mask_size=64",
+            "data.num_workers=0",
+            "data.batch_size=4",
+            "data.val_fraction=0.3",
+            "trainer.max_steps=2",
+            "trainer.max_epochs=-1",
+            "trainer.limit_test_batches=1",
+            "trainer.precision=32-true",
+            "logger=none",
+            "callbacks.evaluator.pixel=false",
+            "callbacks.evaluator.figures=false",
+            "callbacks.evaluator.bootstrap_samples=0",
+            "callbacks.evaluator.per_image=false",
+            "~callbacks.progress_bar",
+            f"paths.output_dir={tmp_path / 'rdpp'}",
+            f"paths.root_dir={tmp_path}",
+        ]
+    )
+    with open_dict(cfg):
+        del cfg["hydra"]
+    train(cfg)
+    module = _load(str(tmp_path / "rdpp" / "checkpoints" / "last.ckpt"), None)
+    assert type(module.model).__name__ == "RDPP" and math.isfinite(float(module.image_threshold))
+    other = _scorer(module, OmegaConf.create({"autocast": "auto", "batch_size": 4}))  # as active.* sets them
+    cases = [_case(trained["goods"][0], 0, "I02", 0), _case("NG/101", 120, "I02", 1)]
+    results, extra = run_policy(
+        trained["env"],
+        PassivePolicy(),
+        "passive",
+        trained["scorer"],
+        cases,
+        _settings(trained),
+        seed=0,
+        passive_scorers={"rdpp": (other, float(module.image_threshold))},
+    )
+    assert other.calls == len(cases) and len(extra["rdpp"]) == len(cases) and set(extra["rdpp"]) <= {0, 1}
+    calibration = trained["calibration"].to_dict()
+    runs, more = {"replay": {"passive": results}}, {"replay": extra}
+    metrics = write_report(tmp_path, runs, more, calibration, 3, "max_score", 0)
+    row = next(r for r in metrics["rows"] if r["policy"] == "passive (rdpp)")
+    assert row["n"] == len(cases) and row["acc@0"] == sum(extra["rdpp"]) / len(cases)
 
 
 def _context(rig: str = "I07") -> PolicyContext:

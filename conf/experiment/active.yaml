@@ -5,7 +5,14 @@
 #   python -m pico_lab +experiment=active                    # trains the default (PiCo) first
 #   python -m pico_lab +experiment=active active.num_cases=8 # a quick look
 #   python -m pico_lab +experiment=active '~active.envs.replay'   # sim arm only
-#   python -m pico_lab +experiment=active active.passive_models.dinomaly=PATH   # passive baseline rows
+#   passive baseline rows (any checkpoint of task=train: model=dinomaly, rdpp, msflow, inpformer, pico, ...);
+#   passive_models is empty, so each entry is a new key and needs the leading '+'; quote a path that holds
+#   '=' or ',' (sweep job dirs do): '+active.passive_models.f="outputs/…/+ablation=f_no_stage1,seed=0/…"'
+#   python -m pico_lab +experiment=active ckpt=PATH +active.passive_models.dinomaly=D.ckpt \
+#       +active.passive_models.rdpp=R.ckpt +active.passive_models.msflow=M.ckpt +active.passive_models.inpformer=I.ckpt
+# An environment that cannot make num_cases hard cases runs the balanced part of those it makes (e.g.
+# "replay: 76 of 200 requested cases ...: only 38 normal hard cases were found"); one that makes none is
+# recorded as not run; both are noted in active.md, run.md and metrics.json (envs), and the run goes on.
 defaults:
   - /env@active.envs.sim_arm: sim_arm
   - /env@active.envs.replay: replay
@@ -38,5 +45,5 @@ active:
   autocast: auto           # auto (as the model was trained) | bf16 | fp32
   batch_size: 16           # images per forward pass (calibration, oracle peeks)
   strip_cases: 4           # per-case strip images for the first cases of every policy
-  passive_models: {}       # name: ckpt of other models deciding at the starting view (baselines)
+  passive_models: {}       # name: ckpt of other models deciding at the starting view (baselines; add with +)
   caption: "Active canonicalization: accuracy (%) after k re-orientations with 95% Wilson intervals"

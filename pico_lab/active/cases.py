@@ -7,6 +7,7 @@ its cases did not depend on the model being evaluated.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -64,6 +65,12 @@ class Case:
             dict(values.get("truth") or {}),
             dict(values.get("recipe") or {}),
         )
+
+
+def interleave(found: dict[int, list[Case]], env: str) -> list[Case]:
+    """Defective and normal cases alternated (so that any prefix stays balanced), ids ``<env>-0000``…"""
+    cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]) :]
+    return [dataclasses.replace(c, case_id=f"{env}-{k:04d}") for k, c in enumerate(cases)]
 
 
 def settings_hash(settings: dict) -> str:

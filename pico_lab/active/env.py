@@ -22,6 +22,16 @@ class EnvError(RuntimeError):
     """A case the environment cannot present (unknown object, ungraspable, unreachable start)."""
 
 
+class TooFewCases(EnvError):
+    """``generate_cases`` could not find the requested hard cases; ``found`` (label -> cases, in the
+    order found) holds those it did find, ``stats`` the generator statistics. The active task then
+    runs the balanced part of them and records the shortfall (:func:`pico_lab.active.runner.prepare_cases`)."""
+
+    def __init__(self, message: str, found: dict[int, list[Case]], wanted: dict[int, int], stats: dict) -> None:
+        super().__init__(message)
+        self.found, self.wanted, self.stats = found, wanted, stats
+
+
 @dataclass
 class Observation:
     """One camera image at a pose. ``mask`` (ground truth) is for reports only, never for policies."""
@@ -77,7 +87,9 @@ class ActiveEnv(ABC):
 
     @abstractmethod
     def generate_cases(self, num_cases: int, seed: int) -> tuple[list[Case], dict]:
-        """Hard cases from ground truth only (half defective, half normal) and generator statistics."""
+        """Hard cases from ground truth only (half defective, half normal) and generator statistics.
+
+        Raises :class:`TooFewCases` (with the cases it found) when the source cannot make them all."""
 
     def settings(self) -> dict:
         """Everything that decides the generated cases (hashed into the case file)."""

@@ -19,8 +19,8 @@ from collections import defaultdict
 
 import numpy as np
 
-from pico_lab.active.cases import Case
-from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation
+from pico_lab.active.cases import Case, interleave
+from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation, TooFewCases
 from pico_lab.active.hard_cases import HardCaseCriteria, defect_visible, pick_hard_start, view_stats
 from pico_lab.active.poses import Pose
 from pico_lab.data.records import SampleRecord, read_mask, read_rgb
@@ -166,15 +166,16 @@ class ReplayEnv(ActiveEnv):
                     {"illumination": light},
                 )
             )
-        if any(len(found[k]) < wanted[k] for k in wanted):
-            raise EnvError(
-                f"replay: the test split of {self._source} yields only {len(found[1])} defective / {len(found[0])} "
-                f"normal hard cases ({num_cases} wanted; {stats}); relax env.criteria or lower active.num_cases"
-            )
-        cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]) :]
-        cases = [dataclasses.replace(c, case_id=f"{self.name}-{k:04d}") for k, c in enumerate(cases)]
         stats["seconds"] = round(time.perf_counter() - start, 1)
-        return cases, stats
+        if any(len(found[k]) < wanted[k] for k in wanted):
+            raise TooFewCases(
+                f"replay: the test split of {self._source} yields only {len(found[1])} defective / {len(found[0])} "
+                f"normal hard cases ({num_cases} wanted; {stats}); relax env.criteria or lower active.num_cases",
+                found,
+                wanted,
+                stats,
+            )
+        return interleave(found, self.name), stats
 
     # ------------------------------------------------------------------ episode
     def _record(self, pose: Pose) -> SampleRecord:

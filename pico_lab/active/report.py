@@ -2,7 +2,8 @@
 
 ``active.{md,csv,tex}``: one row per environment x policy x decision rule (passive rows once: with a
 single view both rules agree) — accuracy after 0..T moves with 95 % Wilson intervals, mean moves,
-mean U of the deciding view per step (budget of k moves), failures, seconds per case.
+mean U of the deciding view per step (budget of k moves), failures, seconds per case; notes under
+the table for environments that ran fewer cases than requested, or none.
 ``active_tests.{md,csv,tex}``: exact McNemar tests after T moves. ``active_long.csv``: the same numbers unformatted.
 """
 
@@ -113,11 +114,18 @@ def write_report(
     rule: str,
     strip_cases: int,
     caption: str = "",
+    notes: list[str] | None = None,
 ) -> dict:
-    """Write every table and figure into ``out``; returns the metrics dict (also ``metrics.json``)."""
+    """Write every table and figure into ``out``; returns the metrics dict (also ``metrics.json``).
+
+    ``notes``: lines printed under the table of ``active.md`` (environments that ran fewer cases than
+    requested, or none) and kept in ``metrics["notes"]``."""
     rules = (rule,) + tuple(r for r in RULES if r != rule)
     rows = _rows(results, extra, max_moves, rules)
     written = write_table(_formatted(rows, max_moves), out, "active", caption)
+    if notes:
+        with open(out / "active.md", "a") as handle:
+            handle.write("\n" + "".join(f"- **Note** {note}\n" for note in notes))
     pd.DataFrame(rows).to_csv(out / "active_long.csv", index=False)
     tests = _tests(results, max_moves, rules)
     if not tests.empty:
@@ -144,6 +152,7 @@ def write_report(
         "threshold": calibration["threshold"],
         "rows": [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()} for row in rows],
         "files": sorted(str(p.relative_to(out)) for p in written),
+        "notes": list(notes or []),
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics

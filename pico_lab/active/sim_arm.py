@@ -27,8 +27,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from pico_lab.active.cases import Case
-from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation
+from pico_lab.active.cases import Case, interleave
+from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation, TooFewCases
 from pico_lab.active.hard_cases import HardCaseCriteria, defect_visible, pick_hard_start, view_stats
 from pico_lab.active.poses import Pose, candidate_poses
 from pico_lab.registry import register
@@ -354,17 +354,17 @@ class SimArmEnv(ActiveEnv):
                         recipe={"status": status, "index": index, "seed": seed},
                     )
                 )
-        missing = {k: wanted[k] - len(v) for k, v in found.items() if len(v) < wanted[k]}
-        if missing:
-            raise EnvError(
-                f"sim_arm: found only {len(found[1])} defective / {len(found[0])} normal hard cases after surveying "
-                f"{stats['surveyed']} objects ({stats}); relax env.criteria or add env.rigs"
-            )
-        # Interleave defective and normal cases so that any prefix (active.num_cases) stays balanced.
-        cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]) :]
-        cases = [dataclasses.replace(c, case_id=f"{self.name}-{k:04d}") for k, c in enumerate(cases)]
         stats["seconds"] = round(time.perf_counter() - start, 1)
-        return cases, stats
+        if any(len(found[k]) < wanted[k] for k in wanted):
+            raise TooFewCases(
+                f"sim_arm: found only {len(found[1])} defective / {len(found[0])} normal hard cases after surveying "
+                f"{stats['surveyed']} objects ({num_cases} wanted; {stats}); relax env.criteria or add env.rigs",
+                found,
+                wanted,
+                stats,
+            )
+        # Defective and normal cases interleaved so that any prefix (active.num_cases) stays balanced.
+        return interleave(found, self.name), stats
 
     # ------------------------------------------------------------------ episode
     def _reset(self, case: Case) -> None:

@@ -4,7 +4,10 @@ Order of work, so that nothing about the cases can depend on the model:
 
 1. the data config the model was (or will be) trained on: the checkpoint's (``ckpt=PATH``) or ``cfg.data``;
 2. every environment of ``active.envs`` generates (or reads from its cache) its hard cases from
-   ground truth only, and ``cases_<env>.json`` is written to the run dir;
+   ground truth only, and ``cases_<env>.json`` is written to the run dir; one that cannot make
+   ``active.num_cases`` runs the balanced part of those it made, one that makes none (or cannot be
+   set up) is not run — both recorded (``metrics.json`` ``envs``, notes in ``active.md``, ``run.md``)
+   while the run goes on with the others;
 3. the model: ``ckpt=PATH`` (checked against ``model=`` when given on the command line), or the
    default trained first by ``task=train`` into ``<run>/train/``;
 4. calibration on the validation split (normal training objects held out of fitting): tau, the
@@ -144,16 +147,41 @@ def torch_threads() -> int:
     return torch.get_num_threads()
 
 
-def _git_commit() -> str:
-    """HEAD's id, with ``-dirty`` when tracked files differ from it."""
+def _git_commit(repo: Path | None = None) -> tuple[str, list[str]]:
+    """The code's commit (HEAD of the repository holding ``pico_lab``, whatever the working directory)
+    with ``-dirty`` when files differ from it, and those files (``git status --porcelain`` lines).
+
+    Run outputs (``outputs/``) do not count: reference runs are committed there and change while
+    other runs go on. Untracked files do (a new plugin is code the run may have loaded)."""
+    repo = repo or Path(__file__).resolve().parents[2]
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=10
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=10
         ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--", ".", ":(exclude)outputs"],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return (head or "unknown") + ("-dirty" if dirty else "")
+        return "unknown", []
+    dirty = [line for line in status.splitlines() if line.strip()]
+    return (head or "unknown") + ("-dirty" if head and dirty else ""), dirty
+
+
+def _env_lines(env_status: dict) -> list[str]:
+    """One line per environment: its number of cases, or why it ran fewer than requested or none."""
+    lines = []
+    for name, status in env_status.items():
+        if status.get("failure"):
+            lines.append(f"{name}: not run: {status['failure']}")
+        elif status.get("short"):
+            lines.append(f"{name}: {status['short']}")
+        else:
+            lines.append(f"{name}: {status['cases']} cases")
+    return lines
 
 
 @register("task", "active")
@@ -169,29 +197,48 @@ def active(cfg: DictConfig) -> dict:
     if settings is None:
         raise ConfigError("task=active needs the active.* settings: run python -m pico_lab +experiment=active")
     wall = time.perf_counter()
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    commit, dirty = _git_commit()  # at the start: the code this run executes
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     data = _data_config(cfg)
     envs = _instantiate_plugins(settings.envs, "env")
     policies = _instantiate_plugins(settings.policies, "policy")
 
-    # 2. cases from ground truth, before any model exists
-    cases = {}
+    # 2. cases from ground truth, before any model exists. An environment that cannot make the
+    # requested cases runs the balanced part of those it made (recorded); one that makes none, or
+    # cannot be set up, is recorded as failed and the run goes on with the others.
+    cases, env_status, notes = {}, {}, []
+    requested = int(settings.num_cases)
     try:
-        for name, env in envs.items():
-            env.setup(EnvContext(data=data, data_dir=str(cfg.paths.data_dir)))
-            env_cases, payload = prepare_cases(
-                env,
-                int(settings.num_cases),
-                int(settings.case_seed),
-                Path(settings.cases_dir) if settings.cases_dir else None,
-            )
+        for name, env in list(envs.items()):
+            try:
+                env.setup(EnvContext(data=data, data_dir=str(cfg.paths.data_dir)))
+                env_cases, payload = prepare_cases(
+                    env,
+                    requested,
+                    int(settings.case_seed),
+                    Path(settings.cases_dir) if settings.cases_dir else None,
+                )
+            except EnvError as err:
+                env.close()
+                del envs[name]
+                env_status[name] = {"requested": requested, "cases": 0, "failure": str(err)}
+                notes.append(f"{name}: not run: {err}")
+                print(f"active: environment {name} not run: {err}", flush=True)
+                continue
             cases[name] = env_cases
             (out / f"cases_{name}.json").write_text(json.dumps(payload, indent=1))
-    except (EnvError, ValueError) as err:
+            short = payload["generator_stats"].get("short")
+            env_status[name] = {"requested": requested, "cases": len(env_cases), "short": short}
+            if short:
+                notes.append(f"{name}: {short}")
+    except ValueError as err:
         for env in envs.values():
             env.close()
         raise ConfigError(str(err)) from err
+    if not envs:
+        raise ConfigError("no environment of active.envs could make any case: " + "; ".join(notes))
 
     # 3. the model
     ckpt = cfg.get("ckpt") or _train_default(cfg, out / "train")
@@ -283,26 +330,38 @@ def active(cfg: DictConfig) -> dict:
         loop.rule,
         int(settings.strip_cases),
         caption=str(settings.caption),
+        notes=notes,
     )
+    metrics["envs"] = env_status
     metrics["run"] = {
         "ckpt": str(ckpt),
-        "commit": _git_commit(),
+        "commit": commit,
+        "dirty": dirty,
+        "started": started,
         "machine": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "policy_seconds": timings,
         "wall_seconds": round(time.perf_counter() - wall, 1),
-        "num_cases": int(settings.num_cases),
+        "num_cases": requested,
     }
     metrics["run"]["command"] = _command()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    changed = f" ({len(dirty)} changed file(s): {', '.join(d.strip() for d in dirty[:10])})" if dirty else ""
     (out / "run.md").write_text(
-        f"# Active evaluation run\n\n- command: `{metrics['run']['command']}`\n- commit: {metrics['run']['commit']}\n"
+        f"# Active evaluation run\n\n- command: `{metrics['run']['command']}`\n"
+        f"- commit (at the start): {commit}{changed}\n- started: {started}\n"
         f"- machine: {metrics['run']['machine']} ({metrics['run']['processor']}, {torch_threads()} torch threads)\n"
         f"- wall time: {metrics['run']['wall_seconds']} s (per policy: {timings})\n- checkpoint: {ckpt}\n"
         f"- tau = {calibration.tau:.6g} (q{settings.tau_quantile} of U on {calibration.num_images} validation images), "
         f"threshold = {calibration.threshold:.6g} ({calibration.threshold_source})\n"
+        + "".join(f"- {line}\n" for line in _env_lines(env_status))
     )
     failures = sum(r.failure is not None for by in results.values() for rs in by.values() for r in rs)
     print((out / "active.md").read_text())
-    print(f"active: {failures} failed case episode(s); outputs in {out} ({metrics['run']['wall_seconds']} s)")
+    failed_envs = [name for name, status in env_status.items() if status.get("failure")]
+    print(
+        f"active: {failures} failed case episode(s), {len(failed_envs)} environment(s) not run {failed_envs}, "
+        f"{sum(bool(status.get('short')) for status in env_status.values())} with fewer cases than requested; "
+        f"outputs in {out} ({metrics['run']['wall_seconds']} s)"
+    )
     return metrics
