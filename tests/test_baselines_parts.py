@@ -132,6 +132,16 @@ def test_fusion_flow_is_invertible_and_its_log_det_is_exact():
         FusionCoupling([(3, 1, 1), (4, 1, 1)])
 
 
+def test_fusion_flow_state_dict_layout_is_the_same_in_every_build():
+    """FrEIA orders nodes through a set (memory addresses): checkpoints must still load in a new process."""
+    reference = {k: v.shape for k, v in fusion_flow([24, 40, 112], clamp=1.9).state_dict().items()}
+    keep = []  # keep earlier builds alive so that new ones land at other addresses
+    for _ in range(8):
+        keep.append(fusion_flow([24, 40, 112], clamp=1.9))
+        assert {k: v.shape for k, v in keep[-1].state_dict().items()} == reference
+        assert [n.name for n in keep[-1].node_list][:3] == ["input0", "input1", "input2"]
+
+
 def test_msflow_maps_are_zero_at_the_likeliest_pixel():
     log_p = [torch.tensor([[[0.0, -1.0], [-2.0, -3.0]]]), torch.tensor([[[-1.0]]])]
     maps = msflow_maps(log_p, (2, 2))

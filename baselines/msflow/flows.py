@@ -161,4 +161,10 @@ def fusion_flow(channels: Sequence[int], clamp: float) -> Ff.GraphINN:
     permutes = [Ff.Node(node, Fm.PermuteRandom, {}, name=f"permute{i}") for i, node in enumerate(inputs)]
     fusion = Ff.Node([(p, 0) for p in permutes], FusionCoupling, {"clamp": clamp}, name="fusion")
     outputs = [Ff.OutputNode((fusion, i), name=f"output{i}") for i in range(len(channels))]
-    return Ff.GraphINN([*inputs, *permutes, fusion, *outputs])
+    inn = Ff.GraphINN([*inputs, *permutes, fusion, *outputs])
+    # FrEIA's topological sort walks a set, so its node order (and the state-dict keys of
+    # module_list) follows memory addresses; fix it to the construction order, also topological,
+    # so that checkpoints load in any process.
+    inn.node_list = [*inputs, *permutes, fusion, *outputs]
+    inn.module_list = nn.ModuleList(n.module for n in inn.node_list if n.module is not None)
+    return inn
