@@ -14,10 +14,11 @@ defaults:
   - _self_
   - optional hparams_search: null   # e.g. hparams_search=pico_optuna (Optuna sweeper); after _self_
 
-# The main job's budget (python -m pico_lab): fixed optimiser steps, bf16 on CPU.
+# The main job's budget (python -m pico_lab): fixed optimiser steps (200 x 16 images, 1.4 epochs of the
+# small set: what fits the 10-minute bound on 2 CPU cores), bf16 on CPU.
 trainer:
   max_epochs: -1
-  max_steps: 300
+  max_steps: 200
   precision: bf16-mixed
 
 task: train            # train | test | list | bench | make_data | active | report | predict | export

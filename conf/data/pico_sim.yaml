@@ -11,7 +11,7 @@ render_processes: 2     # parallel render processes if the set must be made (sam
 categories: null        # null = every class of the set (unified); [Cube] = class-separated
 views: null             # e.g. [A000, A060] to use a subset
 illuminations: null     # e.g. [I01]
-image_size: 256         # model input size (224 for ViTs, 256 for CNNs)
+image_size: 224         # model input size (224 for ViTs: the default PiCo; 256 for CNNs)
 mask_size: 256          # evaluation size of masks (nearest)
 batch_size: 8            # + 8 partners (pairs) = 16 images per step, as Dinomaly's batch 16
 eval_batch_size: null   # null = batch_size

@@ -10,7 +10,7 @@ defaults:
 experiment_name: ablation
 trainer:
   max_epochs: -1
-  max_steps: 300          # the main job's budget
+  max_steps: 200          # the main job's budget
   precision: bf16-mixed
 
 hydra:

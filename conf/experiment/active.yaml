@@ -31,7 +31,7 @@ data:
   image_size: 224          # the ViT input size (PiCo's M2AD setting)
 trainer:                   # only used when no ckpt is given (the default model is trained first)
   max_epochs: -1
-  max_steps: 300
+  max_steps: 200
   precision: bf16-mixed
 
 active:

@@ -18,7 +18,7 @@ data:
                            # can resize internally with model.input_size=256 (their M2AD setting)
 trainer:
   max_epochs: -1
-  max_steps: 300
+  max_steps: 200
   precision: bf16-mixed
 
 hydra:
