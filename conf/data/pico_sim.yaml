@@ -14,7 +14,8 @@ illuminations: null     # e.g. [I01]
 image_size: 224         # model input size (224 for ViTs: the default PiCo; 256 for CNNs)
 mask_size: 256          # evaluation size of masks (nearest)
 batch_size: 8            # + 8 partners (pairs) = 16 images per step, as Dinomaly's batch 16
-eval_batch_size: null   # null = batch_size
+eval_batch_size: 32      # validation / test batch (null = batch_size): larger batches amortise the bf16
+                        # weight casts of autocast on CPU (README "Performance")
 num_workers: 2
 pin_memory: false
 val_fraction: 0.1       # of each class's training objects (never test objects)
