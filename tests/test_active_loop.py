@@ -34,6 +34,15 @@ from plugins.policies.passive import PassivePolicy
 from plugins.policies.random_views import RandomPolicy
 from plugins.policies.uncertainty_greedy import UncertaintyGreedyPolicy
 
+# Overrides for a short run without logging, progress bar or the costly evaluator parts.
+QUIET_RUN = [
+    "logger=none",
+    "callbacks.evaluator.pixel=false",
+    "callbacks.evaluator.figures=false",
+    "callbacks.evaluator.bootstrap_samples=0",
+    "callbacks.evaluator.per_image=false",
+    "~callbacks.progress_bar",
+]
 SIZE = 64
 VIEWS = (0, 60, 120, 180, 240, 300)
 
@@ -90,12 +99,7 @@ def trained(tmp_path_factory):
             "data.batch_size=8",
             "data.val_fraction=0.3",
             "trainer.max_epochs=12",
-            "logger=none",
-            "callbacks.evaluator.pixel=false",
-            "callbacks.evaluator.figures=false",
-            "callbacks.evaluator.bootstrap_samples=0",
-            "callbacks.evaluator.per_image=false",
-            "~callbacks.progress_bar",
+            *QUIET_RUN,
             f"paths.output_dir={out}",
             f"paths.root_dir={root}",
         ]
@@ -304,12 +308,7 @@ def test_a_baseline_checkpoint_gives_passive_rows(trained, tmp_path):
             "trainer.max_epochs=-1",
             "trainer.limit_test_batches=1",
             "trainer.precision=32-true",
-            "logger=none",
-            "callbacks.evaluator.pixel=false",
-            "callbacks.evaluator.figures=false",
-            "callbacks.evaluator.bootstrap_samples=0",
-            "callbacks.evaluator.per_image=false",
-            "~callbacks.progress_bar",
+            *QUIET_RUN,
             f"paths.output_dir={tmp_path / 'rdpp'}",
             f"paths.root_dir={tmp_path}",
         ]
