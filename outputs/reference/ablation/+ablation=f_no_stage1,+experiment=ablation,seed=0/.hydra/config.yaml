@@ -66,10 +66,10 @@ data:
   categories: null
   views: null
   illuminations: null
-  image_size: 256
+  image_size: 224
   mask_size: 256
   batch_size: 8
-  eval_batch_size: null
+  eval_batch_size: 32
   num_workers: 2
   pin_memory: false
   val_fraction: 0.1
@@ -175,7 +175,7 @@ trainer:
   accelerator: cpu
   devices: 1
   max_epochs: -1
-  max_steps: 300
+  max_steps: 200
   limit_train_batches: null
   limit_val_batches: null
   limit_test_batches: null
@@ -239,4 +239,17 @@ run: null
 bench:
   suites: []
   repeats: 5
+  training_scale:
+    base_batches: 4
+    batch_size: 8
+    data_size: 224
+    data_multiples:
+    - 1
+    - 2
+    - 4
+    sizes:
+    - 224
+    - 448
+    token_batches: 2
+    token_batch_size: 4
 ablation_variant: f_no_stage1
