@@ -98,7 +98,7 @@ class RetinexStage(nn.Module):
             for batch in batches:
                 image = batch["image"].float()
                 if self.pretrain_size and image.shape[-1] > self.pretrain_size:
-                    # L lives on a fixed grid: fitting it at reduced size is ~3x cheaper per step.
+                    # L lives on a fixed grid, so fitting it at reduced size transfers to any size and is cheaper.
                     image = F.interpolate(image, size=(self.pretrain_size, self.pretrain_size), mode="area")
                 if self.fit_exposure:  # running mean intensity of the images seen so far
                     seen += len(image)

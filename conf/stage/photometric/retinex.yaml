@@ -5,7 +5,7 @@ eps: 1.0e-3
 frozen: true          # pre-train once, then freeze (the encoder feature cache applies)
 pretrain_steps: 100
 pretrain_lr: 3.0e-3
-pretrain_size: 128     # fit the (smooth) illumination field at 128 px: ~4x cheaper
+pretrain_size: 128     # fit the (smooth, fixed-grid) illumination field at 128 px: cheaper per step
 loss:
   _target_: plugins.losses.retinex.RetinexLoss
   reconstruction: 1.0
