@@ -1,0 +1,3 @@
+- model=dinomaly
+- seed=0
+- +experiment=baselines
