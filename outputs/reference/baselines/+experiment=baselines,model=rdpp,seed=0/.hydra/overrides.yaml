@@ -1,0 +1,3 @@
+- model=rdpp
+- seed=0
+- +experiment=baselines
