@@ -1,0 +1,3 @@
+- model=inpformer
+- seed=0
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=msflow
+- seed=0
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=pico
+- seed=0
+- +experiment=baselines
