@@ -1,0 +1,6 @@
+- +experiment=active
+- ckpt=outputs/reference/main_job/checkpoints/last.ckpt
+- +active.passive_models.dinomaly="outputs/reference/baselines/+experiment=baselines,model=dinomaly,seed=0/checkpoints/last.ckpt"
+- +active.passive_models.rdpp="outputs/reference/baselines/+experiment=baselines,model=rdpp,seed=0/checkpoints/last.ckpt"
+- +active.passive_models.msflow="outputs/reference/baselines/+experiment=baselines,model=msflow,seed=0/checkpoints/last.ckpt"
+- +active.passive_models.inpformer="outputs/reference/baselines/+experiment=baselines,model=inpformer,seed=0/checkpoints/last.ckpt"

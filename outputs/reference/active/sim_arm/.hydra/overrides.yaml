@@ -1,4 +1,0 @@
-- +experiment=active
-- ckpt=outputs/reference/main_job/checkpoints/last.ckpt
-- +active.passive_models.dinomaly=outputs/reference/calibration/v5_dinomaly_seed0/checkpoints/last.ckpt
-- ~active.envs.replay
