@@ -48,13 +48,22 @@ def test_anomalib_forward_gives_a_map_and_a_score(anomalib_model: torch.nn.Modul
 def test_anomalib_rows(anomalib_model: torch.nn.Module, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(anomalib_dinomaly, "build_anomalib_dinomaly", lambda cache_dir=None: anomalib_model)
     images = torch.rand(2, 3, 224, 224, generator=torch.Generator().manual_seed(2))
-    rows = inference_suite.anomalib_rows(images, repeats=1, cache_dir=None, dinomaly_speed=10.0)
+    label, fns = inference_suite.anomalib_functions(cache_dir=None)
+    speeds = inference_suite.best_throughputs(fns, images, repeats=1, rounds=2)
+    rows = inference_suite.anomalib_rows(label, {**speeds, "dinomaly": 10.0}, size=224)
     assert len(rows) == 4 and all(r["suite"] == "inference" and r["value"] > 0 for r in rows)
     assert rows[2]["value"] == pytest.approx(rows[0]["value"] / rows[1]["value"], rel=0.05, abs=1e-3)
     assert rows[3]["value"] == pytest.approx(10.0 / rows[0]["value"], rel=0.05, abs=1e-3)
 
 
+def test_best_throughputs_times_every_function_in_every_round() -> None:
+    calls: list[str] = []
+    fns = {name: (lambda x, n=name: calls.append(n)) for name in ("a", "b")}
+    speeds = inference_suite.best_throughputs(fns, torch.zeros(4, 1), repeats=2, rounds=3)
+    assert calls == ["a", "b"] + (["a", "a", "b", "b"] * 3)  # warm-up, then rounds alternate
+    assert set(speeds) == {"a", "b"} and all(s > 0 for s in speeds.values())
+
+
 def test_missing_anomalib_gives_one_row(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(anomalib_dinomaly, "anomalib_available", lambda: False)
-    rows = inference_suite.anomalib_rows(torch.rand(1, 3, 224, 224), repeats=1, cache_dir=None, dinomaly_speed=1.0)
-    assert rows == [{"suite": "inference", "name": "anomalib not installed (pip install -e '.[bench]')", "value": "-"}]
+    assert inference_suite.anomalib_functions(cache_dir=None) is None

@@ -8,7 +8,8 @@ Side by side, same images and autocast: anomalib's own Dinomaly (``DinomalyModel
 score) on the same weights, its encoder alone, their ratio and ours / anomalib's
 (:mod:`pico_lab.bench.anomalib_dinomaly`; optional extra ``bench``, else one row says it is missing).
 Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3,
-Dinomaly) and softmax decoders.
+Dinomaly) and softmax decoders. Every figure is the best of ``bench.rounds`` rounds that time the
+compared functions in turn (:func:`best_throughputs`), so the ratios compare like with like.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import resource
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 
 import torch
 from hydra.utils import instantiate
@@ -26,13 +28,24 @@ from timm.data import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 from pico_lab.registry import register
 
 
-def _throughput(fn, images: torch.Tensor, repeats: int) -> float:
+def best_throughputs(fns: dict[str, Callable], images: torch.Tensor, repeats: int, rounds: int) -> dict[str, float]:
+    """Images/s of each function: the best of ``rounds`` rounds, each timing every function in turn.
+
+    Interleaving makes the ratios robust on a shared machine: a slow spell of the host hits the numerator
+    and the denominator of a ratio alike instead of one of them (measured one after the other, the encoder
+    alone once ran at 19 img/s against 33-37 img/s in the same process minutes later).
+    """
+    best = dict.fromkeys(fns, 0.0)
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
-        fn(images)  # warm-up
-        start = time.perf_counter()
-        for _ in range(repeats):
-            fn(images)
-    return repeats * images.shape[0] / (time.perf_counter() - start)
+        for fn in fns.values():
+            fn(images)  # warm-up
+        for _ in range(rounds):
+            for name, fn in fns.items():
+                start = time.perf_counter()
+                for _ in range(repeats):
+                    fn(images)
+                best[name] = max(best[name], repeats * images.shape[0] / (time.perf_counter() - start))
+    return best
 
 
 def _model(cfg: DictConfig, overrides: list[str]):
@@ -44,25 +57,28 @@ def _model(cfg: DictConfig, overrides: list[str]):
     return instantiate(composed.model, _convert_="all").eval()
 
 
-def anomalib_rows(images: torch.Tensor, repeats: int, cache_dir: str | None, dinomaly_speed: float) -> list[dict]:
-    """anomalib's Dinomaly and its encoder on ``images`` (as our rows: ``_throughput``, bf16 autocast).
-
-    anomalib normalises in its PreProcessor, outside the torch model; our pipelines normalise inside,
-    so the ImageNet normalisation is timed here too. One row instead when anomalib is not installed.
-    """
+def anomalib_functions(cache_dir: str | None) -> tuple[str, dict[str, Callable]] | None:
+    """anomalib's Dinomaly (eval: map + score) and its encoder as functions of raw [0, 1] images; ``None``
+    when anomalib is not installed. anomalib normalises in its PreProcessor, outside the torch model; our
+    pipelines normalise inside, so the ImageNet normalisation is timed here too."""
     from pico_lab.bench import anomalib_dinomaly as adapter
 
     if not adapter.anomalib_available():
-        return [{"suite": "inference", "name": f"anomalib not installed ({adapter.INSTALL_HINT})", "value": "-"}]
+        return None
     from importlib.metadata import version
 
     model = adapter.build_anomalib_dinomaly(cache_dir)
     mean = torch.tensor(IMAGENET_DEFAULT_MEAN).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_DEFAULT_STD).view(1, 3, 1, 1)
-    full = _throughput(lambda x: model((x - mean) / std).anomaly_map, images, repeats)
-    encoder = _throughput(lambda x: model.encoder((x - mean) / std), images, repeats)
-    label = f"anomalib {version('anomalib')} Dinomaly"
-    size = images.shape[-1]
+    return f"anomalib {version('anomalib')} Dinomaly", {
+        "anomalib": lambda x: model((x - mean) / std).anomaly_map,
+        "anomalib_encoder": lambda x: model.encoder((x - mean) / std),
+    }
+
+
+def anomalib_rows(label: str, speeds: dict[str, float], size: int) -> list[dict]:
+    """Rows for anomalib's Dinomaly from ``speeds`` (keys ``anomalib``, ``anomalib_encoder``, ``dinomaly``)."""
+    full, encoder = speeds["anomalib"], speeds["anomalib_encoder"]
     return [
         {
             "suite": "inference",
@@ -85,7 +101,7 @@ def anomalib_rows(images: torch.Tensor, repeats: int, cache_dir: str | None, din
         {
             "suite": "inference",
             "name": f"dinomaly pipeline / {label}",
-            "value": round(dinomaly_speed / full, 3),
+            "value": round(speeds["dinomaly"] / full, 3),
             "unit": "speed ratio (> 1: ours faster)",
         },
     ]
@@ -93,48 +109,64 @@ def anomalib_rows(images: torch.Tensor, repeats: int, cache_dir: str | None, din
 
 @register("bench", "inference")
 def inference_throughput(cfg: DictConfig) -> list[dict]:
-    repeats, batch = int(cfg.bench.get("repeats", 5)), 8
+    repeats, rounds, batch = int(cfg.bench.get("repeats", 5)), int(cfg.bench.get("rounds", 3)), 8
     generator = torch.Generator().manual_seed(0)
     images = torch.rand(batch, 3, 224, 224, generator=generator)
     from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus
 
-    encoder = Dinov2ViTS14ImgFocus(layers=list(range(12)), precision="bf16", cache_dir=cfg.paths.cache_dir)
-    full = _throughput(encoder, images, repeats)
+    mask = torch.zeros(batch, 1, 256, 256)
+    fns: dict[str, Callable] = {
+        "encoder": Dinov2ViTS14ImgFocus(layers=list(range(12)), precision="bf16", cache_dir=cfg.paths.cache_dir)
+    }
+    for name in ("pico", "dinomaly"):
+        model = _model(cfg, [f"model={name}"])
+        fns[name] = lambda x, m=model: m.predict({"image": x, "mask": mask})
+    anomalib = anomalib_functions(cfg.paths.cache_dir)
+    if anomalib is not None:
+        fns.update(anomalib[1])
+    speeds = best_throughputs(fns, images, repeats, rounds)
     rows = [
         {
             "suite": "inference",
-            "name": "encoder full forward (12 blocks), 224 px",
-            "value": round(full, 1),
+            "name": f"encoder full forward (12 blocks), 224 px, best of {rounds} interleaved rounds",
+            "value": round(speeds["encoder"], 1),
             "unit": "img/s",
         }
     ]
-    mask = torch.zeros(batch, 1, 256, 256)
-    speeds: dict[str, float] = {}
     for name in ("pico", "dinomaly"):
-        model = _model(cfg, [f"model={name}"])
-        speed = speeds[name] = _throughput(lambda x, m=model: m.predict({"image": x, "mask": mask}), images, repeats)
         rows += [
-            {"suite": "inference", "name": f"{name} pipeline, 224 px", "value": round(speed, 1), "unit": "img/s"},
+            {
+                "suite": "inference",
+                "name": f"{name} pipeline, 224 px",
+                "value": round(speeds[name], 1),
+                "unit": "img/s",
+            },
             {
                 "suite": "inference",
                 "name": f"{name} / encoder",
-                "value": round(speed / full, 3),
+                "value": round(speeds[name] / speeds["encoder"], 3),
                 "unit": "ratio (target ≥ 0.6; anomalib 0.53)",
             },
         ]
-    rows += anomalib_rows(images, repeats, cfg.paths.cache_dir, speeds["dinomaly"])
-    for label, overrides in (
-        ("pico (LA3)", ["model=pico"]),
-        ("dinomaly (linear)", ["model=dinomaly"]),
-        ("softmax decoder", ["model=dinomaly", "stage/decoder@model.decoder=softmax_attention"]),
-    ):
-        for size in (224, 322, 448):  # 322 = 23 x 14 (the issue's 320 rounded to the patch)
-            # the pipelines resize their input to model.input_size (224 in the configs): set it to the size
+    if anomalib is None:
+        from pico_lab.bench.anomalib_dinomaly import INSTALL_HINT
+
+        rows.append({"suite": "inference", "name": f"anomalib not installed ({INSTALL_HINT})", "value": "-"})
+    else:
+        rows += anomalib_rows(anomalib[0], speeds, images.shape[-1])
+    decoders = {
+        "pico (LA3)": ["model=pico"],
+        "dinomaly (linear)": ["model=dinomaly"],
+        "softmax decoder": ["model=dinomaly", "stage/decoder@model.decoder=softmax_attention"],
+    }
+    for size in (224, 322, 448):  # 322 = 23 x 14 (the issue's 320 rounded to the patch)
+        # the pipelines resize their input to model.input_size (224 in the configs): set it to the size
+        fns = {}
+        for label, overrides in decoders.items():
             model = _model(cfg, [*overrides, f"model.input_size={size}"])
-            x = torch.rand(2, 3, size, size, generator=generator)
-            speed = _throughput(
-                lambda t, m=model: m.predict({"image": t, "mask": torch.zeros(2, 1, 256, 256)}), x, max(1, repeats // 2)
-            )
+            fns[label] = lambda t, m=model: m.predict({"image": t, "mask": torch.zeros(2, 1, 256, 256)})
+        x = torch.rand(2, 3, size, size, generator=generator)
+        for label, speed in best_throughputs(fns, x, max(1, repeats // 2), rounds).items():
             rows.append(
                 {
                     "suite": "inference",
