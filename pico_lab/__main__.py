@@ -2,7 +2,10 @@
 
 In a sweep (``-m``) each job is fault-isolated: an exception is written to the job's
 ``error.txt`` and the sweep goes on; a job dir that already holds ``metrics.json`` is skipped, so
-re-running a sweep into the same ``hydra.sweep.dir`` finishes only what is missing.
+re-running a sweep into the same ``hydra.sweep.dir`` finishes only what is missing. Hydra rewrites a
+job's ``.hydra/*.yaml`` before the job starts, so a finished job keeps a copy in ``.hydra/as_run/``
+and a skipped one gets its own files back: the record says what the job ran with, not what the
+re-run composed.
 """
 
 from __future__ import annotations
@@ -32,6 +35,26 @@ def _remove_unstarted_run(cfg: DictConfig) -> None:
         shutil.rmtree(out)
 
 
+AS_RUN = "as_run"  # .hydra/as_run/: the Hydra files a finished sweep job ran with
+
+
+def _keep_hydra_files(out: Path) -> None:
+    hydra_dir = out / ".hydra"
+    if hydra_dir.is_dir():
+        (hydra_dir / AS_RUN).mkdir(exist_ok=True)
+        for path in hydra_dir.glob("*.yaml"):
+            shutil.copy2(path, hydra_dir / AS_RUN / path.name)
+
+
+def _restore_hydra_files(out: Path) -> None:
+    kept = out / ".hydra" / AS_RUN
+    if not kept.is_dir():
+        log.warning("%s: .hydra/ now holds this re-run's composition; the finished job kept no copy", out.name)
+        return
+    for path in kept.glob("*.yaml"):
+        shutil.copy2(path, out / ".hydra" / path.name)
+
+
 def _in_sweep() -> bool:
     return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
@@ -47,6 +70,7 @@ def main(cfg: DictConfig):
     sweep = _in_sweep()
     if sweep and (out / "metrics.json").is_file():
         log.info("skipping finished job %s (metrics.json exists)", out.name)
+        _restore_hydra_files(out)
         previous = json.loads((out / "metrics.json").read_text())
         return _optimized_value(previous, cfg.optimized_metric) if cfg.get("optimized_metric") else previous
     (out / "error.txt").unlink(missing_ok=True)
@@ -67,6 +91,8 @@ def main(cfg: DictConfig):
         return float("nan") if cfg.get("optimized_metric") else None
     if not getattr(task, "writes_outputs", True):
         _remove_unstarted_run(cfg)
+    elif sweep and (out / "metrics.json").is_file():
+        _keep_hydra_files(out)
     if cfg.get("optimized_metric"):
         return _optimized_value(result, cfg.optimized_metric)
     return result

@@ -33,7 +33,11 @@ def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
     assert "FAILED" in (sweep / "sweep_summary.md").read_text()
 
     stamp = (ok_job / "metrics.json").stat().st_mtime_ns
-    second = cli(*args)
+    as_run = (ok_job / ".hydra" / "config.yaml").read_text()
+    moved = f"paths.outputs_dir={tmp_path / 'elsewhere'}"  # changes the composed config, not the job dirs
+    second = cli(*args, moved)
     assert "skipping finished job +experiment=smoke,model.width=8" in second.stdout + second.stderr
     assert (ok_job / "metrics.json").stat().st_mtime_ns == stamp
+    assert (ok_job / ".hydra" / "config.yaml").read_text() == as_run, "the finished job's config was overwritten"
+    assert "elsewhere" in (bad_job / ".hydra" / "config.yaml").read_text()  # the job that ran again: its new config
     assert (bad_job / "error.txt").is_file(), "the failing job ran again and failed again"

@@ -66,10 +66,10 @@ data:
   categories: null
   views: null
   illuminations: null
-  image_size: 256
+  image_size: 224
   mask_size: 256
   batch_size: 8
-  eval_batch_size: null
+  eval_batch_size: 32
   num_workers: 2
   pin_memory: false
   val_fraction: 0.1
@@ -117,7 +117,7 @@ model:
     pos_interpolation_antialias: false
   photometric:
     _target_: plugins.stages.retinex.RetinexStage
-    scale: 8
+    grid: 28
     width: 32
     eps: 0.001
     frozen: true
@@ -128,7 +128,6 @@ model:
       _target_: plugins.losses.retinex.RetinexLoss
       reconstruction: 1.0
       smoothness: 0.1
-      exposure: 0.1
       agreement: 1.0
   bottleneck:
     _target_: plugins.stages.dual_bmlp.DualPathBottleneck
@@ -188,7 +187,7 @@ trainer:
   accelerator: cpu
   devices: 1
   max_epochs: -1
-  max_steps: 300
+  max_steps: 200
   limit_train_batches: null
   limit_val_batches: null
   limit_test_batches: null
@@ -252,4 +251,18 @@ run: null
 bench:
   suites: []
   repeats: 5
+  rounds: 3
+  training_scale:
+    base_batches: 4
+    batch_size: 8
+    data_size: 224
+    data_multiples:
+    - 1
+    - 2
+    - 4
+    sizes:
+    - 224
+    - 448
+    token_batches: 2
+    token_batch_size: 4
   active_ckpt: outputs/reference/main_job/checkpoints/last.ckpt
