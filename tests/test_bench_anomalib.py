@@ -64,6 +64,6 @@ def test_best_throughputs_times_every_function_in_every_round() -> None:
     assert set(speeds) == {"a", "b"} and all(s > 0 for s in speeds.values())
 
 
-def test_missing_anomalib_gives_one_row(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_missing_anomalib_gives_no_functions(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(anomalib_dinomaly, "anomalib_available", lambda: False)
     assert inference_suite.anomalib_functions(cache_dir=None) is None
