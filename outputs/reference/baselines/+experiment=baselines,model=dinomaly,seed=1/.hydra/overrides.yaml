@@ -1,0 +1,3 @@
+- model=dinomaly
+- seed=1
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=dinomaly
+- seed=2
+- +experiment=baselines

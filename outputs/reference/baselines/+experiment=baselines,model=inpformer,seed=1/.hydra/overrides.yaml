@@ -1,0 +1,3 @@
+- model=inpformer
+- seed=1
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=inpformer
+- seed=2
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=msflow
+- seed=1
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=msflow
+- seed=2
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=rdpp
+- seed=1
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=rdpp
+- seed=2
+- +experiment=baselines
