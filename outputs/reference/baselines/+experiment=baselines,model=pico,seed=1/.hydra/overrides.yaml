@@ -1,0 +1,3 @@
+- model=pico
+- seed=1
+- +experiment=baselines

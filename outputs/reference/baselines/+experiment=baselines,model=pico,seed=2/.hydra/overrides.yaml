@@ -1,0 +1,3 @@
+- model=pico
+- seed=2
+- +experiment=baselines
