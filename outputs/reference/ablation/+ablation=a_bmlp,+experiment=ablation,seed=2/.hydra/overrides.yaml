@@ -1,0 +1,3 @@
+- +ablation=a_bmlp
+- seed=2
+- +experiment=ablation

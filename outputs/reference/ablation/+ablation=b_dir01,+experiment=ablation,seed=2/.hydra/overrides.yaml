@@ -1,0 +1,3 @@
+- +ablation=b_dir01
+- seed=2
+- +experiment=ablation

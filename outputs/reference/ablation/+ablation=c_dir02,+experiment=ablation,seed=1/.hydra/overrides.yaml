@@ -1,0 +1,3 @@
+- +ablation=c_dir02
+- seed=1
+- +experiment=ablation

@@ -1,0 +1,3 @@
+- +ablation=d_full
+- seed=1
+- +experiment=ablation

@@ -1,0 +1,3 @@
+- +ablation=d_full
+- seed=2
+- +experiment=ablation

@@ -1,0 +1,3 @@
+- +ablation=e_cib
+- seed=1
+- +experiment=ablation

@@ -1,0 +1,3 @@
+- +ablation=e_cib
+- seed=2
+- +experiment=ablation

@@ -1,0 +1,3 @@
+- +ablation=f_no_stage1
+- seed=1
+- +experiment=ablation

@@ -1,0 +1,3 @@
+- +ablation=f_no_stage1
+- seed=2
+- +experiment=ablation
