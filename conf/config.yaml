@@ -28,6 +28,7 @@ ckpt: null             # checkpoint path (task=test | predict | export | active;
 optimized_metric: null # a metric name: sweeps (Optuna) optimise its class mean from metrics.json
 resume: false          # task=train: continue the newest unfinished run of this experiment
 input: null            # task=predict: an image file or a folder of images
+category: null         # task=predict | export: the class of the images (models with per-class memory banks: PatchCore)
 run: null              # task=report: a run or sweep directory
 
 module:                # arguments of pico_lab.models.module.AnomalyModule besides the model

@@ -106,13 +106,13 @@ def test_baselines_experiment_runs_the_grid_and_writes_table_1(cli, tmp_path):
     )
     assert result.returncode == 0, result.stderr[-3000:]
     table = pd.read_csv(sweep / "baselines.csv", keep_default_na=False).set_index("Category")
-    methods = ["Dinomaly", "RD++", "MSFlow", "INP-Former", "PiCo"]
+    methods = ["PatchCore", "Dinomaly", "RD++", "MSFlow", "INP-Former", "PiCo"]
     assert [c.split(" (")[0] for c in table.columns] == [*methods, "Improvement"]
     assert list(table.index) == ["stripes", "waves", "Average", "± (95 % t-interval over seeds)", "runs"]
-    assert (table.loc["runs"].iloc[:5] == "1/1").all(), table.loc["runs"].tolist()
-    assert (table.loc["± (95 % t-interval over seeds)"].iloc[:5] == "n/a/n/a/n/a").all()  # one seed: no interval
-    assert all(len(cell.split("/")) == 3 for cell in table.loc["Average"].iloc[:5])
+    assert (table.loc["runs"].iloc[:6] == "1/1").all(), table.loc["runs"].tolist()
+    assert (table.loc["± (95 % t-interval over seeds)"].iloc[:6] == "n/a/n/a/n/a").all()  # one seed: no interval
+    assert all(len(cell.split("/")) == 3 for cell in table.loc["Average"].iloc[:6])
     for suffix in ("md", "tex"):
         assert (sweep / f"baselines.{suffix}").is_file()
     jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
-    assert len(jobs) == 5
+    assert len(jobs) == 6

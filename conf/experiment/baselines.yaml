@@ -1,8 +1,8 @@
 # @package _global_
-# Paper Table 1 as one command: {PiCo, Dinomaly, RD++, MSFlow, INP-Former} x 3 seeds on PiCo-Sim under
+# Paper Table 1 as one command: {PatchCore, PiCo, Dinomaly, RD++, MSFlow, INP-Former} x 3 seeds on PiCo-Sim under
 # the uniform protocol (paper §4.1), unified (one model for all classes), one fixed per-run budget;
 # then baselines.{md,csv,tex} (per class O-AUROC/I-AUROC/AUPRO, class mean with its interval over
-# seeds, improvement of PiCo vs Dinomaly) and baselines_long.csv in the sweep dir.
+# seeds, improvement of PiCo vs Dinomaly, a per-defect-type block) and baselines_long.csv in the sweep dir.
 #   python -m pico_lab +experiment=baselines
 #   python -m pico_lab +experiment=baselines protocol=official            # each method's own schedule
 #   python -m pico_lab +experiment=baselines 'data.categories=[Cube],[Dice],[Ring],[Tube],[Holder],[Car]'
@@ -25,7 +25,7 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      model: pico,dinomaly,rdpp,msflow,inpformer
+      model: patchcore,pico,dinomaly,rdpp,msflow,inpformer   # PatchCore: training-free reference
       seed: 0,1,2
   callbacks:
     table:
@@ -33,7 +33,7 @@ hydra:
       name: baselines
       metrics: [O-AUROC, I-AUROC, AUPRO]
       method_group: model
-      method_order: [dinomaly, rdpp, msflow, inpformer, pico]
+      method_order: [patchcore, dinomaly, rdpp, msflow, inpformer, pico]
       reference: dinomaly
       target: pico
       interval: t95

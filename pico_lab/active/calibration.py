@@ -63,7 +63,7 @@ def calibrate(
     abnormal = [r.path for r in records if r.label or r.object_label]
     if abnormal:
         raise ValueError(f"calibration images must be normal; {len(abnormal)} are not, e.g. {abnormal[0]}")
-    scored = scorer.score([np.ascontiguousarray(read_rgb(r.path)) for r in records])
+    scored = scorer.score([np.ascontiguousarray(read_rgb(r.path)) for r in records], [r.category for r in records])
     u = np.array([s.uncertainty for s in scored])
     scores = np.array([s.score for s in scored])
     cells: dict[tuple[str, str], list[float]] = defaultdict(list)

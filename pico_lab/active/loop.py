@@ -152,7 +152,7 @@ def run_case(
     try:
         began = time.perf_counter()
         observation = env.reset(case)
-        record(observation, scorer(observation.image), None, began)
+        record(observation, scorer(observation.image, case.category), None, began)
         candidates = tuple(env.candidates())
         context = PolicyContext(case.category, case.rig, case.initial_pose, candidates)
         policy.reset(context, case_rng(seed, case.case_id))
@@ -162,7 +162,7 @@ def run_case(
 
         def peek(pose):
             if pose not in peek_cache:
-                scored = scorer(env.peek(pose).image)
+                scored = scorer(env.peek(pose).image, case.category)
                 peek_cache[pose] = Seen(pose, scored.uncertainty, scored.score)
             return peek_cache[pose]
 
@@ -198,7 +198,7 @@ def run_case(
                     break
                 continue
             visited.add(pose)
-            record(observation, scorer(observation.image), report.to_dict(), began)
+            record(observation, scorer(observation.image, case.category), report.to_dict(), began)
             seen.append(Seen(pose, result.steps[-1].uncertainty, result.steps[-1].score))
         result.peeks = len(peek_cache)
     except (EnvError, PolicyError) as err:

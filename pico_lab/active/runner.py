@@ -105,7 +105,7 @@ def run_policy(
         if passive_scorers and result.failure is None:
             first = result.images[0][0]
             for other, (other_scorer, threshold) in passive_scorers.items():
-                extra[other].append(int(int(other_scorer(first).score > threshold) == case.label))
+                extra[other].append(int(int(other_scorer(first, case.category).score > threshold) == case.label))
         if k >= keep_images:
             result.images = []
         results.append(result)

@@ -59,7 +59,11 @@ class ModelScorer:
         chw = np.ascontiguousarray(resized.transpose(2, 0, 1), dtype=np.float32)
         return torch.from_numpy(chw * np.float32(1 / 255))
 
-    def score(self, images: list[np.ndarray]) -> list[Scored]:
+    def score(self, images: list[np.ndarray], categories: list[str] | None = None) -> list[Scored]:
+        """Score ``images``; ``categories`` (one class name per image) for models that need it (PatchCore's
+        per-class memory banks)."""
+        if categories is not None and len(categories) != len(images):
+            raise ValueError(f"scorer: {len(categories)} categories for {len(images)} images")
         out: list[Scored] = []
         for start in range(0, len(images), self.batch_size):
             chunk = images[start : start + self.batch_size]
@@ -67,6 +71,8 @@ class ModelScorer:
                 "image": torch.stack([self.prepare(i) for i in chunk]),
                 "mask": torch.zeros(len(chunk), 1, *self.mask_size),
             }
+            if categories is not None:
+                batch["category"] = list(categories[start : start + self.batch_size])
             cast = torch.autocast("cpu", dtype=torch.bfloat16) if self.autocast == "bf16" else contextlib.nullcontext()
             with torch.no_grad(), cast:
                 result = self.module.model.predict(batch)
@@ -77,5 +83,5 @@ class ModelScorer:
             self.calls += len(chunk)
         return out
 
-    def __call__(self, image: np.ndarray) -> Scored:
-        return self.score([image])[0]
+    def __call__(self, image: np.ndarray, category: str | None = None) -> Scored:
+        return self.score([image], None if category is None else [category])[0]

@@ -128,6 +128,10 @@ class RecordDataModule(L.LightningDataModule):
             dataset = PairedDataset(dataset, self.pairs)
         return self._loader(dataset, shuffle=True, batch_size=self.batch_size)
 
+    def fit_dataloader(self) -> StatefulDataLoader:
+        """One ordered pass over the training split without partners (training-free models' fit)."""
+        return self._loader(self.dataset(self.train_records), shuffle=False, batch_size=self.eval_batch_size)
+
     def val_dataloader(self) -> StatefulDataLoader | list:
         if not self.val_records:
             return []

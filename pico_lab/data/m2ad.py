@@ -20,6 +20,7 @@ Object names are reported as ``Good/<name>`` or ``NG/<name>`` so equal names nev
 
 from __future__ import annotations
 
+import json
 import logging
 import random
 import re
@@ -318,6 +319,24 @@ class M2ADDataModule(RecordDataModule):
 
     def describe(self) -> str:
         return f"M2AD reader ({self.root})"
+
+    def defect_types(self) -> dict[tuple[str, str], str] | None:
+        """{(class, "NG/<object>"): defect type} of the NG objects, from ``<root>/manifest.json`` where the set
+        has one (PiCo-Sim writes it; the real M2AD has none: None)."""
+        path = Path(self.root) / "manifest.json"
+        if not path.is_file():
+            return None
+        try:
+            objects = json.loads(path.read_text())["objects"]
+            return {
+                # the reader names objects "<Good|NG>/<name>"
+                (str(o["category"]), f"{o['status']}/{o['object']}"): str(o["defect"]["type"])
+                for o in objects
+                if o.get("defect")
+            }
+        except (ValueError, KeyError, TypeError) as err:
+            raise DataError(f"{path}: cannot read defect types ({type(err).__name__}: {err}); expected "
+                            "'objects' records with 'category', 'object' and 'defect.type'") from err
 
     def build_splits(self) -> tuple[list[SampleRecord], list[SampleRecord]]:
         return scan_m2ad(self.root, self.categories, self.views, self.illuminations, self.train_ratio,

@@ -119,6 +119,10 @@ class SyntheticDataModule(L.LightningDataModule):
     def train_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.train_set, shuffle=True)
 
+    def fit_dataloader(self) -> StatefulDataLoader:
+        """One ordered pass over the training split (training-free models' fit)."""
+        return self._loader(self.train_set, shuffle=False)
+
     def val_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.val_set, shuffle=False)
 

@@ -22,6 +22,8 @@ from pico_lab.metrics.keys import stable_key
 from pico_lab.metrics.suite import m2ad_suite
 
 log = logging.getLogger(__name__)
+#: The metrics reported per defect type (with the bootstrap interval where the metric has one).
+DEFECT_TYPE_METRICS = ("O-AUROC", "I-AUROC", "AUPRO")
 PROTOCOL = (
     "M2AD Synergy: O-AUROC on objects (mean of image scores), I-AUROC / P-AUROC / AUPRO on views fused over "
     "illuminations (mean map and score, max mask); image-/pixel- metrics without fusion"
@@ -117,3 +119,77 @@ def mean_over_classes(
             else:
                 mean[f"{key}_ci_low"] = mean[f"{key}_ci_high"] = None
     return mean, undefined
+
+
+def evaluate_defect_types(
+    predictions: Predictions, defect_types: dict[tuple[str, str], str], settings: EvaluationSettings | None = None
+) -> dict[str, dict]:
+    """O-AUROC / I-AUROC (with bootstrap intervals) and AUPRO for each defect type, compared within class.
+
+    For a type and each class c it occurs in, the suite runs on the type's NG test objects of c against
+    every Good test object of c (the protocol never ranks one class's scores against another's); the
+    type's value is the mean over those classes weighted by the type's NG objects in each (with equal
+    Good counts per class this is the class-stratified Mann-Whitney AUROC). Intervals average the
+    per-class bootstrap replicates with the same weights (classes resampled independently).
+    ``O-AUROC-pooled`` ranks the type's NG objects against the Good objects of all those classes at once,
+    so it also measures how comparable the scores of different classes are. ``defect_types`` maps
+    (class, object) of NG objects to their type (e.g. from PiCo-Sim's manifest); others are left out.
+    """
+    settings = settings or EvaluationSettings()
+    table = predictions.table
+    categories = table["category"].to_numpy().astype(str)
+    objects = table["object"].to_numpy().astype(str)
+    anomalous = table["object_label"].to_numpy().astype(bool)
+    kinds = np.array(
+        [defect_types.get((c, o), "") if a else "" for c, o, a in zip(categories, objects, anomalous)], dtype=object
+    )
+
+    def suite(label: str, pixel: bool):
+        return m2ad_suite(
+            pixel=pixel, legacy_aupro=False, per_image=False, fpr_limit=settings.fpr_limit,
+            connectivity=settings.connectivity, object_reduction=settings.object_reduction,
+            bootstrap_samples=settings.bootstrap_samples, confidence=settings.confidence,
+            seed=class_seed(settings.seed, label),
+        )
+
+    def compute(rows: np.ndarray, label: str, pixel: bool = True):
+        metrics = suite(label, pixel)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UndefinedMetricWarning)
+            values = metrics.compute_from(predictions.arrays(rows, settings.object_reduction))
+        for w in caught:
+            log.warning("%s: %s", label, w.message)
+        return values, metrics.replicates
+
+    result: dict[str, dict] = {}
+    for kind in sorted({k for k in kinds.tolist() if k}):
+        of_kind = kinds == kind
+        classes = sorted(set(categories[of_kind].tolist()))
+        per_class, weights, replicates = {}, {}, {}
+        for category in classes:
+            rows = np.flatnonzero((of_kind | ~anomalous) & (categories == category))
+            per_class[category], replicates[category] = compute(rows, f"defect:{kind}:{category}")
+            weights[category] = len(set(objects[of_kind & (categories == category)].tolist()))
+        entry: dict = {}
+        for metric in DEFECT_TYPE_METRICS:
+            defined = [c for c in classes if per_class[c].get(metric) is not None]
+            if not defined:
+                entry[metric] = None
+                continue
+            w = np.array([weights[c] for c in defined], dtype=np.float64)
+            entry[metric] = float(np.average([per_class[c][metric] for c in defined], weights=w))
+            if all(metric in replicates[c] for c in defined):
+                stacked = np.average(np.stack([replicates[c][metric] for c in defined]), axis=0, weights=w)
+                entry[f"{metric}_ci_low"], entry[f"{metric}_ci_high"] = percentile_interval(
+                    stacked, settings.confidence
+                )
+        good = ~anomalous & np.isin(categories, classes)
+        pooled, _ = compute(np.flatnonzero(of_kind | good), f"defect:{kind}:pooled", pixel=False)
+        entry["O-AUROC-pooled"] = pooled.get("O-AUROC")
+        entry.update({
+            "classes": classes,
+            "ng_objects": int(sum(weights.values())),
+            "good_objects": len({(c, o) for c, o in zip(categories[good], objects[good])}),
+        })
+        result[kind] = entry
+    return result

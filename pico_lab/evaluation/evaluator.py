@@ -5,7 +5,9 @@ During testing it streams each batch's outputs (``anomaly_map``, ``mask``, ``pre
 ``<output_dir>/predictions/`` (format: :mod:`pico_lab.evaluation.predictions`) — maps as float16
 on disk, never all in RAM. At the end it computes every metric of
 :func:`~pico_lab.metrics.suite.m2ad_suite` per class and as the class mean from those files and
-writes ``metrics.json`` plus ``metrics_per_class.csv`` / ``.md`` into ``output_dir``.
+writes ``metrics.json`` plus ``metrics_per_class.csv`` / ``.md`` into ``output_dir``; where the
+datamodule knows each NG object's defect type (PiCo-Sim's manifest), also O-AUROC / I-AUROC / AUPRO
+per defect type (``per_defect_type``, :func:`~pico_lab.evaluation.evaluate.evaluate_defect_types`).
 Raw scores go in unchanged (no sigmoid anywhere). Decision metrics (accuracy, TPR, TNR) use the
 module's ``image_threshold`` (fixed on validation) when it is finite.
 
@@ -27,7 +29,7 @@ from pathlib import Path
 import lightning as L
 import torch
 
-from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
+from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_defect_types, evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions, merge_shards
 from pico_lab.evaluation.smoothing import gaussian_smooth
 from pico_lab.evaluation.tables import write_tables
@@ -80,6 +82,7 @@ class Evaluator(L.Callback):
         )
         self.metrics: dict = {}
         self._writer: PredictionWriter | None = None
+        self._defect_types: dict | None = None
 
     @property
     def predictions_dir(self) -> Path:
@@ -110,6 +113,7 @@ class Evaluator(L.Callback):
         meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma, "settings": asdict(self.settings)}
         self._writer.close(meta)
         self._writer = None
+        self._defect_types = self._read_defect_types(trainer)
         if trainer.world_size == 1:
             self.metrics = self._evaluate(1, threshold)
         else:
@@ -139,6 +143,12 @@ class Evaluator(L.Callback):
             self._writer = None
 
     @staticmethod
+    def _read_defect_types(trainer: L.Trainer) -> dict | None:
+        """The datamodule's {(class, object): defect type}, where its data set records one (PiCo-Sim)."""
+        read = getattr(getattr(trainer, "datamodule", None), "defect_types", None)
+        return read() if callable(read) else None
+
+    @staticmethod
     def _threshold(pl_module: L.LightningModule) -> float | None:
         buffer = getattr(pl_module, "image_threshold", None)
         if buffer is None:
@@ -157,7 +167,10 @@ class Evaluator(L.Callback):
             dropped = merge_shards(shards, self.predictions_dir)
             shutil.rmtree(self.predictions_dir / "shards", ignore_errors=True)
             log.info("merged %d prediction shards (%d duplicate images dropped)", world_size, dropped)
-        metrics = evaluate_predictions(load_predictions(self.predictions_dir), self.settings, threshold)
+        predictions = load_predictions(self.predictions_dir)
+        metrics = evaluate_predictions(predictions, self.settings, threshold)
+        if getattr(self, "_defect_types", None):
+            metrics["per_defect_type"] = evaluate_defect_types(predictions, self._defect_types, self.settings)
         metrics["predictions"] = PREDICTIONS_DIR
         metrics["evaluator_sigma"] = self.sigma
         self.output_dir.mkdir(parents=True, exist_ok=True)

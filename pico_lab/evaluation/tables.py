@@ -8,6 +8,7 @@ import pandas as pd
 
 CSV_NAME, MARKDOWN_NAME = "metrics_per_class.csv", "metrics_per_class.md"
 NOT_PERCENT = ("threshold",)
+COUNTS = ("ng_objects", "good_objects")
 
 
 def metrics_frame(metrics: dict) -> pd.DataFrame:
@@ -26,7 +27,11 @@ def markdown_table(frame: pd.DataFrame, decimals: int = 1) -> str:
             continue
         scale = 1.0 if column in NOT_PERCENT else 100.0
 
-        def fmt(value, scale=scale) -> str:
+        def fmt(value, scale=scale, column=column) -> str:
+            if isinstance(value, str):
+                return value
+            if column in COUNTS and not pd.isna(value):
+                return str(int(value))
             return "–" if pd.isna(value) else f"{value * scale:.{decimals}f}"
 
         cells = frame[column].map(fmt)
@@ -46,5 +51,20 @@ def write_tables(metrics: dict, directory: str | Path) -> tuple[Path, Path]:
     csv_path, md_path = directory / CSV_NAME, directory / MARKDOWN_NAME
     frame.to_csv(csv_path)
     note = "Values in %; brackets: 95 % bootstrap interval (objects for O-AUROC, views for I-AUROC)."
-    md_path.write_text(f"{note}\n\n{markdown_table(frame)}\n")
+    text = f"{note}\n\n{markdown_table(frame)}\n"
+    if metrics.get("per_defect_type"):
+        text += (
+            "\nPer defect type: the NG objects of a type against every Good test object of the classes it occurs in"
+            f" (pooled).\n\n{markdown_table(defect_type_frame(metrics['per_defect_type']))}\n"
+        )
+    md_path.write_text(text)
     return csv_path, md_path
+
+
+def defect_type_frame(per_type: dict) -> pd.DataFrame:
+    """One row per defect type: its metrics (intervals included), then its object counts and classes."""
+    frame = pd.DataFrame.from_dict(per_type, orient="index")
+    frame.index.name = "defect type"
+    if "classes" in frame.columns:
+        frame["classes"] = frame["classes"].map(lambda c: " ".join(c) if isinstance(c, list) else c)
+    return frame

@@ -28,7 +28,12 @@ class AnomalyModel(nn.Module):
 
     ``predict`` returns ``anomaly_map`` (B, 1, H, W) at the input resolution, ``pred_score`` (B,)
     and ``uncertainty`` (B,), the global reconstruction error used by active policies.
+
+    A ``training_free`` model (PatchCore) has no optimiser: instead of training steps the
+    LightningModule calls its ``fit(batches)`` once with one ordered pass over the training split.
     """
+
+    training_free: bool = False
 
     def __init__(self, losses: Mapping[str, WeightedLoss] | None = None) -> None:
         super().__init__()
@@ -40,6 +45,13 @@ class AnomalyModel(nn.Module):
 
     def predict(self, batch: dict) -> dict[str, Tensor]:  # pragma: no cover
         raise NotImplementedError
+
+    def fit(self, batches) -> None:  # pragma: no cover - training-free models only
+        raise NotImplementedError(f"{type(self).__name__} is trained by optimisation, not by fit()")
+
+    @property
+    def fitted(self) -> bool:
+        return True
 
     def prepare(self, train_batches) -> None:
         """Called once before fitting with the training loader (e.g. to pre-train a stage)."""

@@ -93,7 +93,16 @@ class AnomalyModule(L.LightningModule):
 
     def on_fit_start(self) -> None:
         datamodule = getattr(self.trainer, "datamodule", None)
-        if datamodule is not None:
+        if self.model.training_free:
+            # Fit once from one ordered pass over the training split (no partners), then stop: the
+            # fit loop runs no training step, validation and testing go on as for any model.
+            if not self.model.fitted:
+                if datamodule is None:
+                    raise ValueError(f"{type(self.model).__name__} is fitted from a datamodule's training split")
+                loader = getattr(datamodule, "fit_dataloader", datamodule.train_dataloader)()
+                self.model.fit(loader)
+            self.trainer.should_stop = True
+        elif datamodule is not None:
             self.model.prepare(datamodule.train_dataloader())
 
     def on_fit_end(self) -> None:
@@ -160,6 +169,8 @@ class AnomalyModule(L.LightningModule):
         return max(1, batches * max(1, trainer.max_epochs or 1) // max(1, trainer.accumulate_grad_batches))
 
     def configure_optimizers(self) -> Any:
+        if self.model.training_free:
+            return None  # nothing to optimise (Lightning runs the fit loop without an optimiser)
         optimizer = self.optimizer_factory(self.model.trainable_parameters())
         if self.scheduler_factory is None:
             return optimizer

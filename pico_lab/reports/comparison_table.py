@@ -1,6 +1,7 @@
 """The method-comparison table in the paper's Table 1 layout (a Hydra ``on_multirun_end`` callback).
 
-Rows: one per class, then "Average" (the class mean) and its interval over seeds; columns: one per
+Rows: one per class, then "Average" (the class mean) and its interval over seeds, then one per defect
+type where the jobs report ``per_defect_type`` ("defect: crack", mean over seeds); columns: one per
 method with "O-AUROC/I-AUROC/AUPRO" in percent (mean over seeds), then "Improvement (vs Dinomaly)":
 target method minus reference method, in points, per metric. Written as ``<name>.md``, ``.csv``
 and ``.tex`` (booktabs) in the sweep dir, plus ``<name>_long.csv`` with every job's per-class
@@ -35,7 +36,10 @@ from pico_lab.reports.tables import write_table
 log = logging.getLogger(__name__)
 
 INTERVALS = ("t95", "std")
-DEFAULT_LABELS = {"dinomaly": "Dinomaly", "rdpp": "RD++", "msflow": "MSFlow", "inpformer": "INP-Former", "pico": "PiCo"}
+DEFAULT_LABELS = {
+    "patchcore": "PatchCore", "dinomaly": "Dinomaly", "rdpp": "RD++", "msflow": "MSFlow", "inpformer": "INP-Former",
+    "pico": "PiCo",
+}
 
 
 def job_method(record: JobRecord, group: str = "model") -> str:
@@ -68,6 +72,9 @@ class Comparison:
     def __init__(self, records: list[JobRecord], metrics: list[str], method_group: str = "model") -> None:
         self.metrics = list(metrics)
         self.values: dict[str, dict[Any, dict[str, dict[str, float | None]]]] = defaultdict(lambda: defaultdict(dict))
+        self.type_values: dict[str, dict[Any, dict[str, dict[str, float | None]]]] = defaultdict(
+            lambda: defaultdict(dict)
+        )  # method -> seed -> defect type -> metric -> value (data sets that record defect types)
         self.runs: dict[str, list[int]] = defaultdict(lambda: [0, 0])  # method -> [ok, total]
         for record in records:
             method = job_method(record, method_group)
@@ -79,6 +86,8 @@ class Comparison:
             seed = record.value("seed", 0)
             for category, values in per_class.items():
                 self.values[method][seed][category] = {m: values.get(m) for m in self.metrics}
+            for kind, values in (record.metrics.get("per_defect_type") or {}).items():
+                self.type_values[method][seed][kind] = {m: values.get(m) for m in self.metrics}
 
     @property
     def methods(self) -> list[str]:
@@ -87,11 +96,15 @@ class Comparison:
     def classes(self) -> list[str]:
         return sorted({c for seeds in self.values.values() for classes in seeds.values() for c in classes})
 
-    def class_value(self, method: str, category: str, metric: str) -> float | None:
-        """Mean over seeds of one class's metric (fraction), None when no seed defines it."""
+    def defect_types(self) -> list[str]:
+        return sorted({k for seeds in self.type_values.values() for kinds in seeds.values() for k in kinds})
+
+    def class_value(self, method: str, category: str, metric: str, by_type: bool = False) -> float | None:
+        """Mean over seeds of one class's (or, ``by_type``, defect type's) metric; None when no seed defines it."""
+        source = self.type_values if by_type else self.values
         values = [
             classes[category][metric]
-            for classes in self.values.get(method, {}).values()
+            for classes in source.get(method, {}).values()
             if category in classes and classes[category].get(metric) is not None
         ]
         return float(np.mean(values)) if values else None
@@ -142,21 +155,25 @@ def comparison_frame(
     columns = ["Category"] + [f"{labels.get(m, m)} ({header})" for m in order]
     if improve:
         columns.append(f"Improvement ({labels.get(target, target)} vs {labels.get(reference, reference)})")
-    rows = []
-    for category in comparison.classes():
-        row = [category]
-        for method in order:
-            ok = comparison.runs[method][0] > 0
-            row.append(
-                _cell([comparison.class_value(method, category, m) for m in metrics], digits) if ok else "failed"
-            )
-        if improve:
-            diffs = []
-            for m in metrics:
-                a, b = comparison.class_value(target, category, m), comparison.class_value(reference, category, m)
-                diffs.append(None if a is None or b is None else a - b)
-            row.append(_cell(diffs, digits, signed=True))
-        rows.append(row)
+    def value_rows(names: list[str], by_type: bool) -> list[list[str]]:
+        rows = []
+        for name in names:
+            row = [f"defect: {name}" if by_type else name]
+            for method in order:
+                ok = comparison.runs[method][0] > 0
+                values = [comparison.class_value(method, name, m, by_type) for m in metrics]
+                row.append(_cell(values, digits) if ok else "failed")
+            if improve:
+                diffs = []
+                for m in metrics:
+                    a = comparison.class_value(target, name, m, by_type)
+                    b = comparison.class_value(reference, name, m, by_type)
+                    diffs.append(None if a is None or b is None else a - b)
+                row.append(_cell(diffs, digits, signed=True))
+            rows.append(row)
+        return rows
+
+    rows = value_rows(comparison.classes(), by_type=False)
     average, spread, runs = (
         ["Average"],
         [f"± ({'95 % t-interval' if interval == 't95' else 'std'} over seeds)"],
@@ -182,6 +199,9 @@ def comparison_frame(
         spread.append("")
         runs.append("")
     rows += [average, spread, runs]
+    # Per defect type (where the data set records types): NG objects of the type vs the Good objects of
+    # the classes it occurs in, pooled over those classes; mean over seeds.
+    rows += value_rows(comparison.defect_types(), by_type=True)
     return pd.DataFrame(rows, columns=columns)
 
 

@@ -22,13 +22,16 @@ from pico_lab.tasks.common import ConfigError, output_dir
 class ExportWrapper(nn.Module):
     """Tensor-in, tensors-out view of an AnomalyModule (ONNX has no dict batches)."""
 
-    def __init__(self, module: nn.Module, map_size: int) -> None:
+    def __init__(self, module: nn.Module, map_size: int, category: str | None = None) -> None:
         super().__init__()
-        self.module, self.map_size = module, map_size
+        self.module, self.map_size, self.category = module, map_size, category
 
     def forward(self, image: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         mask = torch.zeros(image.shape[0], 1, self.map_size, self.map_size)
-        out = self.module.model.predict({"image": image, "mask": mask})
+        batch = {"image": image, "mask": mask}
+        if self.category:  # a per-class model (PatchCore's banks): the graph holds this class's bank only
+            batch["category"] = [self.category] * image.shape[0]
+        out = self.module.model.predict(batch)
         return out["anomaly_map"], out["pred_score"], out["uncertainty"]
 
 
@@ -38,13 +41,17 @@ def fp32_everywhere(module: nn.Module) -> None:
             sub.precision = "fp32"
 
 
-def export_onnx(ckpt: str | Path, path: Path, opset: int = 18) -> tuple[ExportWrapper, Tensor]:
-    """Write ``path``; returns the wrapper and the example input used (for equivalence checks)."""
+def export_onnx(
+    ckpt: str | Path, path: Path, opset: int = 18, category: str | None = None
+) -> tuple[ExportWrapper, Tensor]:
+    """Write ``path``; returns the wrapper and the example input used (for equivalence checks).
+
+    ``category``: the class whose memory bank a per-class model (PatchCore) exports."""
     module = load_module(ckpt)
     fp32_everywhere(module)
     data = module.hparams["config"]["data"]
     size, map_size = int(data.get("image_size", 224)), int(data.get("mask_size", data.get("image_size", 224)))
-    wrapper = ExportWrapper(module, map_size).eval()
+    wrapper = ExportWrapper(module, map_size, category).eval()
     example = torch.rand(1, 3, size, size, generator=torch.Generator().manual_seed(0))
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.onnx.export(
@@ -66,7 +73,7 @@ def export(cfg: DictConfig) -> str:
         raise ConfigError("task=export needs ckpt=PATH (a checkpoint written by task=train)")
     target = output_dir(cfg) / "model.onnx"
     try:
-        export_onnx(cfg.ckpt, target)
+        export_onnx(cfg.ckpt, target, category=cfg.get("category"))
     except CheckpointError as err:
         raise ConfigError(str(err)) from err
     print(f"exported {cfg.ckpt} to {target}")

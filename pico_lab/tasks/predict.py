@@ -96,6 +96,8 @@ def predict(cfg: DictConfig) -> list[dict]:
             continue
         image = torch.from_numpy(cv2.resize(rgb, (image_size, image_size), interpolation=cv2.INTER_AREA))
         batch = {"image": image.permute(2, 0, 1)[None].contiguous(), "mask": torch.zeros(1, 1, map_size, map_size)}
+        if cfg.get("category"):
+            batch["category"] = [str(cfg.category)]
         with torch.no_grad():
             result = module(batch)
         anomaly_map = result["anomaly_map"][0, 0].float().numpy()
