@@ -158,3 +158,29 @@ def test_an_env_short_of_cases_runs_fewer_one_with_none_is_recorded_and_the_run_
         assert f"replay: {replay['short']}" in text and "strict: not run: 0 of 40 requested cases" in text
     assert f"- commit (at the start): {metrics['run']['commit']}" in record and "- wall time: " in record
     assert not (short / "cases_strict.json").exists()
+
+
+def test_patchcore_is_a_passive_row_and_a_detector_of_the_loop(run):
+    """A PatchCore checkpoint (per-class banks: the loop passes each case's class) decides a passive row."""
+    from conftest import run_cli
+
+    root, out, _ = run
+    data = [a for a in TINY if a.startswith(("data.", "+data.", "trainer.", "callbacks.", "logger"))]
+    fit = run_cli("model=patchcore", "model.input_size=56", *data, f"paths.root_dir={root}",
+                  "hydra.run.dir=${paths.outputs_dir}/patchcore", timeout=300)
+    assert fit.returncode == 0, fit.stderr[-4000:]
+    patchcore = root / "outputs" / "patchcore" / "checkpoints" / "last.ckpt"
+    result = run_cli(
+        *TINY,
+        f"ckpt={out / 'train' / 'checkpoints' / 'last.ckpt'}",
+        "~active.envs.sim_arm",
+        *[f"~active.policies.{policy}" for policy in POLICIES if policy != "passive"],
+        f"+active.passive_models.patchcore={patchcore}",
+        f"paths.root_dir={root}",
+        "hydra.run.dir=${paths.outputs_dir}/with_patchcore",
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    metrics = json.loads((root / "outputs" / "with_patchcore" / "metrics.json").read_text())
+    rows = {row["policy"]: row for row in metrics["rows"]}
+    assert "passive (patchcore)" in rows and rows["passive (patchcore)"]["n"] == rows["passive"]["n"] > 0

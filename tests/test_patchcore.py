@@ -204,12 +204,20 @@ def patchcore_run(tmp_path_factory):
 def test_patchcore_fits_without_optimiser_and_reports_defect_types(patchcore_run):
     import json
 
+    from conftest import run_cli
+
     root, ckpt, _ = patchcore_run
     metrics = json.loads(next(root.rglob("metrics.json")).read_text())
     assert sorted(metrics["per_class"]) == ["Cube", "Ring"] and metrics["mean"]["O-AUROC"] is not None
     assert sorted(metrics["per_defect_type"]) == ["crack", "stain"]
     assert metrics["per_defect_type"]["crack"]["ng_objects"] == 4  # objects 007 and 009 of both classes
     assert "Per defect type" in next(root.rglob("metrics_per_class.md")).read_text()
+    run = next(root.rglob("metrics.json")).parent
+    result = run_cli("task=report", f"run={run}", f"paths.root_dir={root}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    rebuilt = json.loads((run / "metrics.json").read_text())  # from the saved predictions alone
+    crack = metrics["per_defect_type"]["crack"]["O-AUROC"]
+    assert rebuilt["per_defect_type"]["crack"]["O-AUROC"] == pytest.approx(crack)
     state = torch.load(ckpt, weights_only=True)
     assert state["state_dict"]["model.memory_bank"].shape[0] > 0 and state["global_step"] == 0
     assert not any(state.get("optimizer_states") or [])  # no optimiser ran

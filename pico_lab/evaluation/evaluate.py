@@ -1,4 +1,5 @@
-"""Per-class and class-mean metrics of a predictions directory (used by the evaluator and reports).
+"""Per-class and class-mean metrics of a predictions directory (used by the evaluator and reports), and
+per defect type where ``meta.json`` lists the NG objects' types.
 
 For each class (``category``) the :func:`~pico_lab.metrics.suite.m2ad_suite` runs on that class's
 rows; the class mean averages every defined per-class value (classes where a metric is undefined
@@ -84,6 +85,10 @@ def evaluate_predictions(
         counts[category] = _counts(arrays)
         replicates[category] = suite.replicates
     mean, undefined = mean_over_classes(per_class, replicates, settings.confidence)
+    extra = {}
+    types = (getattr(predictions, "meta", None) or {}).get("defect_types")
+    if types:  # [[class, object, type], ...] written by the evaluator where the data set records types
+        extra["per_defect_type"] = evaluate_defect_types(predictions, {(c, o): t for c, o, t in types}, settings)
     return {
         "protocol": PROTOCOL,
         "per_class": per_class,
@@ -93,6 +98,7 @@ def evaluate_predictions(
         "num_images": int(len(predictions.table)),
         "threshold": threshold,
         "settings": asdict(settings),
+        **extra,
     }
 
 

@@ -7,7 +7,8 @@ on disk, never all in RAM. At the end it computes every metric of
 :func:`~pico_lab.metrics.suite.m2ad_suite` per class and as the class mean from those files and
 writes ``metrics.json`` plus ``metrics_per_class.csv`` / ``.md`` into ``output_dir``; where the
 datamodule knows each NG object's defect type (PiCo-Sim's manifest), also O-AUROC / I-AUROC / AUPRO
-per defect type (``per_defect_type``, :func:`~pico_lab.evaluation.evaluate.evaluate_defect_types`).
+per defect type (``per_defect_type``, :func:`~pico_lab.evaluation.evaluate.evaluate_defect_types`; the
+types travel in ``predictions/meta.json``).
 Raw scores go in unchanged (no sigmoid anywhere). Decision metrics (accuracy, TPR, TNR) use the
 module's ``image_threshold`` (fixed on validation) when it is finite.
 
@@ -29,7 +30,7 @@ from pathlib import Path
 import lightning as L
 import torch
 
-from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_defect_types, evaluate_predictions
+from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions, merge_shards
 from pico_lab.evaluation.smoothing import gaussian_smooth
 from pico_lab.evaluation.tables import write_tables
@@ -82,7 +83,6 @@ class Evaluator(L.Callback):
         )
         self.metrics: dict = {}
         self._writer: PredictionWriter | None = None
-        self._defect_types: dict | None = None
 
     @property
     def predictions_dir(self) -> Path:
@@ -111,9 +111,11 @@ class Evaluator(L.Callback):
     def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         threshold = self._threshold(pl_module)
         meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma, "settings": asdict(self.settings)}
+        types = self._read_defect_types(trainer)
+        if types:  # kept with the predictions, so task=report recomputes the per-type block from them alone
+            meta["defect_types"] = [[c, o, t] for (c, o), t in sorted(types.items())]
         self._writer.close(meta)
         self._writer = None
-        self._defect_types = self._read_defect_types(trainer)
         if trainer.world_size == 1:
             self.metrics = self._evaluate(1, threshold)
         else:
@@ -167,10 +169,7 @@ class Evaluator(L.Callback):
             dropped = merge_shards(shards, self.predictions_dir)
             shutil.rmtree(self.predictions_dir / "shards", ignore_errors=True)
             log.info("merged %d prediction shards (%d duplicate images dropped)", world_size, dropped)
-        predictions = load_predictions(self.predictions_dir)
-        metrics = evaluate_predictions(predictions, self.settings, threshold)
-        if getattr(self, "_defect_types", None):
-            metrics["per_defect_type"] = evaluate_defect_types(predictions, self._defect_types, self.settings)
+        metrics = evaluate_predictions(load_predictions(self.predictions_dir), self.settings, threshold)
         metrics["predictions"] = PREDICTIONS_DIR
         metrics["evaluator_sigma"] = self.sigma
         self.output_dir.mkdir(parents=True, exist_ok=True)

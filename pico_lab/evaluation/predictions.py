@@ -12,7 +12,8 @@ Directory ``<run dir>/predictions/``:
 - ``masks.npy`` — (N, ceil(H·W/8)) uint8, the binary ground-truth masks bit-packed row-major:
   ``np.unpackbits(m, axis=1, count=H*W).reshape(N, H, W)``.
 - ``meta.json`` — ``format``, ``version``, ``num_images``, ``map_shape``, ``map_dtype``,
-  ``mask_encoding``, ``image_threshold`` (validation threshold or null) and evaluator settings.
+  ``mask_encoding``, ``image_threshold`` (validation threshold or null), evaluator settings and, where the
+  data set records them, ``defect_types``: ``[[category, object, type], ...]`` of its NG objects.
 
 Both ``.npy`` files open with ``np.load(path, mmap_mode="r")``; the CSV with any CSV reader (read
 string columns as strings: object names such as ``007`` are not numbers).

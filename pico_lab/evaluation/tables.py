@@ -54,8 +54,9 @@ def write_tables(metrics: dict, directory: str | Path) -> tuple[Path, Path]:
     text = f"{note}\n\n{markdown_table(frame)}\n"
     if metrics.get("per_defect_type"):
         text += (
-            "\nPer defect type: the NG objects of a type against every Good test object of the classes it occurs in"
-            f" (pooled).\n\n{markdown_table(defect_type_frame(metrics['per_defect_type']))}\n"
+            "\nPer defect type: a type's NG objects against the Good test objects of the same class, averaged over the "
+            "classes it occurs in (weighted by its NG objects); O-AUROC-pooled ranks all those classes together."
+            f"\n\n{markdown_table(defect_type_frame(metrics['per_defect_type']))}\n"
         )
     md_path.write_text(text)
     return csv_path, md_path

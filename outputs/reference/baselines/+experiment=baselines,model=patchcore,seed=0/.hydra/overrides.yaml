@@ -1,0 +1,3 @@
+- model=patchcore
+- seed=0
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=patchcore
+- seed=1
+- +experiment=baselines

@@ -1,0 +1,3 @@
+- model=patchcore
+- seed=2
+- +experiment=baselines

@@ -1,0 +1,84 @@
+"""Suite ``patchcore``: fit and inference time of our PatchCore and anomalib 2.7's, in the same run.
+
+One class of ``bench.patchcore.train_images`` training and ``test_images`` test images (random, 224 px:
+the cost depends only on the patch and bank counts), the side-by-side configuration of
+``outputs/reference/patchcore_vs_anomalib/``: EfficientNet-Lite0 stride 8 + 16 in fp32 for both, coreset
+ratio 0.1, 9 re-weighting neighbours. Each model is fitted and run ``bench.rounds`` times in turn
+(interleaved); the median is reported. anomalib's rows need the ``bench`` extra.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+from omegaconf import DictConfig
+
+from pico_lab.bench.anomalib_dinomaly import INSTALL_HINT, anomalib_available
+from pico_lab.registry import register
+
+#: Our model in the side-by-side configuration (conf/model/patchcore.yaml with these overrides).
+OURS = [
+    "model=patchcore",
+    "backbone@model.backbone=efficientnet_lite0",
+    "model.backbone.layers=[2,3]",
+    "model.backbone.precision=fp32",
+    "model.feature_groups=[[0],[1]]",
+    "model.embed_dim=null",
+]
+
+
+def _images(count: int, seed: int) -> list[dict]:
+    generator = torch.Generator().manual_seed(seed)
+    return [
+        {"image": torch.rand(min(16, count - s), 3, 224, 224, generator=generator),
+         "category": ["bench"] * min(16, count - s), "mask": torch.zeros(min(16, count - s), 1, 256, 256)}
+        for s in range(0, count, 16)
+    ]
+
+
+def _time(model, train: list[dict], test: list[dict]) -> tuple[float, float]:
+    start = time.perf_counter()
+    model.fit(train)
+    fitted = time.perf_counter()
+    with torch.no_grad():
+        for batch in test:
+            model.predict(batch)
+    return fitted - start, sum(len(b["image"]) for b in test) / (time.perf_counter() - fitted)
+
+
+@register("bench", "patchcore")
+def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
+    from pico_lab.bench.inference_suite import _model
+
+    settings = cfg.bench.get("patchcore") or {}
+    train, test = _images(int(settings.get("train_images", 64)), 0), _images(int(settings.get("test_images", 32)), 1)
+    factories = {"ours": lambda: _model(cfg, [*OURS, "seed=0"])}
+    if anomalib_available():
+        from pico_lab.bench.anomalib_patchcore import AnomalibPatchCore
+
+        factories["anomalib 2.7"] = lambda: AnomalibPatchCore(categories=["bench"], seed=0)
+    timings: dict[str, list[tuple[float, float]]] = {name: [] for name in factories}
+    for _ in range(max(1, int(cfg.bench.get("rounds", 3)))):
+        for name, make in factories.items():
+            timings[name].append(_time(make(), train, test))
+    images = sum(len(b["image"]) for b in train)
+    rows = []
+    for name, values in timings.items():
+        fit = statistics.median(v[0] for v in values)
+        rate = statistics.median(v[1] for v in values)
+        common = {"suite": "patchcore", "images": images}
+        rows.append({**common, "name": f"{name}: fit (features + coreset)", "value": round(fit, 2), "unit": "s"})
+        rows.append({**common, "name": f"{name}: inference", "value": round(rate, 1), "unit": "img/s"})
+    if "anomalib 2.7" in timings:
+        ours, theirs = timings["ours"], timings["anomalib 2.7"]
+        fit_ratio = statistics.median(v[0] for v in theirs) / statistics.median(v[0] for v in ours)
+        infer_ratio = statistics.median(v[1] for v in ours) / statistics.median(v[1] for v in theirs)
+        rows.append({"suite": "patchcore", "name": "fit: anomalib time / ours", "value": round(fit_ratio, 2),
+                     "unit": "ratio (target ≥ 1)"})
+        rows.append({"suite": "patchcore", "name": "inference: ours / anomalib img/s", "value": round(infer_ratio, 2),
+                     "unit": "ratio (target ≥ 1)"})
+    else:
+        rows.append({"suite": "patchcore", "name": "anomalib rows skipped", "value": INSTALL_HINT, "unit": ""})
+    return rows
