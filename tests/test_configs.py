@@ -49,7 +49,11 @@ def _instantiate_node(node):
 
 @pytest.mark.parametrize("group,option", _options(PRIMARY_GROUPS))
 def test_primary_group_option_composes_and_instantiates(group, option, tmp_path):
-    cfg = _compose([f"{group}={option}"], tmp_path)
+    extra = []
+    if option == "anomalib_patchcore":  # the side-by-side adapter: optional extra `bench`, one model per class
+        pytest.importorskip("anomalib")
+        extra = ["data.categories=[Cube]"]
+    cfg = _compose([f"{group}={option}", *extra], tmp_path)
     if group == "trainer" and cfg.trainer.accelerator == "gpu" and not torch.cuda.is_available():
         cfg.trainer.accelerator = "cpu"  # no GPU here: every other argument is still checked
     if group == "protocol":  # a global config: it sets the optimiser and scheduler partials
