@@ -39,8 +39,8 @@ bench:
   repeats: 5          # timed calls per measurement
   rounds: 3           # suite inference: best of this many rounds that time the compared models in turn
   patchcore:           # suite patchcore: fit + inference of ours and anomalib's on one class of random images
-    train_images: 64
-    test_images: 32
+    train_images: 32     # 32 x 784 patches: anomalib's coreset takes ~25 s per round (64: ~100 s)
+    test_images: 16
   training_scale:      # suite training_scale: training cost vs data and vs tokens, LA3 vs softmax decoder
     base_batches: 4    # 1x data = base_batches batches of batch_size images at data_size px
     batch_size: 8

@@ -53,7 +53,7 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
     from pico_lab.bench.inference_suite import _model
 
     settings = cfg.bench.get("patchcore") or {}
-    train, test = _images(int(settings.get("train_images", 64)), 0), _images(int(settings.get("test_images", 32)), 1)
+    train, test = _images(int(settings.get("train_images", 32)), 0), _images(int(settings.get("test_images", 16)), 1)
     factories = {"ours": lambda: _model(cfg, [*OURS, "seed=0"])}
     if anomalib_available():
         from pico_lab.bench.anomalib_patchcore import AnomalibPatchCore
