@@ -1,0 +1,2 @@
+- task=bench
+- bench.suites=[patchcore]

@@ -1,0 +1,5 @@
+- model=anomalib_patchcore
+- data.categories=[Cube,Dice,Ring]
+- data.illuminations=[I01]
+- trainer.precision=32-true
+- seed=0

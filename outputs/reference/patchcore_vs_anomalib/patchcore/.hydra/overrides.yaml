@@ -1,0 +1,10 @@
+- model=patchcore
+- backbone@model.backbone=efficientnet_lite0
+- model.backbone.layers=[2,3]
+- model.backbone.precision=fp32
+- model.feature_groups=[[0],[1]]
+- model.embed_dim=null
+- data.categories=[Cube,Dice,Ring]
+- data.illuminations=[I01]
+- trainer.precision=32-true
+- seed=0
