@@ -5,7 +5,6 @@ Tiny settings (28 / 56 px: 4 / 16 tokens, batches of 2); speed is reported by ta
 
 from __future__ import annotations
 
-import pytest
 from omegaconf import OmegaConf
 
 from pico_lab import registry
@@ -18,6 +17,13 @@ def test_defaults_time_1_2_4x_data_and_224_vs_448_px():
     settings = composed.bench.training_scale
     assert list(settings.data_multiples) == [1, 2, 4] and list(settings.sizes) == [224, 448]
     assert "training_scale" in registry.names("bench")
+
+
+def _consistent(ratio: float, top: float, bottom: float, half_step: float) -> bool:
+    """``ratio`` (rounded to 0.01) agrees with top / bottom, both shown rounded to ± ``half_step``."""
+    low = (top - half_step) / (bottom + half_step)
+    high = (top + half_step) / max(bottom - half_step, 1e-12)
+    return low - 0.005 <= ratio <= high + 0.005
 
 
 def test_training_scale_rows(tmp_path):
@@ -42,10 +48,10 @@ def test_training_scale_rows(tmp_path):
         one = by_name[f"{label}: training pass over 1× data (1 batches of 2, 28 px), time"]["value"]
         two = by_name[f"{label}: training pass over 2× data (2 batches of 2, 28 px), time"]["value"]
         ratio = by_name[f"{label}: training time 2× data / 1× data"]
-        assert ratio["value"] == pytest.approx(two / one, rel=0.05, abs=0.02) and ratio["unit"].startswith("ratio (2 ")
+        assert _consistent(ratio["value"], two, one, half_step=0.005) and ratio["unit"].startswith("ratio (2 ")
         for part in ("whole step", "bottleneck + decoder alone"):
             small = by_name[f"{label}: training step at 28 px (4 tokens), {part}"]
             large = by_name[f"{label}: training step at 56 px (16 tokens), {part}"]
             assert small["unit"] == large["unit"] == "ms/sample"
             token_ratio = by_name[f"{label}: training time per sample 56 px / 28 px (4× tokens), {part}"]
-            assert token_ratio["value"] == pytest.approx(large["value"] / small["value"], rel=0.05, abs=0.02)
+            assert _consistent(token_ratio["value"], large["value"], small["value"], half_step=0.05)

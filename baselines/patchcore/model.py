@@ -78,8 +78,9 @@ class PatchCore(AnomalyModel):
     """Memory-bank detector on frozen patch features; ``fit(batches)`` builds the banks, nothing trains.
 
     ``feature_groups`` index the backbone's returned layers: each group is one level (mean of its
-    layers), levels are concatenated finest first. ``max_candidates``: optional random pre-subsample of
-    each class's patches before the coreset (None: all). ``seed`` fixes projection, first centre and
+    layers); coarser levels are upsampled to the finest level's grid and all are concatenated in the
+    listed order. ``max_candidates``: optional random pre-subsample of each class's patches before the
+    coreset (None: all). ``seed`` fixes projection, first centre and
     pre-subsample per class. ``chunk_size``: query patches per nearest-neighbour chunk.
     """
 
@@ -180,7 +181,7 @@ class PatchCore(AnomalyModel):
             if self.backbone.kind == "vit":
                 features = self.backbone.tokens_to_maps(features, self.backbone.grid(*image.shape[-2:]))
             levels = [self.pool(torch.stack([features[i] for i in g]).mean(dim=0).float()) for g in self.feature_groups]
-            size = levels[0].shape[-2:]
+            size = max((lv.shape[-2:] for lv in levels), key=lambda hw: hw[0] * hw[1])  # the finest grid
             levels = [
                 lv if lv.shape[-2:] == size else F.interpolate(lv, size=size, mode="bilinear", align_corners=False)
                 for lv in levels

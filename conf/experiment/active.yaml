@@ -5,7 +5,9 @@
 #   python -m pico_lab +experiment=active                    # trains the default (PiCo) first
 #   python -m pico_lab +experiment=active active.num_cases=8 # a quick look
 #   python -m pico_lab +experiment=active '~active.envs.replay'   # sim arm only
-#   passive baseline rows (any checkpoint of task=train: model=dinomaly, rdpp, msflow, inpformer, pico, ...);
+#   python -m pico_lab +experiment=active model=patchcore   # PatchCore (training-free) as the loop's detector;
+#       each case's class selects its memory bank
+#   passive baseline rows (any checkpoint of task=train: model=patchcore, dinomaly, rdpp, msflow, inpformer, pico, ...);
 #   passive_models is empty, so each entry is a new key and needs the leading '+'; quote a path that holds
 #   '=' or ',' (sweep job dirs do): '+active.passive_models.f="outputs/…/+ablation=f_no_stage1,seed=0/…"'
 #   python -m pico_lab +experiment=active ckpt=PATH +active.passive_models.dinomaly=D.ckpt \
