@@ -31,6 +31,7 @@ from torch import Tensor, nn
 
 from baselines.patchcore.coreset import greedy_coreset
 from baselines.patchcore.search import nearest_neighbors
+from baselines.rdpp.model import resize_input
 from pico_lab.models.base import AnomalyModel, WeightedLoss
 from pico_lab.models.pipeline import gaussian_smooth
 from pico_lab.registry import register
@@ -171,10 +172,7 @@ class PatchCore(AnomalyModel):
     # -- features ---------------------------------------------------------------------------------------
     def embed(self, image: Tensor) -> Tensor:
         """Locally aware patch features (B, D, h, w) in float32."""
-        if self.input_size and tuple(image.shape[-2:]) != (self.input_size, self.input_size):
-            image = F.interpolate(
-                image, size=(self.input_size, self.input_size), mode="bilinear", antialias=True, align_corners=False
-            )
+        image = resize_input(image, self.input_size)
         # the backbone runs in its own precision; everything after it in float32, outside any autocast
         with torch.no_grad(), torch.autocast(device_type=image.device.type, enabled=False):
             features = self.backbone(image)

@@ -62,9 +62,9 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     inference: list[float] = []
     score = scorer.score
 
-    def timed(images):
+    def timed(images, categories=None):
         start = time.perf_counter()
-        out = score(images)
+        out = score(images, categories)
         inference.append((time.perf_counter() - start) / len(images))
         return out
 

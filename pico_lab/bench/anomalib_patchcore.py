@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from baselines.rdpp.model import resize_input
 from pico_lab.models.base import AnomalyModel
 from pico_lab.registry import register
 
@@ -83,9 +84,7 @@ class AnomalibPatchCore(AnomalyModel):
         return all(m.memory_bank.numel() > 0 for m in self.models.values())
 
     def _input(self, image: Tensor) -> Tensor:
-        if self.input_size and tuple(image.shape[-2:]) != (self.input_size, self.input_size):
-            image = F.interpolate(image, size=(self.input_size,) * 2, mode="bilinear", antialias=True)
-        return (image.float() - self.mean) / self.std
+        return (resize_input(image, self.input_size).float() - self.mean) / self.std
 
     def _groups(self, batch: dict) -> dict[str, Tensor]:
         names = list(batch["category"])

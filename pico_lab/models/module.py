@@ -97,6 +97,11 @@ class AnomalyModule(L.LightningModule):
             # Fit once from one ordered pass over the training split (no partners), then stop: the
             # fit loop runs no training step, validation and testing go on as for any model.
             if not self.model.fitted:
+                if self.trainer.world_size > 1:  # each rank would see only its shard of the training split
+                    raise ValueError(
+                        f"{type(self.model).__name__} is fitted in one process; run it on one device "
+                        f"(trainer.devices=1), not {self.trainer.world_size}"
+                    )
                 if datamodule is None:
                     raise ValueError(f"{type(self.model).__name__} is fitted from a datamodule's training split")
                 loader = getattr(datamodule, "fit_dataloader", datamodule.train_dataloader)()
