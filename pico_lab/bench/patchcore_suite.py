@@ -4,11 +4,13 @@ One class of ``bench.patchcore.train_images`` training and ``test_images`` test 
 the cost depends only on the patch and bank counts), the side-by-side configuration of
 ``outputs/reference/patchcore_vs_anomalib/``: EfficientNet-Lite0 stride 8 + 16 in fp32 for both, coreset
 ratio 0.1, 9 re-weighting neighbours. Each model is fitted and run ``bench.rounds`` times in turn
-(interleaved); the median is reported. anomalib's rows need the ``bench`` extra.
+(interleaved); the median is reported; glibc's mmap threshold is pinned first (:func:`pin_mmap_threshold`).
+anomalib's rows need the ``bench`` extra.
 """
 
 from __future__ import annotations
 
+import ctypes
 import statistics
 import time
 
@@ -27,6 +29,20 @@ OURS = [
     "model.feature_groups=[[0],[1]]",
     "model.embed_dim=null",
 ]
+
+
+def pin_mmap_threshold(size: int = 1 << 20) -> bool:
+    """Fix glibc's mmap threshold (``mallopt(M_MMAP_THRESHOLD)``): large temporaries are then mmapped and returned.
+
+    With glibc's dynamic threshold, anomalib's coreset loop (an N x d temporary per centre, 25 MB here, between small
+    tensors) grew the heap past this machine's 24 GiB in some runs (2 of the first 3 whole-bench attempts and a
+    `[config, patchcore]` run; alone it peaked at 1.4 GiB). Pinned, every run stays near 1.4 GiB; large temporaries
+    then cost page faults in both models. Returns whether it took effect (False off glibc).
+    """
+    try:
+        return bool(ctypes.CDLL("libc.so.6").mallopt(-3, int(size)))  # M_MMAP_THRESHOLD = -3
+    except (OSError, AttributeError):
+        return False
 
 
 def _images(count: int, seed: int) -> list[dict]:
@@ -52,6 +68,7 @@ def _time(model, train: list[dict], test: list[dict]) -> tuple[float, float]:
 def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
     from pico_lab.bench.inference_suite import _model
 
+    pinned = pin_mmap_threshold()
     settings = cfg.bench.get("patchcore") or {}
     train, test = _images(int(settings.get("train_images", 32)), 0), _images(int(settings.get("test_images", 16)), 1)
     factories = {"ours": lambda: _model(cfg, [*OURS, "seed=0"])}
@@ -68,7 +85,7 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
     for name, values in timings.items():
         fit = statistics.median(v[0] for v in values)
         rate = statistics.median(v[1] for v in values)
-        common = {"suite": "patchcore", "images": images}
+        common = {"suite": "patchcore", "images": images, "mmap_threshold_pinned": pinned}
         rows.append({**common, "name": f"{name}: fit (features + coreset)", "value": round(fit, 2), "unit": "s"})
         rows.append({**common, "name": f"{name}: inference", "value": round(rate, 1), "unit": "img/s"})
     if "anomalib 2.7" in timings:
