@@ -35,9 +35,9 @@ def pin_mmap_threshold(size: int = 1 << 20) -> bool:
     """Fix glibc's mmap threshold (``mallopt(M_MMAP_THRESHOLD)``): large temporaries are then mmapped and returned.
 
     With glibc's dynamic threshold, anomalib's coreset loop (an N x d temporary per centre, 25 MB here, between small
-    tensors) grew the heap past this machine's 24 GiB in some runs (2 of the first 3 whole-bench attempts and a
-    `[config, patchcore]` run; alone it peaked at 1.4 GiB). Pinned, every run stays near 1.4 GiB; large temporaries
-    then cost page faults in both models. Returns whether it took effect (False off glibc).
+    tensors) grew the heap past this machine's 24 GiB in some runs (a whole bench run and 6 of 7 two-suite runs;
+    alone it peaked at 1.4 GiB). Pinned, runs stay near 1.4 GiB; large temporaries then cost page faults in both
+    models. Returns whether it took effect (False off glibc).
     """
     try:
         return bool(ctypes.CDLL("libc.so.6").mallopt(-3, int(size)))  # M_MMAP_THRESHOLD = -3
