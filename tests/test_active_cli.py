@@ -38,6 +38,22 @@ TINY = [
 POLICIES = ["passive", "random", "coverage", "uncertainty_greedy", "oracle"]
 
 
+def replay_passive_only(root, ckpt, name: str, *extra: str):
+    """``+experiment=active`` with ``ckpt`` on the replay env, passive policy only, into outputs/<name>."""
+    from conftest import run_cli
+
+    return run_cli(
+        *TINY,
+        f"ckpt={ckpt}",
+        "~active.envs.sim_arm",
+        *[f"~active.policies.{policy}" for policy in POLICIES if policy != "passive"],
+        *extra,
+        f"paths.root_dir={root}",
+        f"hydra.run.dir=${{paths.outputs_dir}}/{name}",
+        timeout=300,
+    )
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     from conftest import run_cli
@@ -124,23 +140,15 @@ def test_an_env_short_of_cases_runs_fewer_one_with_none_is_recorded_and_the_run_
     """replay asked for more hard cases than the tiny test split holds runs the balanced part of them;
     an env that can make none (no normal view is hard under these criteria) is recorded as not run;
     a passive baseline row comes from another checkpoint (``+active.passive_models.NAME=PATH``)."""
-    from conftest import run_cli
-
     root, out, _ = run
     ckpt = out / "train" / "checkpoints" / "last.ckpt"
-    result = run_cli(
-        *TINY,
-        f"ckpt={ckpt}",
-        "~active.envs.sim_arm",
+    result = replay_passive_only(
+        root, ckpt, "short",
         "+env@active.envs.strict=replay",
         "+active.envs.strict.criteria.object_glare_fraction=2.0",
         "+active.envs.strict.criteria.object_shadow_fraction=2.0",
         "active.num_cases=40",
-        *[f"~active.policies.{policy}" for policy in POLICIES if policy != "passive"],
         f"+active.passive_models.other={ckpt}",
-        f"paths.root_dir={root}",
-        "hydra.run.dir=${paths.outputs_dir}/short",
-        timeout=300,
     )
     assert result.returncode == 0, result.stderr[-4000:]
     short = root / "outputs" / "short"
@@ -170,16 +178,8 @@ def test_patchcore_is_a_passive_row_and_a_detector_of_the_loop(run):
                   "hydra.run.dir=${paths.outputs_dir}/patchcore", timeout=300)
     assert fit.returncode == 0, fit.stderr[-4000:]
     patchcore = root / "outputs" / "patchcore" / "checkpoints" / "last.ckpt"
-    result = run_cli(
-        *TINY,
-        f"ckpt={out / 'train' / 'checkpoints' / 'last.ckpt'}",
-        "~active.envs.sim_arm",
-        *[f"~active.policies.{policy}" for policy in POLICIES if policy != "passive"],
-        f"+active.passive_models.patchcore={patchcore}",
-        f"paths.root_dir={root}",
-        "hydra.run.dir=${paths.outputs_dir}/with_patchcore",
-        timeout=300,
-    )
+    ckpt = out / "train" / "checkpoints" / "last.ckpt"
+    result = replay_passive_only(root, ckpt, "with_patchcore", f"+active.passive_models.patchcore={patchcore}")
     assert result.returncode == 0, result.stderr[-4000:]
     metrics = json.loads((root / "outputs" / "with_patchcore" / "metrics.json").read_text())
     rows = {row["policy"]: row for row in metrics["rows"]}

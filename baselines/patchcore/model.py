@@ -161,12 +161,13 @@ class PatchCore(AnomalyModel):
         return bool(self.bank_classes)
 
     def bank(self, name: str) -> Tensor:
-        if not self.fitted:
+        classes = self.bank_classes
+        if not classes:
             raise RuntimeError("patchcore has no memory bank yet: fit it (task=train) or load a checkpoint")
         key = UNIFIED if self.unified else name
-        if key not in self.bank_classes:
-            raise KeyError(f"patchcore has no memory bank for class {name!r}; its banks: {self.bank_classes}")
-        i = self.bank_classes.index(key)
+        if key not in classes:
+            raise KeyError(f"patchcore has no memory bank for class {name!r}; its banks: {classes}")
+        i = classes.index(key)
         return self.memory_bank[self.bank_offsets[i] : self.bank_offsets[i + 1]]
 
     # -- features ---------------------------------------------------------------------------------------
