@@ -67,6 +67,7 @@ def fitted(request, tmp_path_factory):
     model = build(name, f"paths.output_dir={tmp_path_factory.mktemp(name)}")
     generator = torch.Generator().manual_seed(0)
     batches = [toy_batch(8, size, generator) for _ in range(4)]
+    model.prepare(batches)  # MSFlow: fit its input standardisation on the training batches
     optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=lr, betas=betas)
     model.train()
     losses = []

@@ -9,7 +9,6 @@ import torch
 from torch import nn
 
 from baselines.inpformer.losses import SoftMiningCosine, coherence_distance
-from baselines.inpformer.model import gaussian_kernel_smooth
 from baselines.msflow.flows import FusionCoupling, fusion_flow, positional_encoding_2d
 from baselines.msflow.model import msflow_maps
 from baselines.msflow.schedule import warmup_multistep
@@ -168,9 +167,7 @@ def test_soft_mining_scales_each_tokens_gradient_by_its_relative_distance():
     assert torch.allclose(mined, leaf.grad * ((distance / distance.mean()) ** 3).unsqueeze(-1), atol=1e-6)
 
 
-def test_coherence_distance_and_official_blur():
+def test_coherence_distance():
     tokens = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])
     prototypes = torch.tensor([[[1.0, 0.0], [-1.0, 0.0]]])
     assert torch.allclose(coherence_distance(tokens, prototypes), torch.tensor([[0.0, 1.0]]))
-    ones = gaussian_kernel_smooth(torch.ones(1, 1, 9, 9), 5, 4.0)
-    assert torch.isclose(ones[0, 0, 4, 4], torch.tensor(1.0)) and ones[0, 0, 0, 0] < 0.6  # zero padding at borders

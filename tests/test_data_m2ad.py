@@ -19,8 +19,9 @@ from torch.utils.data import DataLoader
 
 from pico_lab.data.errors import DataError
 from pico_lab.data.m2ad import M2ADDataModule, official_split, scan_m2ad
-from pico_lab.data.pairs import PairedDataset
+from pico_lab.data.pairs import PairBatchSampler, PairedDataset
 from pico_lab.data.records import ImageDataset
+from pico_lab.data.sampling import EpochShuffleSampler
 
 VIEWS = ("A000", "A030", "A060")
 LIGHTS = ("I01", "I02")
@@ -132,18 +133,34 @@ def test_datamodule_validation_comes_from_train_objects(m2ad):
 def test_pairs(m2ad, mode):
     train, _ = scan_m2ad(m2ad, categories=["Cube"])
     paired = PairedDataset(ImageDataset(train, 16, 16), mode)
-    torch.manual_seed(0)
-    batch = next(iter(DataLoader(paired, batch_size=len(paired), shuffle=False)))
-    assert batch["pair"]["image"].shape == batch["image"].shape
-    for i in range(len(paired)):
-        same_object = batch["object"][i] == batch["pair"]["object"][i]
-        same_view = batch["view"][i] == batch["pair"]["view"][i]
-        same_light = batch["illumination"][i] == batch["pair"]["illumination"][i]
-        kind = batch["pair_type"][i]
-        assert same_object and kind in ("illumination", "view")
-        assert (same_view and not same_light) if kind == "illumination" else (same_light and not same_view)
+    sampler = PairBatchSampler(paired, EpochShuffleSampler(len(paired), seed=0), 4, seed=0, drop_last=False)
+    index = {r.path: i for i, r in enumerate(paired.base.records)}
+    kinds, repeats = set(), 0
+    for batch in DataLoader(paired, batch_sampler=sampler):
+        assert batch["pair"]["image"].shape == batch["image"].shape
+        used = {index[p] for p in batch["path"]}
+        for i, path in enumerate(batch["pair"]["path"]):
+            # a partner repeats an image of its batch only when every partner of its anchor is already there
+            options = {j for k in paired.kinds() for j in paired.partners(index[batch["path"][i]], k)}
+            if index[path] in used:
+                repeats += 1
+                assert options <= used, f"{path} repeats although a free partner existed"
+            used.add(index[path])
+        for i in range(len(batch["path"])):
+            same_object = batch["object"][i] == batch["pair"]["object"][i]
+            same_view = batch["view"][i] == batch["pair"]["view"][i]
+            same_light = batch["illumination"][i] == batch["pair"]["illumination"][i]
+            kind = batch["pair_type"][i]
+            assert same_object and kind in ("illumination", "view")
+            assert (same_view and not same_light) if kind == "illumination" else (same_light and not same_view)
+            kinds.add(kind)
+    assert sampler.repeats == repeats and (mode != "mixed" or repeats == 0)
     if mode == "mixed":
-        assert set(batch["pair_type"]) == {"illumination", "view"}
+        assert kinds == {"illumination", "view"}
+    first = [list(b) for b in sampler]
+    assert first == [list(b) for b in PairBatchSampler(paired, EpochShuffleSampler(len(paired), 0), 4, 0, False)]
+    sampler.set_epoch(1)
+    assert [list(b) for b in sampler] != first, "anchors and partners are redrawn each epoch"
 
 
 def test_pairs_without_partners_is_a_clear_error(m2ad):

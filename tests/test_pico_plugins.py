@@ -97,7 +97,11 @@ def test_noisy_bmlp_is_dinomalys_mlp_with_three_dropouts():
 
 
 def test_global_cosine_value_ramp_and_easy_point_gradient_scaling():
-    loss = GlobalCosineHardMining(p_final=0.9, ramp_iters=1000, easy_factor=0.1)
+    loss = GlobalCosineHardMining(p_final=0.9, ramp_fraction=0.1, easy_factor=0.1)
+    assert loss.p_at(0) == 0
+    with pytest.raises(ValueError, match="set_schedule_steps"):
+        loss.p_at(1)
+    loss.schedule_steps = 10_000  # the official run: the ramp is 1,000 iterations
     assert loss.p_at(0) == 0 and loss.p_at(500) == pytest.approx(0.45) and loss.p_at(5000) == 0.9
     enc = torch.randn(2, 50, 8)
     dec0 = enc + 0.3 * torch.randn(2, 50, 8)

@@ -7,8 +7,9 @@
 
 Scoring (official ``utils.py`` ``evaluation_batch`` / ``cal_anomaly_maps``): per group 1 - cos over
 channels per token, upsampled bilinearly (``align_corners=True``) to the image size, averaged over
-groups, resized bilinearly to the mask size, smoothed with a *5 x 5* Gaussian kernel of sigma 4
-(zero padding, as the official ``get_gaussian_kernel`` conv), score = mean of the top 1 % pixels.
+groups, resized bilinearly to the mask size, smoothed with M2AD's Gaussian (sigma 4, radius 4 sigma, the
+pipeline's ``gaussian_smooth``; the official repo's conv is a 5 x 5 kernel of sigma 4, README "Deviations"),
+score = mean of the top 1 % pixels.
 Uncertainty: mean over groups and tokens of ||e - d||^2 / C (the global reconstruction error).
 """
 
@@ -24,18 +25,8 @@ from baselines.inpformer.blocks import AggregationBlock, PrototypeBlock
 from pico_lab.backbones.cache import FeatureCache
 from pico_lab.models.attention import Mlp
 from pico_lab.models.base import AnomalyModel, WeightedLoss, top_k_mean
-from pico_lab.models.pipeline import FusedEncoder, fuse
+from pico_lab.models.pipeline import FusedEncoder, fuse, gaussian_smooth
 from pico_lab.registry import register
-
-
-def gaussian_kernel_smooth(maps: Tensor, kernel_size: int = 5, sigma: float = 4.0) -> Tensor:
-    """A normalised ``kernel_size``^2 Gaussian as a zero-padded convolution (INP-Former / Dinomaly evaluation)."""
-    if kernel_size <= 1 or sigma <= 0:
-        return maps
-    coords = torch.arange(kernel_size, dtype=torch.float32, device=maps.device) - (kernel_size - 1) / 2
-    g = torch.exp(-(coords[:, None] ** 2 + coords[None, :] ** 2) / (2 * sigma**2))
-    kernel = (g / g.sum()).view(1, 1, kernel_size, kernel_size).to(maps.dtype)
-    return F.conv2d(maps, kernel, padding=kernel_size // 2)
 
 
 def init_trainable(module: nn.Module, std: float = 0.01, bound: float = 0.03) -> None:
@@ -69,7 +60,6 @@ class INPFormer(AnomalyModel):
         encoder_groups: Sequence[Sequence[int]] = ((0, 1, 2, 3), (4, 5, 6, 7)),
         decoder_groups: Sequence[Sequence[int]] = ((0, 1, 2, 3), (4, 5, 6, 7)),
         score_fraction: float = 0.01,
-        blur_kernel: int = 5,
         blur_sigma: float = 4.0,
         feature_cache: bool = True,
         cache_storage: str = "memory",
@@ -104,11 +94,7 @@ class INPFormer(AnomalyModel):
         for module in (self.aggregation, self.bottleneck, self.decoder):
             init_trainable(module, init_std, init_bound)
         self.decoder_groups = [list(g) for g in decoder_groups]
-        self.score_fraction, self.blur_kernel, self.blur_sigma = (
-            float(score_fraction),
-            int(blur_kernel),
-            float(blur_sigma),
-        )
+        self.score_fraction, self.blur_sigma = float(score_fraction), float(blur_sigma)
         self.use_feature_cache, self.cache_storage = feature_cache, cache_storage
         self._cache: FeatureCache | None = None
 
@@ -159,7 +145,7 @@ class INPFormer(AnomalyModel):
         anomaly_map = torch.stack(maps).mean(dim=0)
         if tuple(anomaly_map.shape[-2:]) != size:
             anomaly_map = F.interpolate(anomaly_map, size=size, mode="bilinear", align_corners=False)
-        anomaly_map = gaussian_kernel_smooth(anomaly_map, self.blur_kernel, self.blur_sigma)
+        anomaly_map = gaussian_smooth(anomaly_map, self.blur_sigma)
         return {
             "anomaly_map": anomaly_map,
             "pred_score": top_k_mean(anomaly_map, self.score_fraction),

@@ -8,9 +8,13 @@ fusion log-determinants) for the NLL loss (:mod:`baselines.msflow.losses`).
 Post-processing (official ``post_process.py``), per image: log p_l = -1/2 mean_c z_l^2 per pixel;
 "mul" map = 1 - exp(S - max S) with S = sum_l upsample(log p_l); "add" map = max(P) - P with
 P = sum_l upsample(exp(log p_l - max log p_l)) (upsampling bilinear, ``align_corners=True``, to the mask
-size). Score = mean of the top 3 % of the "mul" map; the official code localises with the "add" map
-(``anomaly_map_mode``). No Gaussian smoothing (the official code has none). Uncertainty: the negative
-log-likelihood per feature dimension, (sum_l 1/2 |z_l|^2 - log|det J|) / D, a global likelihood error.
+size). Both maps are smoothed with M2AD's Gaussian (sigma 4, as every method here; the official code has
+no smoothing). Score = mean of the top 3 % of the "mul" map; the official code localises with the "add" map
+(``anomaly_map_mode``). Uncertainty: the negative log-likelihood per feature dimension,
+(sum_l 1/2 |z_l|^2 - log|det J|) / D, a global likelihood error.
+
+The pooled features are standardised per channel with statistics of the training images
+(:mod:`baselines.msflow.standardize`, fitted in :meth:`MSFlow.prepare` before the first step).
 """
 
 from __future__ import annotations
@@ -22,8 +26,11 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from baselines.msflow.flows import fusion_flow, parallel_flow, positional_encoding_2d
+from baselines.msflow.standardize import ChannelStandardizer
 from baselines.rdpp.model import resize_input
+from pico_lab.data.batch_pairs import with_partners
 from pico_lab.models.base import AnomalyModel, WeightedLoss, top_k_mean
+from pico_lab.models.pipeline import gaussian_smooth
 from pico_lab.registry import register
 
 MAP_MODES = ("add", "mul")
@@ -66,6 +73,9 @@ class MSFlow(AnomalyModel):
         anomaly_map_mode: str = "add",
         precision: str = "fp32",
         input_size: int | Sequence[int] | None = None,
+        blur_sigma: float = 4.0,
+        standardize: bool = True,
+        standardize_batches: int | None = 32,
     ) -> None:
         super().__init__(losses)
         if getattr(backbone, "kind", None) != "cnn":
@@ -91,11 +101,37 @@ class MSFlow(AnomalyModel):
         self.pool = {"avg": nn.AvgPool2d(3, 2, 1), "max": nn.MaxPool2d(3, 2, 1), "none": nn.Identity()}[pool]
         self.score_fraction, self.anomaly_map_mode = float(score_fraction), anomaly_map_mode
         self.precision, self.input_size = precision, input_size
+        self.blur_sigma, self.standardize_batches = float(blur_sigma), standardize_batches
+        self.standardizer = ChannelStandardizer(channels) if standardize else None
 
-    def forward(self, batch: dict) -> dict[str, Tensor]:
+    def features(self, batch: dict) -> list[Tensor]:
+        """The frozen backbone's pooled levels (B, C_l, h_l, w_l), before standardisation."""
         image = resize_input(batch["image"], self.input_size)
         with torch.no_grad():
-            features = [self.pool(f) for f in self.backbone(image)]
+            return [self.pool(f) for f in self.backbone(image)]
+
+    def prepare(self, train_batches) -> None:
+        """Fit the input standardisation once, on the first ``standardize_batches`` training batches
+        (partners included; ``None``: the whole split). A resumed run keeps the checkpoint's statistics."""
+        if self.standardizer is None or bool(self.standardizer.fitted):
+            return
+        was_training = self.training
+        self.eval()
+
+        def levels():
+            for i, batch in enumerate(train_batches):
+                if self.standardize_batches is not None and i >= self.standardize_batches:
+                    break
+                yield self.features(with_partners(batch))
+
+        self.standardizer.fit(levels())
+        self.train(was_training)
+
+    def forward(self, batch: dict) -> dict[str, Tensor]:
+        features = self.features(batch)
+        image = batch["image"]
+        if self.standardizer is not None:
+            features = self.standardizer(features)
         with torch.autocast(image.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
             latents, log_jac = [], torch.zeros(image.shape[0], device=image.device)
             for feature, flow in zip(features, self.parallel_flows):
@@ -111,7 +147,7 @@ class MSFlow(AnomalyModel):
         outputs = self(batch)
         size = tuple(batch["mask"].shape[-2:]) if "mask" in batch else tuple(batch["image"].shape[-2:])
         log_p = [-0.5 * z.pow(2).mean(dim=1) for z in outputs["z"]]
-        maps = msflow_maps(log_p, size)
+        maps = {mode: gaussian_smooth(m, self.blur_sigma) for mode, m in msflow_maps(log_p, size).items()}
         half_sq = sum(0.5 * z.pow(2).flatten(1).sum(dim=1) for z in outputs["z"])
         dims = sum(z[0].numel() for z in outputs["z"])
         return {

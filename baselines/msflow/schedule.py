@@ -11,6 +11,8 @@ from collections.abc import Sequence
 
 import torch
 
+from pico_lab.models.schedules import fraction_to_steps
+
 
 def warmup_multistep(
     optimizer: torch.optim.Optimizer,
@@ -26,8 +28,8 @@ def warmup_multistep(
     """
     if total_steps is None or total_steps <= 0:
         raise ValueError(f"warmup_multistep needs total_steps > 0, got {total_steps}")
-    warmup = int(round(warmup_fraction * total_steps))
-    marks = sorted(int(round(m * total_steps)) for m in milestones)
+    warmup = fraction_to_steps(warmup_fraction, total_steps)
+    marks = sorted(fraction_to_steps(m, total_steps) for m in milestones)
 
     def factor(step: int) -> float:
         value = 1.0

@@ -13,7 +13,8 @@ views: null             # e.g. [A000, A060] to use a subset
 illuminations: null     # e.g. [I01]
 image_size: 224         # model input size (224 for ViTs: the default PiCo; 256 for CNNs)
 mask_size: 256          # evaluation size of masks (nearest)
-batch_size: 8            # + 8 partners (pairs) = 16 images per step, as Dinomaly's batch 16
+batch_size: 16           # images per optimiser step, partners included: 8 anchors + 8 distinct partners (pairs),
+                         # Dinomaly's batch 16; every method reads all 16
 eval_batch_size: 32      # validation / test batch (null = batch_size): larger batches amortise the bf16
                         # weight casts of autocast on CPU (README "Performance")
 num_workers: 2

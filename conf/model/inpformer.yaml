@@ -20,8 +20,7 @@ bottleneck_dropout: 0.0      # INP-Former's bottleneck has no dropout (Dinomaly'
 encoder_groups: [[0, 1, 2, 3], [4, 5, 6, 7]]
 decoder_groups: [[0, 1, 2, 3], [4, 5, 6, 7]]
 score_fraction: 0.01         # mean of the top 1 % pixels
-blur_kernel: 5               # the official evaluation's 5 x 5 Gaussian (sigma 4, zero padding)
-blur_sigma: 4.0
+blur_sigma: 4.0              # M2AD's map smoothing, as every method (the official repo: a 5 x 5 kernel of sigma 4)
 feature_cache: true          # reuse the frozen encoder's features of training images across epochs
 cache_storage: memory
 init_std: 0.01

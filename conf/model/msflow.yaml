@@ -16,3 +16,6 @@ score_fraction: 0.03       # image score: mean of the top 3 % of the "mul" map
 anomaly_map_mode: add      # add (official localisation map) | mul
 precision: fp32            # the flows' precision (fp32 | bf16); the backbone keeps its own
 input_size: null           # null: the datamodule's image_size; e.g. 256 to run at the M2AD CNN size
+blur_sigma: 4.0            # M2AD's map smoothing, as every method (the official code has none)
+standardize: true          # per-channel standardisation of the pooled features, fitted on training images
+standardize_batches: 32    # training batches it is fitted on (null: the whole split)

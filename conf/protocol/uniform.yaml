@@ -11,7 +11,7 @@ scheduler:
   _target_: pico_lab.models.schedules.warm_cosine
   _partial_: true
   total_steps: null      # null: the trainer's step budget (max_steps, or epochs x batches)
-  warmup_steps: 0
+  warmup_fraction: 0.0
   final_ratio: 0.1
 module:
   gradient_clip_norm: null

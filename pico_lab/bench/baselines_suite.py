@@ -48,6 +48,7 @@ def _batches(n: int, batch_size: int, size: int, tag: str) -> list[dict]:
 
 
 def _train_pass(model, optimizer, batches: list[dict]) -> float:
+    model.set_schedule_steps(len(batches))
     start = time.perf_counter()
     for step, batch in enumerate(batches):
         with torch.autocast("cpu", dtype=torch.bfloat16):

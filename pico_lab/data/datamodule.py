@@ -2,8 +2,10 @@
 
 Subclasses implement :meth:`RecordDataModule.build_splits` (train / val / test record lists); this
 class turns them into loaders. Validation objects are drawn from the *training* objects (never from
-test), so thresholds and early stopping never see test data. ``pairs`` makes the train loader yield
-invariance pairs (:mod:`pico_lab.data.pairs`).
+test), so thresholds and early stopping never see test data. ``pairs`` makes the train and validation
+loaders yield invariance pairs (:mod:`pico_lab.data.pairs`). ``batch_size`` counts the images of one
+optimiser step, partners included: with pairs a batch is ``batch_size / 2`` anchors + as many distinct
+partners, without pairs ``batch_size`` images; the last incomplete training batch of an epoch is dropped.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from torch.utils.data import Dataset
 from torchdata.stateful_dataloader import StatefulDataLoader
 
 from pico_lab.data.errors import DataError
-from pico_lab.data.pairs import PAIR_MODES, PairedDataset
+from pico_lab.data.pairs import PAIR_MODES, PairBatchSampler, PairedDataset
 from pico_lab.data.records import ImageDataset, SampleRecord
 from pico_lab.data.sampling import EpochShuffleSampler, ShardSampler
 
@@ -68,6 +70,11 @@ class RecordDataModule(L.LightningDataModule):
         super().__init__()
         if pairs is not None and pairs not in PAIR_MODES:
             raise ValueError(f"data.pairs must be null or one of {PAIR_MODES}, got {pairs!r}")
+        if pairs is not None and (batch_size < 2 or batch_size % 2):
+            raise ValueError(
+                f"data.batch_size counts images per step, partners included: with data.pairs={pairs} it must be "
+                f"even (anchors + as many partners), got {batch_size}"
+            )
         self.image_size = tuple(image_size) if isinstance(image_size, (list, tuple)) else image_size
         self.mask_size = tuple(mask_size) if isinstance(mask_size, (list, tuple)) else mask_size
         self.batch_size = batch_size
@@ -109,24 +116,28 @@ class RecordDataModule(L.LightningDataModule):
     def dataset(self, records: list[SampleRecord]) -> ImageDataset:
         return ImageDataset(records, self.image_size, self.mask_size)
 
-    def _loader(self, dataset: Dataset, shuffle: bool, batch_size: int) -> StatefulDataLoader:
+    def _loader(self, dataset: Dataset, shuffle: bool, batch_size: int, paired: bool = False) -> StatefulDataLoader:
         # As the synthetic datamodule: a stateful loader whose order depends only on (seed, epoch), so
         # a mid-epoch resume replays the batches of an uninterrupted run; DDP shards without padding.
         sampler = ShardSampler(len(dataset))
         if shuffle:
             sampler = EpochShuffleSampler(len(dataset), self.shuffle_seed)
+        loader_args = dict(num_workers=self.num_workers, pin_memory=self.pin_memory,
+                           persistent_workers=self.num_workers > 0)
+        if paired:
+            dataset = PairedDataset(dataset, self.pairs)
+            batches = PairBatchSampler(dataset, sampler, max(1, batch_size // 2),
+                                       seed=self.shuffle_seed if shuffle else self.val_seed, drop_last=shuffle)
             # on a resumed run the loader is built before Lightning's first set_epoch call
+            batches.set_epoch(self.trainer.current_epoch if shuffle and self.trainer is not None else 0)
+            return StatefulDataLoader(dataset, batch_sampler=batches, **loader_args)
+        if shuffle:
             sampler.set_epoch(self.trainer.current_epoch if self.trainer is not None else 0)
-        return StatefulDataLoader(
-            dataset, batch_size=batch_size, sampler=sampler, num_workers=self.num_workers,
-            pin_memory=self.pin_memory, persistent_workers=self.num_workers > 0,
-        )
+        return StatefulDataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=shuffle, **loader_args)
 
     def train_dataloader(self) -> StatefulDataLoader:
-        dataset: Dataset = self.dataset(self.train_records)
-        if self.pairs is not None:
-            dataset = PairedDataset(dataset, self.pairs)
-        return self._loader(dataset, shuffle=True, batch_size=self.batch_size)
+        return self._loader(self.dataset(self.train_records), shuffle=True, batch_size=self.batch_size,
+                            paired=self.pairs is not None)
 
     def fit_dataloader(self) -> StatefulDataLoader:
         """One ordered pass over the training split without partners (training-free models' fit)."""
@@ -135,7 +146,9 @@ class RecordDataModule(L.LightningDataModule):
     def val_dataloader(self) -> StatefulDataLoader | list:
         if not self.val_records:
             return []
-        return self._loader(self.dataset(self.val_records), shuffle=False, batch_size=self.eval_batch_size)
+        # Paired as training (fixed partners), so the validation loss is the training objective.
+        return self._loader(self.dataset(self.val_records), shuffle=False, batch_size=self.eval_batch_size,
+                            paired=self.pairs is not None)
 
     def test_dataloader(self) -> StatefulDataLoader:
         return self._loader(self.dataset(self.test_records), shuffle=False, batch_size=self.eval_batch_size)

@@ -11,13 +11,20 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
+from pico_lab.data.batch_pairs import with_partners
+
 
 class WeightedLoss(nn.Module):
-    """Base class of ``loss`` plugins: ``forward(outputs, batch, step) -> scalar`` times ``weight``."""
+    """Base class of ``loss`` plugins: ``forward(outputs, batch, step) -> scalar`` times ``weight``.
+
+    ``schedule_steps`` is the step count that the fractions of a loss's own schedule refer to (Dinomaly's
+    hard-mining ramp); the LightningModule sets it before training (:meth:`AnomalyModel.set_schedule_steps`).
+    """
 
     def __init__(self, weight: float = 1.0) -> None:
         super().__init__()
         self.weight = float(weight)
+        self.schedule_steps: int | None = None
 
     def forward(self, outputs: dict[str, Tensor], batch: dict, step: int) -> Tensor:  # pragma: no cover
         raise NotImplementedError
@@ -56,10 +63,20 @@ class AnomalyModel(nn.Module):
     def prepare(self, train_batches) -> None:
         """Called once before fitting with the training loader (e.g. to pre-train a stage)."""
 
+    def set_schedule_steps(self, steps: int) -> None:
+        """The run's schedule length, for losses whose schedules are fractions of it."""
+        for loss in self.losses.values():
+            loss.schedule_steps = int(steps)
+
     def compute_losses(self, batch: dict, step: int) -> dict[str, Tensor]:
-        """Named, weighted loss terms; the LightningModule optimises their sum."""
+        """Named, weighted loss terms; the LightningModule optimises their sum.
+
+        The partners of a paired batch (``data.pairs``) are appended as extra samples for every model, so
+        each optimiser step sees the loader's whole batch (``data.batch_size`` images, partners included).
+        """
         if not self.losses:
             raise ValueError(f"{type(self).__name__} has no losses configured; set model.losses in the config")
+        batch = with_partners(batch)
         outputs = self(batch)
         return {name: loss.weight * loss(outputs, batch, step) for name, loss in self.losses.items()}
 

@@ -51,6 +51,11 @@ class AnomalyModule(L.LightningModule):
     ``threshold_quantile``: the image threshold is this quantile of the validation (normal-only)
     scores, fixed at the end of each validation epoch and saved with the checkpoint — never
     fitted on test data.
+
+    ``schedule_steps``: the step count that every schedule's fractions refer to (lr warm-up and decay
+    points, the hard-mining ramp); ``None`` = this run's step budget. ``task=learning_curve`` fixes it to the
+    curve's longest run so that every point shares one warm-up and ramp; a scheduler that takes
+    ``stop_step`` (WSD) still decays at the end of *this* run.
     """
 
     def __init__(
@@ -61,6 +66,7 @@ class AnomalyModule(L.LightningModule):
         config: dict | None = None,
         threshold_quantile: float = 0.99,
         gradient_clip_norm: float | None = None,
+        schedule_steps: int | None = None,
     ) -> None:
         super().__init__()
         self.model = model
@@ -68,6 +74,7 @@ class AnomalyModule(L.LightningModule):
         self.scheduler_factory = scheduler
         self.threshold_quantile = threshold_quantile
         self.gradient_clip_norm = gradient_clip_norm
+        self.schedule_steps = schedule_steps
         # Plain containers only: the resolved run config, never live objects.
         self.save_hyperparameters({"config": config or {}, "threshold_quantile": threshold_quantile})
         self.register_buffer("image_threshold", torch.tensor(float("nan")))
@@ -133,6 +140,12 @@ class AnomalyModule(L.LightningModule):
         outputs = self.model.predict(batch)
         self._val_scores.append(outputs["pred_score"].detach().float().cpu())
         self.log("val/score", outputs["pred_score"].float().mean(), batch_size=len(batch["image"]))
+        if self.model.losses and not self.model.training_free:
+            # The training objective on held-out normal objects (eval mode, partners included when the
+            # validation loader pairs): the only signal schedules and learning rates are chosen on.
+            terms = self.model.compute_losses(batch, step=self.global_step)
+            total = torch.stack([t.detach().float() for t in terms.values()]).sum()
+            self.log("val/loss", total, batch_size=len(batch["image"]), sync_dist=self.trainer.world_size > 1)
 
     def on_validation_epoch_end(self) -> None:
         if self._val_scores:
@@ -176,12 +189,17 @@ class AnomalyModule(L.LightningModule):
     def configure_optimizers(self) -> Any:
         if self.model.training_free:
             return None  # nothing to optimise (Lightning runs the fit loop without an optimiser)
+        budget = self._step_budget()
+        horizon = int(self.schedule_steps or budget)
+        self.model.set_schedule_steps(horizon)
         optimizer = self.optimizer_factory(self.model.trainable_parameters())
         if self.scheduler_factory is None:
             return optimizer
         keywords = getattr(self.scheduler_factory, "keywords", {})
+        filled = {}
         if "total_steps" in keywords and keywords["total_steps"] is None:
-            scheduler = self.scheduler_factory(optimizer, total_steps=self._step_budget())
-        else:
-            scheduler = self.scheduler_factory(optimizer)
+            filled["total_steps"] = horizon
+        if "stop_step" in keywords and keywords["stop_step"] is None:
+            filled["stop_step"] = budget
+        scheduler = self.scheduler_factory(optimizer, **filled)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

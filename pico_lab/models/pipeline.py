@@ -200,9 +200,6 @@ class CanonicalizationPipeline(AnomalyModel):
             self._cache = FeatureCache(self.encoder, storage=self.cache_storage, key=cache_key(stage_state))
         return self.encoder.split(self._cache(x_norm, list(keys)))
 
-    def compute_losses(self, batch: dict, step: int) -> dict[str, Tensor]:
-        return super().compute_losses(with_partners(batch), step)
-
     def forward(self, batch: dict) -> dict[str, Tensor]:
         image = batch["image"]
         if self.input_size and tuple(image.shape[-2:]) != (self.input_size, self.input_size):

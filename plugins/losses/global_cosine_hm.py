@@ -4,7 +4,8 @@ guojiajeremy/Dinomaly, ``utils.py``).
 Per fused layer group: loss = mean_b [1 - cos(flatten(e_b), flatten(d_b))], the cosine taken over the
 whole flattened feature map of each sample (not per point). Hard mining: points whose own distance
 1 - cos(e, d) is below the p-quantile of the batch are "easy"; their gradient is multiplied by
-``easy_factor`` (0.1). p ramps linearly from 0 to ``p_final`` (0.9) over ``ramp_iters`` (1000) steps.
+``easy_factor`` (0.1). p ramps linearly from 0 to ``p_final`` (0.9) over the first ``ramp_fraction`` of the
+run: officially 1,000 of 10,000 iterations, so 0.1 (the LightningModule sets the run's ``schedule_steps``).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from pico_lab.models.base import WeightedLoss
+from pico_lab.models.schedules import fraction_to_steps
 from pico_lab.registry import register
 
 
@@ -25,12 +27,23 @@ def _scale_grad(grad: Tensor, easy: Tensor, factor: float) -> Tensor:
 class GlobalCosineHardMining(WeightedLoss):
     """Reads ``outputs['encoder_groups']`` and ``outputs['decoder_groups']``: lists of (B, N, C)."""
 
-    def __init__(self, weight: float = 1.0, p_final: float = 0.9, ramp_iters: int = 1000, easy_factor: float = 0.1):
+    def __init__(self, weight: float = 1.0, p_final: float = 0.9, ramp_fraction: float = 0.1, easy_factor: float = 0.1):
         super().__init__(weight)
-        self.p_final, self.ramp_iters, self.easy_factor = p_final, ramp_iters, easy_factor
+        self.p_final, self.ramp_fraction, self.easy_factor = p_final, ramp_fraction, easy_factor
+
+    def ramp_steps(self) -> int:
+        if self.schedule_steps is None:
+            raise ValueError(
+                "global_cosine_hm: ramp_fraction is a fraction of the run; call model.set_schedule_steps(steps) "
+                "first (the LightningModule does this before training)"
+            )
+        return fraction_to_steps(self.ramp_fraction, self.schedule_steps)
 
     def p_at(self, step: int) -> float:
-        return min(self.p_final * step / max(self.ramp_iters, 1), self.p_final)
+        if step <= 0:
+            return 0.0
+        ramp = self.ramp_steps()
+        return self.p_final if ramp == 0 else min(self.p_final * step / ramp, self.p_final)
 
     def forward(self, outputs: dict, batch: dict, step: int) -> Tensor:
         p = self.p_at(step)

@@ -13,7 +13,7 @@ scheduler:
   _target_: pico_lab.models.schedules.warm_cosine
   _partial_: true
   total_steps: null
-  warmup_steps: 100
+  warmup_fraction: 0.01   # 100 warm-up of 10,000 iterations (Dinomaly's run; README: fractions of the budget)
   final_ratio: 0.1
 module:
   gradient_clip_norm: 0.1

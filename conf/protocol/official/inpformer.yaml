@@ -13,7 +13,8 @@ scheduler:
   _target_: pico_lab.models.schedules.warm_cosine
   _partial_: true
   total_steps: null
-  warmup_steps: 100
+  warmup_fraction: 0.01   # 100 warm-up iterations as the fraction they are of Dinomaly's 10,000 (the code INP-Former
+                          # builds on; its own single-class run length varies with the class size)
   final_ratio: 0.1
 module:
   gradient_clip_norm: 0.1

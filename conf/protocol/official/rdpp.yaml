@@ -1,5 +1,6 @@
 # tientrandinh/Revisiting-Reverse-Distillation main.py: Adam betas (0.5, 0.999), lr 5e-3 for OCBE +
-# student and 1e-3 for the multi-projection layer, no schedule, gradients accumulated over 2 batches.
+# student and 1e-3 for the multi-projection layer, no schedule. The official 2 accumulated batches are here one
+# batch of data.batch_size (16) images: the same images per optimiser step as every method (README "Deviations").
 # (The per-class epoch counts, 10-300 on MVTec, are the run budget: set trainer.max_steps/max_epochs.)
 optimizer:
   _target_: baselines.rdpp.optim.grouped_adam
@@ -12,5 +13,3 @@ optimizer:
 scheduler: null
 module:
   gradient_clip_norm: null
-trainer:
-  accumulate_grad_batches: 2
