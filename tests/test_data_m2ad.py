@@ -33,15 +33,15 @@ def _png(path: Path, array: np.ndarray) -> None:
     assert cv2.imwrite(str(path), array)
 
 
-def make_m2ad(root: Path, classes=("Cube", "Ring"), good=7, ng=3) -> Path:
+def make_m2ad(root: Path, classes=("Cube", "Ring"), good=7, ng=3, views=VIEWS, lights=LIGHTS) -> Path:
     """Good objects 000..; NG objects numbered after them; the NG defect is visible in A000 and A030 only."""
     rng = np.random.default_rng(0)
     for cls in classes:
         for i in range(good + ng):
             status = "Good" if i < good else "NG"
             name = f"{i:03d}"
-            for view in VIEWS:
-                for light in LIGHTS:
+            for view in views:
+                for light in lights:
                     _png(root / cls / status / name / f"{view}_{light}.png",
                          rng.integers(0, 255, (SIZE, SIZE, 3), dtype=np.uint8))
                 if status == "NG":
