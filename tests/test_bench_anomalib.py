@@ -67,3 +67,43 @@ def test_best_throughputs_times_every_function_in_every_round() -> None:
 def test_missing_anomalib_gives_no_functions(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(anomalib_dinomaly, "anomalib_available", lambda: False)
     assert inference_suite.anomalib_functions(cache_dir=None) is None
+
+
+def test_anomalib_dinomaly_trains_through_our_module_on_16_images(tmp_path) -> None:
+    """model=anomalib_dinomaly: anomalib's loss on the whole paired batch, only bottleneck + decoder move,
+    anomalib's optimiser and schedule from protocol=official, maps at the mask size."""
+    pytest.importorskip("anomalib")
+    from hydra.utils import instantiate
+
+    from pico_lab.configs import compose_config
+    from pico_lab.models.module import AnomalyModule
+
+    cfg = compose_config(["model=anomalib_dinomaly", "protocol=official", f"paths.output_dir={tmp_path}",
+                          "trainer.max_steps=200"])
+    module = AnomalyModule(instantiate(cfg.model, _convert_="all"), instantiate(cfg.optimizer),
+                           instantiate(cfg.scheduler), **cfg.module)
+    assert module.gradient_clip_norm == 0.1
+    module._step_budget = lambda: 200
+    optim = module.configure_optimizers()
+    optimizer, scheduler = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
+    assert type(optimizer).__name__ == "StableAdamW" and optimizer.param_groups[0]["lr"] == 0.0  # warm-up from 0
+    model = module.model
+    generator = torch.Generator().manual_seed(0)
+    batch = {"image": torch.rand(8, 3, 56, 56, generator=generator), "path": [f"a{i}" for i in range(8)],
+             "pair": {"image": torch.rand(8, 3, 56, 56, generator=generator), "path": [f"b{i}" for i in range(8)]}}
+    seen = []
+    model.model.register_forward_pre_hook(lambda m, args: seen.append(args[0].shape[0]))
+    frozen = {k: v.clone() for k, v in model.model.encoder.state_dict().items()}
+    decoder = [p.clone() for p in model.model.decoder.parameters()]
+    model.train()
+    for _ in range(3):
+        scheduler.step()
+    loss = model.compute_losses(batch, step=3)["anomalib"]
+    loss.backward()
+    optimizer.step()
+    assert seen == [16] and torch.isfinite(loss)
+    assert all(torch.equal(v, model.model.encoder.state_dict()[k]) for k, v in frozen.items())
+    assert any(not torch.equal(a, b) for a, b in zip(decoder, model.model.decoder.parameters()))
+    model.eval()
+    out = model.predict({"image": batch["image"][:2], "mask": torch.zeros(2, 1, 64, 64)})
+    assert out["anomaly_map"].shape == (2, 1, 64, 64) and out["pred_score"].shape == (2,)

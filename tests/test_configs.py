@@ -50,9 +50,9 @@ def _instantiate_node(node):
 @pytest.mark.parametrize("group,option", _options(PRIMARY_GROUPS))
 def test_primary_group_option_composes_and_instantiates(group, option, tmp_path):
     extra = []
-    if option == "anomalib_patchcore":  # the side-by-side adapter: optional extra `bench`, one model per class
+    if option.startswith("anomalib_"):  # the side-by-side adapters: optional extra `bench`
         pytest.importorskip("anomalib")
-        extra = ["data.categories=[Cube]"]
+        extra = ["data.categories=[Cube]"] if option == "anomalib_patchcore" else []  # one model per class
     cfg = _compose([f"{group}={option}", *extra], tmp_path)
     if group == "trainer" and cfg.trainer.accelerator == "gpu" and not torch.cuda.is_available():
         cfg.trainer.accelerator = "cpu"  # no GPU here: every other argument is still checked
@@ -77,6 +77,8 @@ def test_ablation_variant_composes_with_pico_and_instantiates(option, tmp_path):
 
 @pytest.mark.parametrize("model", group_options("model"))
 def test_official_protocol_exists_for_every_model(model, tmp_path):
+    if model.startswith("anomalib_"):
+        pytest.importorskip("anomalib")
     cfg = _compose([f"model={model}", "protocol=official"], tmp_path)
     assert cfg.protocol_name == "official"
     instantiate(cfg.optimizer)
