@@ -127,7 +127,8 @@ class RecordDataModule(L.LightningDataModule):
         if paired:
             dataset = PairedDataset(dataset, self.pairs)
             batches = PairBatchSampler(dataset, sampler, max(1, batch_size // 2),
-                                       seed=self.shuffle_seed if shuffle else self.val_seed, drop_last=shuffle)
+                                       seed=self.shuffle_seed if shuffle else self.val_seed, drop_last=shuffle,
+                                       warn_repeats=shuffle)
             # on a resumed run the loader is built before Lightning's first set_epoch call
             batches.set_epoch(self.trainer.current_epoch if shuffle and self.trainer is not None else 0)
             return StatefulDataLoader(dataset, batch_sampler=batches, **loader_args)

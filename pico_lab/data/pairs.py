@@ -86,16 +86,19 @@ class PairBatchSampler(Sampler[list[tuple[int, int, str]]]):
     validation); for each anchor a condition (``mixed``: light or view, uniformly among those it has) and a
     partner of it are drawn from a generator seeded with ``(seed, epoch)``, so the batches depend only on
     them (exact mid-epoch resumption replays them). Only when every partner of an anchor is already in the
-    batch does a partner repeat (counted in ``repeats`` and logged once per epoch).
+    batch does a partner repeat (counted in ``repeats``; logged once per epoch with ``warn_repeats``: the
+    validation loader's anchors come in file order, objects together, so its repeats are expected).
     """
 
     def __init__(
-        self, dataset: PairedDataset, anchors: Sampler[int], anchors_per_batch: int, seed: int, drop_last: bool
+        self, dataset: PairedDataset, anchors: Sampler[int], anchors_per_batch: int, seed: int, drop_last: bool,
+        warn_repeats: bool = True,
     ) -> None:
         if anchors_per_batch < 1:
             raise ValueError(f"PairBatchSampler needs at least one anchor per batch, got {anchors_per_batch}")
         self.dataset, self.anchors, self.anchors_per_batch = dataset, anchors, int(anchors_per_batch)
         self.seed, self.drop_last, self.epoch, self.repeats = int(seed), bool(drop_last), 0, 0
+        self.warn_repeats = warn_repeats
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -132,6 +135,6 @@ class PairBatchSampler(Sampler[list[tuple[int, int, str]]]):
                 batch.append((anchor, partner, kind))
             yield batch
         self.repeats = repeats
-        if repeats:
+        if repeats and self.warn_repeats:
             log.warning("pairs: %d partner(s) in epoch %d repeat an image of their batch (too few partners)",
                         repeats, self.epoch)

@@ -41,7 +41,9 @@ def branch_start(budget: int, decay_fraction: float) -> int:
 def _checked(cfg: DictConfig) -> tuple[list[int], float]:
     budgets = sorted({int(b) for b in cfg.learning_curve.budgets})
     if not budgets or budgets[0] < 1:
-        raise ConfigError(f"learning_curve.budgets must be positive step counts, got {list(cfg.learning_curve.budgets)}")
+        raise ConfigError(
+            f"learning_curve.budgets must be positive step counts, got {list(cfg.learning_curve.budgets)}"
+        )
     scheduler = cfg.get("scheduler")
     if not scheduler or get_method(scheduler._target_) is not warmup_stable_decay:
         raise ConfigError(
@@ -49,7 +51,9 @@ def _checked(cfg: DictConfig) -> tuple[list[int], float]:
             f"whose value before its decay does not depend on the horizon), got {scheduler and scheduler._target_}"
         )
     if scheduler.get("total_steps") is not None or scheduler.get("stop_step") is not None:
-        raise ConfigError("task=learning_curve sets scheduler.total_steps and scheduler.stop_step itself; leave them null")
+        raise ConfigError(
+            "task=learning_curve sets scheduler.total_steps and scheduler.stop_step itself; leave them null"
+        )
     return budgets, float(scheduler.decay_fraction)
 
 
@@ -171,7 +175,7 @@ def learning_curve(cfg: DictConfig) -> dict:
             point_file.write_text(json.dumps(point, indent=2))
         points.append(json.loads(point_file.read_text()))
         frame = curve_frame(points)
-        title = f"Learning curve: {cfg.model._target_.rsplit('.', 1)[-1]} ({cfg.get('model_name', '')})".replace(" ()", "")
-        write_curve(frame, out, title)
+        name = cfg.model._target_.rsplit(".", 1)[-1]
+        write_curve(frame, out, f"Learning curve: {name}, {cfg.protocol_name} optimiser, WSD schedule")
         log.info("learning curve so far:\n%s", frame.to_string(index=False))
     return {"points": points}
