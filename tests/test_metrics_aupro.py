@@ -99,6 +99,13 @@ def test_perfect_and_inverted_maps():
     perfect = masks.astype(np.float32)
     assert aupro(perfect, masks) == 1.0
     assert aupro(1.0 - perfect, masks) == 0.0
+    # Defects below the top 30 % of normal scores, on an input large enough (> 4 Mi pixels, float32) for the
+    # exact search to cut the curve at the limit: no threshold inside it remains; PRO is 0 there, not an error.
+    big = np.zeros((17, 512, 512), dtype=bool)
+    big[:, 100:110, 100:110] = True
+    rng = np.random.default_rng(1)
+    below = np.where(big, 0.1 + 0.1 * rng.random(big.shape), 0.5 + 0.5 * rng.random(big.shape)).astype(np.float32)
+    assert aupro(below, big) == 0.0
     # The official 200-threshold code divides by zero here (every kept threshold has FPR 0): null, not NaN.
     with pytest.warns(UndefinedMetricWarning, match="fewer than two distinct FPR"):
         assert aupro_legacy(perfect + 0.01 * np.random.default_rng(0).random(masks.shape), masks) is None

@@ -99,11 +99,13 @@ def aupro(
     # threshold) and after d's ties (negatives >= d; PRO including d). Horizontal segments between
     # them are exact, so this curve has the same area as the one over every distinct threshold.
     pro = counts.pos_weight_ge / num_regions
+    if pro.size == 0:  # every defect pixel scores below the top fpr_limit of normal pixels: PRO is 0 up to the limit
+        return 0.0
     pro_before = np.r_[0.0, pro[:-1]]
     fpr_arrive = counts.neg_gt / counts.num_neg
     fpr_after = counts.neg_ge / counts.num_neg
     fpr = np.concatenate(([0.0], np.column_stack((fpr_arrive, fpr_after)).reshape(-1), [1.0]))
-    pro_curve = np.concatenate(([0.0], np.column_stack((pro_before, pro)).reshape(-1), [pro[-1] if pro.size else 0.0]))
+    pro_curve = np.concatenate(([0.0], np.column_stack((pro_before, pro)).reshape(-1), [pro[-1]]))
     value = _area_to_limit(fpr, np.clip(pro_curve, 0.0, 1.0), fpr_limit) / fpr_limit
     return float(np.clip(value, 0.0, 1.0))
 
