@@ -107,3 +107,20 @@ def test_anomalib_dinomaly_trains_through_our_module_on_16_images(tmp_path) -> N
     model.eval()
     out = model.predict({"image": batch["image"][:2], "mask": torch.zeros(2, 1, 64, 64)})
     assert out["anomaly_map"].shape == (2, 1, 64, 64) and out["pred_score"].shape == (2,)
+
+
+def test_training_rows_compare_ours_and_anomalib_in_one_run(tmp_path) -> None:
+    pytest.importorskip("anomalib")
+    from omegaconf import OmegaConf
+
+    from pico_lab.backbones.weights import default_cache_dir
+    from pico_lab.bench.training_suite import anomalib_training_rows
+
+    cfg = OmegaConf.create({"paths": {"output_dir": str(tmp_path), "cache_dir": str(default_cache_dir())},
+                            "bench": {"rounds": 3}})
+    rows = anomalib_training_rows(cfg, n_batches=1, batch_size=2)
+    names = [r["name"] for r in rows]
+    assert len(rows) == 5 and all(r["suite"] == "training" and r["value"] > 0 for r in rows)
+    assert any("anomalib (median of 3 rounds)" in n for n in names)
+    ratio = rows[3]["value"]
+    assert ratio == pytest.approx(rows[0]["value"] / rows[2]["value"], rel=0.02, abs=2e-3)

@@ -3,10 +3,16 @@
 Same batch (8 images at 224 px), same precision (bf16 autocast for the trainable part, the encoder in
 its own bf16), one optimiser step per batch. With the cache, passes after the first should cost
 what a bottleneck + decoder step alone costs (the "decoder only" row: features precomputed).
+
+With the ``bench`` extra, anomalib 2.7's Dinomaly (``model=anomalib_dinomaly``: its bottleneck, decoder and
+loss on our ViT-S/14 weights) trains on the same batches in the same run: ``bench.rounds`` interleaved rounds
+(ours without the cache, ours with a warm cache, anomalib's), the median of each; one optimiser
+(``torch.optim.AdamW``) for both, so only the models differ.
 """
 
 from __future__ import annotations
 
+import statistics
 import time
 
 import torch
@@ -52,7 +58,8 @@ def _losses(model, batch: dict) -> dict:
 
 def _for_training(model) -> torch.optim.Optimizer:
     """Train mode, Stage I frozen (as after its pre-training); the optimiser of the trainable stages."""
-    model.photometric.requires_grad_(False)
+    if hasattr(model, "photometric"):
+        model.photometric.requires_grad_(False)
     model.train()
     return torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
 
@@ -113,4 +120,37 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
                 "unit": "ratio (target ≤ 1.10)",
             }
         )
+    return rows + anomalib_training_rows(cfg, n_batches, batch_size)
+
+
+def anomalib_training_rows(cfg: DictConfig, n_batches: int, batch_size: int) -> list[dict]:
+    """Ours (Dinomaly, without and with the feature cache) against anomalib's Dinomaly, interleaved rounds."""
+    from pico_lab.bench.anomalib_dinomaly import AnomalibDinomaly, anomalib_available
+    from pico_lab.bench.inference_suite import _model
+
+    if not anomalib_available():
+        return []
+    ours = _model(cfg, ["model=dinomaly"])
+    theirs = AnomalibDinomaly(input_size=224, cache_dir=cfg.paths.cache_dir)
+    optimizers = {"ours": _for_training(ours), "anomalib": _for_training(theirs)}
+    batches = _batches(n_batches, batch_size, 224)
+    ours.use_feature_cache = True
+    _epoch(ours, optimizers["ours"], batches, _losses)  # fills the cache (and warms up)
+    _epoch(theirs, optimizers["anomalib"], batches[:1], _losses)
+    timed: dict[str, list[float]] = {"ours, no cache": [], "ours, cache": [], "anomalib": []}
+    for _ in range(max(3, int(cfg.bench.get("rounds", 3)))):
+        ours.use_feature_cache = False
+        timed["ours, no cache"].append(_epoch(ours, optimizers["ours"], batches, _losses))
+        ours.use_feature_cache = True
+        timed["ours, cache"].append(_epoch(ours, optimizers["ours"], batches, _losses))
+        timed["anomalib"].append(_epoch(theirs, optimizers["anomalib"], batches, _losses))
+    median = {k: statistics.median(v) for k, v in timed.items()}
+    rows = [
+        {"suite": "training", "name": f"Dinomaly vs anomalib 2.7: {label} (median of {len(timed[label])} rounds)",
+         "value": round(value, 1), "unit": "samples/s"}
+        for label, value in median.items()
+    ]
+    for label, target in (("ours, no cache", "≥ 1.0"), ("ours, cache", "≥ 1.5")):
+        rows.append({"suite": "training", "name": f"Dinomaly vs anomalib 2.7: {label} / anomalib",
+                     "value": round(median[label] / median["anomalib"], 3), "unit": f"ratio (target {target})"})
     return rows
