@@ -56,6 +56,8 @@ def test_sigkill_mid_epoch_then_resume_equals_uninterrupted(cli, tmp_path):
     resumed = cli(*RUN, "resume=true", f"paths.root_dir={crash_root}")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resume=true: continuing from" in resumed.stdout + resumed.stderr
+    # the resumed fit reads its checkpoint weights-only, as every other loader (no unsafe-load warning)
+    assert "weights_only` was not set" not in resumed.stdout + resumed.stderr
     (finished,) = _finished(crash_root)
     assert json.loads((finished / "metrics.json").read_text()) == json.loads((reference / "metrics.json").read_text())
     ref_w, res_w = _weights(reference), _weights(finished)

@@ -79,7 +79,7 @@ def _fit(seg: DictConfig, ckpt: Path | None, save_to: Path) -> float:
     datamodule = instantiate(seg.data, _convert_="all")
     module = build_module(seg)
     trainer = build_trainer(seg)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None, weights_only=True)
     save_to.parent.mkdir(parents=True, exist_ok=True)
     trainer.save_checkpoint(save_to)
     return time.perf_counter() - start

@@ -60,7 +60,7 @@ def train(cfg: DictConfig) -> dict:
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
     trainer = build_trainer(cfg)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None, weights_only=True)
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
     trainer.validate(module, datamodule=datamodule, verbose=False)
