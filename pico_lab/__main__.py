@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 import sys
 import traceback
@@ -23,7 +24,13 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from pico_lab import CONF_DIR, registry
+from pico_lab.data.errors import DataError
+from pico_lab.models.loading import CheckpointError
 from pico_lab.tasks.common import ConfigError
+
+#: Errors a user can cause (a config value, a data file, a checkpoint): one ``error:`` line, exit code 1,
+#: no traceback unless HYDRA_FULL_ERROR=1.
+USER_ERRORS = (ConfigError, registry.RegistryError, DataError, CheckpointError)
 
 log = logging.getLogger("pico_lab")
 
@@ -76,11 +83,13 @@ def main(cfg: DictConfig):
     (out / "error.txt").unlink(missing_ok=True)
     try:
         result = task(cfg)
-    except (ConfigError, registry.RegistryError) as err:
+    except USER_ERRORS as err:
         if sweep:
             (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
             log.error("job %s failed: %s", out.name, err)
             return None
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
         _remove_unstarted_run(cfg)
         sys.exit(f"error: {err}")
     except Exception as err:

@@ -47,3 +47,13 @@ def test_truncated_checkpoint_says_so(tmp_path):
 def test_missing_checkpoint(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         read_checkpoint(tmp_path / "nope.ckpt")
+
+
+def test_task_test_with_a_damaged_checkpoint_is_one_error_line_and_leaves_no_run(cli, tmp_path):
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"\x00" * 64)
+    result = cli("task=test", "+experiment=smoke", f"ckpt={junk}", f"paths.root_dir={tmp_path}")
+    assert result.returncode != 0
+    assert result.stderr.strip().splitlines()[-1].startswith("error: checkpoint") and "Traceback" not in result.stderr
+    runs = tmp_path / "outputs" / "runs" / "smoke"
+    assert not runs.exists() or not any(runs.iterdir()), "a run that never started leaves no folder"

@@ -55,7 +55,7 @@ def test_predict_bad_inputs_have_clear_messages(cli, tmp_path, toy_checkpoint):
     junk = tmp_path / "junk.ckpt"
     junk.write_bytes(b"not a checkpoint")
     result = cli("task=predict", f"ckpt={junk}", f"input={empty}", f"paths.root_dir={tmp_path}")
-    assert result.returncode != 0 and "cannot be read safely" in result.stderr
+    assert result.returncode != 0 and "is not a torch checkpoint" in result.stderr
 
 
 def test_checkpoint_cannot_instantiate_arbitrary_targets(tmp_path, toy_checkpoint):

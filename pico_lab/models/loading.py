@@ -8,6 +8,8 @@ checkpoint cannot make us instantiate an arbitrary callable.
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -44,15 +46,36 @@ def check_targets(config: dict, where: str) -> None:
 
 
 def read_checkpoint(path: str | Path) -> dict:
+    """The checkpoint's dict, read weights-only; a :class:`CheckpointError` (one line) says what is wrong."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
+        raise CheckpointError(f"checkpoint {path} does not exist" + (" (a directory)" if path.is_dir() else ""))
+    size = path.stat().st_size
+    if size == 0:
+        raise CheckpointError(f"checkpoint {path} is empty (0 bytes)")
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(
+            f"checkpoint {path} is not a torch checkpoint ({size} bytes, not the zip archive torch.save writes): "
+            "truncated, or another kind of file"
+        )
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # truncated, not a torch file, or holding non-tensor objects
-        raise CheckpointError(f"checkpoint {path} cannot be read safely (weights_only=True): {err}") from err
-    if "state_dict" not in checkpoint or "config" not in checkpoint.get("hyper_parameters", {}):
-        raise CheckpointError(f"checkpoint {path} was not written by pico_lab task=train (no state_dict/config)")
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(
+            f"checkpoint {path} holds objects other than tensors and plain containers, which PiCo-Lab never writes "
+            "and never unpickles (it loads weights only): not a checkpoint of task=train"
+        ) from err
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as err:
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"checkpoint {path} cannot be read ({size} bytes; truncated or damaged?): {reason}"
+        ) from err
+    if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
+        raise CheckpointError(f"checkpoint {path} was not written by PiCo-Lab task=train (no state_dict)")
+    if "config" not in checkpoint.get("hyper_parameters", {}):
+        raise CheckpointError(
+            f"checkpoint {path} was not written by PiCo-Lab task=train (no hyper_parameters.config for the model)"
+        )
     return checkpoint
 
 

@@ -10,6 +10,7 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from pico_lab.models.loading import read_checkpoint
 from pico_lab.registry import register
 from pico_lab.tasks.common import ConfigError, build_module, build_trainer, find_evaluator, output_dir
 
@@ -56,6 +57,8 @@ def train(cfg: DictConfig) -> dict:
             log.info("resume=true: no unfinished run of %s found; starting fresh", cfg.experiment_name)
         else:
             log.info("resume=true: continuing from %s", ckpt)
+    if ckpt:
+        read_checkpoint(ckpt)  # a damaged file is one clear error before anything heavy is built
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
@@ -74,6 +77,7 @@ def test(cfg: DictConfig) -> dict:
     """Test the weights in ``ckpt=PATH`` on the datamodule's test split."""
     if not cfg.get("ckpt"):
         raise ConfigError("task=test needs ckpt=PATH (a checkpoint written by task=train)")
+    read_checkpoint(cfg.ckpt)  # a damaged file is one clear error before anything heavy is built
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
