@@ -19,7 +19,7 @@ from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_prediction
 from pico_lab.evaluation.predictions import load_predictions
 from pico_lab.evaluation.tables import write_tables
 from pico_lab.registry import register
-from pico_lab.reports.figures import write_run_figures
+from pico_lab.reports.figures import run_figures, save_figures
 from pico_lab.tasks.common import ConfigError
 
 log = logging.getLogger(__name__)
@@ -32,8 +32,9 @@ def report_run(run: Path) -> list[Path]:
     metrics = evaluate_predictions(pred, settings or EvaluationSettings(), pred.meta.get("image_threshold"))
     metrics["predictions"] = "predictions"
     metrics["evaluator_sigma"] = pred.meta.get("evaluator_sigma", 0.0)
+    figures = run_figures(pred)  # first: a figure that cannot be drawn stops the report before it writes anything
     (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return [run / "metrics.json", *write_tables(metrics, run), *write_run_figures(pred, run)]
+    return [run / "metrics.json", *write_tables(metrics, run), *save_figures(figures, run)]
 
 
 def report_sweep(sweep: Path) -> list[Path]:
