@@ -76,3 +76,57 @@ def test_onnx_export_reproduces_the_anomaly_map(tmp_path, toy_checkpoint):
     got = session.run(["anomaly_map"], {"image": example.numpy()})[0]
     assert got.shape == expected.shape
     assert np.abs(got - expected).max() < 1e-3
+
+
+def test_predict_lists_every_skipped_file_and_never_collides_names(cli, tmp_path, toy_checkpoint):
+    images = tmp_path / "mixed"
+    images.mkdir()
+    rng = np.random.default_rng(1)
+    picture = (rng.random((30, 40, 3)) * 255).astype(np.uint8)
+    cv2.imwrite(str(images / "x.png"), picture)
+    cv2.imwrite(str(images / "x.jpg"), picture)
+    cv2.imwrite(str(images / "y.png"), picture[:, ::-1])
+    (images / "notes.txt").write_text("not an image")
+    good = cv2.imencode(".png", picture)[1].tobytes()
+    (images / "broken.png").write_bytes(good[: len(good) // 3])
+    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "predicted 3 image(s) in 1 batch(es), skipped 2" in result.stdout
+    (table,) = tmp_path.rglob("predictions.csv")
+    out = table.parent
+    skipped = (out / "skipped.txt").read_text()
+    assert "notes.txt: not an image file" in skipped and "broken.png: not a readable image" in skipped
+    overlays = sorted(p.name for p in (out / "overlays").iterdir())
+    assert overlays == ["x.jpg.png", "x.png.png", "y.png.png"], "x.jpg and x.png keep separate outputs"
+
+
+def test_predict_overlay_has_colour_bar_and_caption_on_one_scale(cli, tmp_path, toy_checkpoint):
+    from pico_lab.tasks.predict import colour_scale
+
+    low, high = colour_scale(threshold=0.4, maps=[np.array([0.1, 0.9]), np.array([0.3])])
+    assert (low + high) / 2 == pytest.approx(0.4), "the threshold sits mid-scale"
+    assert low <= 0.1 and high >= 0.9
+    images = tmp_path / "one"
+    images.mkdir()
+    cv2.imwrite(str(images / "a.png"), (np.random.default_rng(2).random((50, 60, 3)) * 255).astype(np.uint8))
+    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    (overlay,) = tmp_path.rglob("overlays/a.png.png")
+    picture = cv2.imread(str(overlay))
+    assert picture.shape[0] > 50 and picture.shape[1] > 60, "caption below, colour bar beside the image"
+    caption = picture[50:]
+    assert caption.std() > 0, "a caption is drawn (score, threshold, decision)"
+
+
+def test_onnx_carries_threshold_input_range_and_named_dims(tmp_path, toy_checkpoint):
+    import onnx
+
+    path = tmp_path / "model.onnx"
+    export_onnx(toy_checkpoint, path)
+    model = onnx.load(str(path))
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert {"image_threshold", "input_range", "input_size", "map_size", "model"} <= set(meta)
+    assert meta["input_range"] == "[0, 1]" and float(meta["image_threshold"]) == float(meta["image_threshold"])
+    dims = {o.name: [d.dim_param or d.dim_value for d in o.type.tensor_type.shape.dim] for o in model.graph.output}
+    assert dims["anomaly_map"][0] == "batch" and dims["pred_score"] == ["batch"]
+    assert not any(isinstance(d, str) and d.startswith("MatMul") for v in dims.values() for d in v)
