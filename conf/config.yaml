@@ -29,6 +29,7 @@ optimized_metric: null # a metric name: sweeps (Optuna) optimise its class mean 
 resume: false          # task=train: continue the newest unfinished run of this experiment
 input: null            # task=predict: an image file or a folder of images
 category: null         # task=predict | export: the class of the images (models with per-class memory banks: PatchCore)
+predict_batch_size: 16 # task=predict: images per forward pass
 run: null              # task=report: a run or sweep directory
 
 module:                # arguments of pico_lab.models.module.AnomalyModule besides the model

@@ -60,11 +60,38 @@ def export_onnx(
         str(path),
         input_names=["image"],
         output_names=["anomaly_map", "pred_score", "uncertainty"],
-        dynamic_axes={"image": {0: "batch"}},
+        dynamic_axes={"image": {0: "batch"}, "anomaly_map": {0: "batch"}, "pred_score": {0: "batch"},
+                      "uncertainty": {0: "batch"}},
         opset_version=opset,
         dynamo=False,
     )
+    describe_onnx(path, {
+        "image_threshold": f"{float(module.image_threshold):.9g}",
+        "input_range": "[0, 1]",
+        "input_layout": "float32 (batch, 3, height, width), RGB",
+        "input_size": f"{size}x{size}",
+        "map_size": f"{map_size}x{map_size}",
+        "decision": "anomalous iff pred_score > image_threshold (fixed on the validation split)",
+        "model": str(module.hparams["config"]["model"].get("_target_", "")),
+        "category": category or "",
+    })
     return wrapper, example
+
+
+def describe_onnx(path: Path, metadata: dict[str, str]) -> None:
+    """Metadata that travels with the file, and fixed names for the map's spatial dimensions."""
+    import onnx
+
+    model = onnx.load(str(path))
+    for key, value in metadata.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    for output in model.graph.output:
+        dims = output.type.tensor_type.shape.dim
+        for dim, name in zip(dims[1:], ("channel", "height", "width") if len(dims) == 4 else ()):
+            if dim.dim_param:  # a generated name such as MatMulanomaly_map_dim_2: name it
+                dim.dim_param = name
+    onnx.save(model, str(path))
 
 
 @register("task", "export")

@@ -1,9 +1,12 @@
 """``task=predict ckpt=PATH input=FOLDER_OR_IMAGE``: anomaly maps, scores and overlays for new images.
 
-Any size, grey or RGB(A), 8- or 16-bit; files that are not readable images are reported and
-skipped. Writes ``predictions.csv`` (path, score, uncertainty, threshold, decision), and per image
-``maps/<name>.png`` (the map, colour-coded) and ``overlays/<name>.png`` (over the input, at its size).
-The decision uses the threshold saved in the checkpoint (fixed on the validation split).
+Any size, grey or RGB(A), 8- or 16-bit; every file that is not a readable image is listed with its reason
+in ``skipped.txt``. Images run in batches of ``predict_batch_size``. Writes ``predictions.csv`` (path, score,
+uncertainty, threshold, decision), and per image ``maps/<name>.png`` (the map, colour-coded) and
+``overlays/<name>.png`` (over the input at its size, with a colour bar and a caption: score, threshold,
+decision), ``<name>`` being the input's path under ``input`` with its suffix kept (``x.jpg`` -> ``x.jpg.png``),
+so outputs never collide. All maps share one colour scale with the threshold at its middle. The decision
+uses the threshold saved in the checkpoint (fixed on the validation split).
 """
 
 from __future__ import annotations
@@ -28,15 +31,21 @@ log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 
 
-def list_images(source: Path) -> list[Path]:
+def list_images(source: Path) -> tuple[list[Path], list[str]]:
+    """(image files, skipped lines ``path: reason``) of a file or a folder (recursive, sorted)."""
     if source.is_file():
-        return [source]
+        return [source], []
     if not source.is_dir():
         raise ConfigError(f"input={source}: no such file or folder")
-    files = sorted(p for p in source.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    files, skipped = [], []
+    for path in sorted(p for p in source.rglob("*") if p.is_file()):
+        if path.suffix.lower() in IMAGE_SUFFIXES:
+            files.append(path)
+        else:
+            skipped.append(f"{path}: not an image file (suffix {path.suffix or 'none'!r})")
     if not files:
         raise ConfigError(f"input={source}: no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in this folder")
-    return files
+    return files, skipped
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -57,9 +66,43 @@ def read_rgb(path: Path) -> np.ndarray:
     return np.clip(data, 0.0, 1.0)
 
 
+def colour_scale(threshold: float, maps: list[np.ndarray]) -> tuple[float, float]:
+    """One (low, high) for every map: the threshold in the middle, wide enough for every map's values."""
+    lo = min(float(np.min(m)) for m in maps)
+    hi = max(float(np.max(m)) for m in maps)
+    if math.isnan(threshold):
+        return lo, max(hi, lo + 1e-12)
+    half = max(threshold - lo, hi - threshold, 1e-12)
+    return threshold - half, threshold + half
+
+
 def colourise(anomaly_map: np.ndarray, low: float, high: float) -> np.ndarray:
     scaled = np.clip((anomaly_map - low) / max(high - low, 1e-12), 0, 1)
     return cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_JET)  # BGR
+
+
+def annotated_overlay(rgb: np.ndarray, colour: np.ndarray, low: float, high: float, caption: str) -> np.ndarray:
+    """The map over the image, a colour bar (low .. high) on the right and the caption below (BGR uint8)."""
+    h, w = rgb.shape[:2]
+    full = cv2.resize(colour, (w, h), interpolation=cv2.INTER_LINEAR)
+    base = cv2.cvtColor((rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
+    overlay = cv2.addWeighted(base, 0.55, full, 0.45, 0)
+    bar_w, text_w = max(6, w // 20), 70
+    ramp = np.linspace(1.0, 0.0, h, dtype=np.float32)[:, None].repeat(bar_w, axis=1)
+    bar = np.full((h, bar_w + text_w, 3), 255, np.uint8)
+    bar[:, :bar_w] = cv2.applyColorMap((ramp * 255).astype(np.uint8), cv2.COLORMAP_JET)
+    for y, value in ((10, high), (h // 2 + 4, (low + high) / 2), (h - 3, low)):
+        cv2.putText(bar, f"{value:.3g}", (bar_w + 3, y), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+    panel = np.concatenate([overlay, bar], axis=1)
+    strip = np.full((22, panel.shape[1], 3), 255, np.uint8)
+    cv2.putText(strip, caption, (3, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([panel, strip], axis=0)
+
+
+def output_name(path: Path, source: Path) -> str:
+    """The input's path under ``source`` with ``/`` -> ``__`` and its suffix kept, + ``.png``."""
+    relative = path.relative_to(source).as_posix() if path != source else path.name
+    return relative.replace("/", "__") + ".png"
 
 
 def chosen_model(cfg: DictConfig) -> dict | None:
@@ -82,37 +125,43 @@ def predict(cfg: DictConfig) -> list[dict]:
     image_size = int(config["data"].get("image_size", 224))
     map_size = int(config["data"].get("mask_size", image_size))
     threshold = float(module.image_threshold)
-    files = list_images(Path(cfg.input))
+    source = Path(cfg.input)
+    files, skipped = list_images(source)
     out = output_dir(cfg)
     (out / "maps").mkdir(parents=True, exist_ok=True)
     (out / "overlays").mkdir(parents=True, exist_ok=True)
-    rows, skipped = [], []
-    for path in track(files, description="predict"):
+    images = []
+    for path in files:
         try:
-            rgb = read_rgb(path)
+            images.append((path, read_rgb(path)))
         except ValueError as err:
-            log.warning("skipped %s", err)
             skipped.append(str(err))
-            continue
-        image = torch.from_numpy(cv2.resize(rgb, (image_size, image_size), interpolation=cv2.INTER_AREA))
-        batch = {"image": image.permute(2, 0, 1)[None].contiguous(), "mask": torch.zeros(1, 1, map_size, map_size)}
+    for line in skipped:
+        log.warning("skipped %s", line)
+    results, batch_size, batches = [], max(1, int(cfg.get("predict_batch_size") or 16)), 0
+    for start in track(range(0, len(images), batch_size), description="predict"):
+        chunk = images[start : start + batch_size]
+        stacked = np.stack([cv2.resize(rgb, (image_size,) * 2, interpolation=cv2.INTER_AREA) for _, rgb in chunk])
+        batch = {"image": torch.from_numpy(stacked).permute(0, 3, 1, 2).contiguous(),
+                 "mask": torch.zeros(len(chunk), 1, map_size, map_size)}
         if cfg.get("category"):
-            batch["category"] = [str(cfg.category)]
+            batch["category"] = [str(cfg.category)] * len(chunk)
         with torch.no_grad():
             result = module(batch)
-        anomaly_map = result["anomaly_map"][0, 0].float().numpy()
-        score, uncertainty = float(result["pred_score"][0]), float(result["uncertainty"][0])
-        stem = (
-            path.relative_to(cfg.input).with_suffix("").as_posix().replace("/", "__")
-            if path != Path(cfg.input)
-            else path.stem
-        )
-        colour = colourise(anomaly_map, float(anomaly_map.min()), max(threshold, float(anomaly_map.max())))
-        cv2.imwrite(str(out / "maps" / f"{stem}.png"), colour)
-        full = cv2.resize(colour, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
-        base = cv2.cvtColor((rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
-        cv2.imwrite(str(out / "overlays" / f"{stem}.png"), cv2.addWeighted(base, 0.55, full, 0.45, 0))
+        batches += 1
+        for i, (path, rgb) in enumerate(chunk):
+            results.append((path, rgb, result["anomaly_map"][i, 0].float().numpy(), float(result["pred_score"][i]),
+                            float(result["uncertainty"][i])))
+    low, high = colour_scale(threshold, [r[2] for r in results]) if results else (0.0, 1.0)
+    rows = []
+    for path, rgb, anomaly_map, score, uncertainty in results:
+        name = output_name(path, source)
         decision = "n/a" if math.isnan(threshold) else ("anomalous" if score > threshold else "normal")
+        relation = "" if math.isnan(threshold) else (" > " if score > threshold else " <= ")
+        caption = f"score {score:.4g}{relation}threshold {threshold:.4g}: {decision}"
+        colour = colourise(anomaly_map, low, high)
+        cv2.imwrite(str(out / "maps" / name), colour)
+        cv2.imwrite(str(out / "overlays" / name), annotated_overlay(rgb, colour, low, high, caption))
         rows.append(
             {
                 "path": str(path),
@@ -132,5 +181,5 @@ def predict(cfg: DictConfig) -> list[dict]:
         writer.writerows(rows)
     if skipped:
         (out / "skipped.txt").write_text("\n".join(skipped) + "\n")
-    print(f"predicted {len(rows)} image(s), skipped {len(skipped)}; outputs in {out}")
+    print(f"predicted {len(rows)} image(s) in {batches} batch(es), skipped {len(skipped)}; outputs in {out}")
     return rows
