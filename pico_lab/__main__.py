@@ -26,6 +26,7 @@ from omegaconf import DictConfig
 from pico_lab import CONF_DIR, registry
 from pico_lab.data.errors import DataError
 from pico_lab.models.loading import CheckpointError
+from pico_lab.progress import quiet_third_party
 from pico_lab.tasks.common import ConfigError
 
 #: Errors a user can cause (a config value, a data file, a checkpoint): one ``error:`` line, exit code 1,
@@ -68,6 +69,7 @@ def _in_sweep() -> bool:
 
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
+    quiet_third_party()
     try:
         task = registry.get("task", cfg.task)
     except registry.RegistryError as err:

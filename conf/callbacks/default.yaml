@@ -6,8 +6,12 @@ model_checkpoint:
   save_last: true
   save_top_k: 0
   every_n_train_steps: 50    # last.ckpt mid-epoch too, so a killed run resumes where it was
-progress_bar:
-  _target_: lightning.pytorch.callbacks.RichProgressBar
+progress_bar:           # Lightning's rich bar in a terminal; none when output is redirected (see progress_log)
+  _target_: pico_lab.progress.TerminalProgressBar
+progress_log:           # plain lines in the terminal and in __main__.log: step/max, loss, it/s, ETA; test images
+  _target_: pico_lab.progress.ProgressLog
+  every_n_steps: 25
+  every_n_batches: 20
 evaluator:              # metrics.json, metrics_per_class.{csv,md}, predictions/ (README "Evaluation")
   _target_: pico_lab.evaluation.evaluator.Evaluator
   output_dir: ${paths.output_dir}

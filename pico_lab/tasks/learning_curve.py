@@ -81,7 +81,7 @@ def _fit(seg: DictConfig, ckpt: Path | None, save_to: Path) -> float:
     trainer = build_trainer(seg)
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None, weights_only=True)
     save_to.parent.mkdir(parents=True, exist_ok=True)
-    trainer.save_checkpoint(save_to)
+    trainer.save_checkpoint(save_to, weights_only=False)  # optimiser and loop state: the next segment resumes it
     return time.perf_counter() - start
 
 
@@ -97,7 +97,7 @@ def _validate_and_test(seg: DictConfig, ckpt: Path) -> tuple[float, float, dict]
     trainer = build_trainer(seg)
     results = trainer.validate(module, datamodule=datamodule, verbose=False)
     val_loss = float(results[0].get("val/loss", float("nan"))) if results else float("nan")
-    trainer.save_checkpoint(ckpt)  # with the validation threshold, as task=train's last.ckpt
+    trainer.save_checkpoint(ckpt, weights_only=False)  # with the validation threshold, as task=train's last.ckpt
     trainer.test(module, datamodule=datamodule, verbose=False)
     metrics = json.loads((Path(seg.paths.output_dir) / "metrics.json").read_text())
     return val_loss, time.perf_counter() - start, metrics

@@ -67,7 +67,7 @@ def train(cfg: DictConfig) -> dict:
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
     trainer.validate(module, datamodule=datamodule, verbose=False)
-    trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt")
+    trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt", weights_only=False)  # full: resumable
     trainer.test(module, datamodule=datamodule)
     return _finish(cfg, trainer)
 
