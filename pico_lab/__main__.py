@@ -20,11 +20,13 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from pico_lab import CONF_DIR, registry
 from pico_lab.data.errors import DataError
+from pico_lab.errors import instantiation_message, override_hints
 from pico_lab.models.loading import CheckpointError
 from pico_lab.progress import quiet_third_party
 from pico_lab.tasks.common import ConfigError
@@ -85,6 +87,17 @@ def main(cfg: DictConfig):
     (out / "error.txt").unlink(missing_ok=True)
     try:
         result = task(cfg)
+    except InstantiationException as err:  # a config node that cannot be built: the user's own error class
+        cause = err.__cause__
+        message = str(cause) if isinstance(cause, USER_ERRORS) else instantiation_message(err, cfg)
+        if sweep:
+            (out / "error.txt").write_text(f"{type(cause or err).__name__}: {message}\n")
+            log.error("job %s failed: %s", out.name, message)
+            return None
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        _remove_unstarted_run(cfg)
+        sys.exit(f"error: {message}")
     except USER_ERRORS as err:
         if sweep:
             (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
@@ -119,5 +132,16 @@ def _optimized_value(metrics: dict | None, name: str) -> float:
     return float("nan") if value is None else float(value)
 
 
+def cli() -> None:
+    """The console entry point: Hydra's ``main``, plus did-you-mean hints when Hydra refuses the command line."""
+    try:
+        main()
+    except SystemExit as stop:
+        if stop.code not in (0, None) and not isinstance(stop.code, str):  # Hydra's own composition errors
+            for hint in override_hints([a for a in sys.argv[1:] if not a.startswith("-")]):
+                print(hint, file=sys.stderr)
+        raise
+
+
 if __name__ == "__main__":
-    main()
+    cli()

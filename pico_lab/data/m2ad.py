@@ -308,6 +308,11 @@ class M2ADDataModule(RecordDataModule):
     ) -> None:
         super().__init__(**loader_kwargs)
         self.root = str(root)
+        if not self.creates_root and not Path(self.root).is_dir():  # before any model is built
+            raise DataError(
+                f"data.root={self.root}: no such directory; expected an M2AD-layout root "
+                "<root>/<Class>/{Good,NG,GT}/<object>/A000_I01.png"
+            )
         self.categories = list(categories) if categories else None
         self.views = list(views) if views else None
         self.illuminations = list(illuminations) if illuminations else None
@@ -316,6 +321,9 @@ class M2ADDataModule(RecordDataModule):
         self.verify = verify
         self.require_masks = require_masks
         self.on_error = on_error
+
+    #: Whether the module makes its root itself on first use (PiCo-Sim renders it); else it must exist.
+    creates_root = False
 
     def describe(self) -> str:
         return f"M2AD reader ({self.root})"

@@ -18,6 +18,8 @@ from pico_lab.registry import register
 class PicoSimDataModule(M2ADDataModule):
     """Render-if-absent PiCo-Sim (``sim``: the generation config) read as M2AD layout."""
 
+    creates_root = True  # rendered on first use
+
     def __init__(self, data_dir: str, sim: dict | None = None, render_processes: int = 2, **reader_kwargs) -> None:
         """``render_processes``: parallel render processes when the set must be made (bytes do not depend on it)."""
         from pico_lab.sim.dataset import SimDatasetConfig

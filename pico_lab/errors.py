@@ -1,0 +1,105 @@
+"""One-line messages for errors a user causes in a config (typos, wrong types), with suggestions."""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+import re
+
+from hydra.errors import InstantiationException
+from hydra.utils import get_object
+
+_UNEXPECTED = re.compile(r"unexpected keyword argument '([^']+)'")
+_TARGET = re.compile(r"Error in call to target '([^']+)'")
+_KEY = re.compile(r"full_key: (\S+)")
+
+
+def did_you_mean(word: str, options) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``options``, or ``""``."""
+    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+_SIMPLE = {"int": int, "float": (int, float), "bool": bool, "str": str}
+
+
+def mistyped_argument(node, target: str, key: str) -> str | None:
+    """``key.arg='abc' is a str; Target expects int`` for the first plain-typed argument given a wrong type."""
+    try:
+        parameters = inspect.signature(get_object(target)).parameters
+    except (ValueError, TypeError, ImportError, AttributeError):
+        return None
+    if not isinstance(node, dict):
+        return None
+    for name, value in node.items():
+        parameter = parameters.get(name)
+        annotation = getattr(parameter, "annotation", None)
+        kind = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", None)
+        wanted = _SIMPLE.get(kind or "")
+        if wanted is None or value is None:
+            continue
+        if not isinstance(value, wanted) or (kind != "bool" and isinstance(value, bool)):
+            return f"{key}.{name}={value!r} is a {type(value).__name__}; {target.rsplit('.', 1)[-1]} expects {kind}"
+    return None
+
+
+def instantiation_message(err: InstantiationException, cfg=None) -> str:
+    """Hydra's "Error in call to target ..." as one line naming the config key: a keyword suggestion for an
+    unknown argument, the key and expected type for a mistyped one (``cfg``: the run's config)."""
+    text = str(err)
+    cause = err.__cause__
+    target = _TARGET.search(text)
+    key = _KEY.search(text)
+    where = f"{key.group(1)}" if key else (target.group(1) if target else "a config node")
+    detail = f"{type(cause).__name__}: {cause}" if cause is not None else text.splitlines()[0]
+    unexpected = _UNEXPECTED.search(str(cause or text))
+    if unexpected and target:
+        try:
+            parameters = inspect.signature(get_object(target.group(1))).parameters
+        except (ValueError, TypeError, ImportError, AttributeError):
+            parameters = {}
+        hint = did_you_mean(unexpected.group(1), parameters)
+        detail = f"{where}.{unexpected.group(1)} is not an argument of {target.group(1)}{hint}"
+        return detail
+    if cfg is not None and key and target:
+        from omegaconf import OmegaConf
+
+        node = OmegaConf.select(cfg, key.group(1))
+        typed = mistyped_argument(OmegaConf.to_container(node, resolve=False) if node is not None else None,
+                                  target.group(1), key.group(1))
+        if typed:
+            return typed
+    return f"cannot build {where} ({target.group(1) if target else '?'}): {' '.join(detail.split())}"
+
+
+def override_hints(overrides: list[str]) -> list[str]:
+    """After Hydra refused the command line: a did-you-mean line per unknown group option or config key."""
+    from pico_lab.configs import compose_config, group_options
+
+    hints, plain = [], []
+    for override in overrides:
+        if "=" not in override or override.startswith(("hydra.", "-")):
+            continue
+        key, value = override.split("=", 1)
+        group = key.lstrip("+~").split("@")[0]
+        options = group_options(group) if "." not in group else []
+        if options:
+            if value not in options and "," not in value:
+                hints.append(f"hint: {key}={value}: no such option{did_you_mean(value, options)}; "
+                             f"options: {', '.join(options)}")
+        elif not key.startswith(("+", "~")):
+            plain.append((key, override))
+    if plain:
+        try:
+            cfg = compose_config([o for o in overrides if o not in {p for _, p in plain}])
+        except Exception:  # noqa: BLE001 - the hints are best effort; Hydra's own message stands
+            return hints
+        from omegaconf import OmegaConf
+
+        for key, _ in plain:
+            parent, _, leaf = key.rpartition(".")
+            node = OmegaConf.select(cfg, parent) if parent else cfg
+            if node is not None and OmegaConf.is_dict(node) and leaf not in node:
+                hints.append(f"hint: {key} is not a key of {parent or 'the config'}"
+                             f"{did_you_mean(leaf, [str(k) for k in node.keys()])}")
+    return hints
