@@ -72,6 +72,8 @@ def _in_sweep() -> bool:
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     quiet_third_party()
+    log.info("data in %s, outputs in %s (PICO_LAB_HOME or the checkout; paths.root_dir overrides)",
+             cfg.paths.data_dir, cfg.paths.outputs_dir)
     try:
         task = registry.get("task", cfg.task)
     except registry.RegistryError as err:

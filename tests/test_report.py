@@ -35,3 +35,38 @@ def test_report_on_a_dir_without_predictions_names_the_expected_files(cli, tmp_p
     result = cli("task=report", f"run={tmp_path}", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0
     assert "predictions/{predictions.csv,maps.npy,masks.npy,meta.json}" in result.stderr
+
+
+def test_report_from_another_directory_rebuilds_identical_figures(cli, tmp_path):
+    """Predictions v2 store image paths relative to the data root recorded in meta.json: a run started with a
+    relative data.root is reported byte-identically from any working directory (and a v1 table still loads)."""
+    import json
+    import shutil
+
+    from test_data_m2ad import make_m2ad
+
+    from pico_lab.evaluation.predictions import load_predictions
+
+    work = tmp_path / "work"
+    make_m2ad(work / "M2AD", classes=("Cube",), good=7, ng=3)
+    args = ["model=toy", "data=m2ad", "data.root=M2AD", "data.image_size=24", "data.mask_size=24",
+            "data.num_workers=0", "trainer.max_steps=2", "trainer.precision=32-true",
+            f"paths.root_dir={tmp_path}", f"hydra.run.dir={tmp_path / 'run'}"]
+    trained = cli(*args, cwd=work)
+    assert trained.returncode == 0, trained.stderr[-3000:]
+    run = tmp_path / "run"
+    meta = json.loads((run / "predictions" / "meta.json").read_text())
+    assert meta["version"] == 2 and meta["data_root"] == str((work / "M2AD").resolve())
+    stored = (run / "predictions" / "predictions.csv").read_text()
+    assert "Cube/Good/" in stored and str(work) not in stored, "paths relative to the data root"
+    assert load_predictions(run / "predictions").table["path"].map(lambda p: p.startswith(str(work))).all()
+    figure = (run / "qualitative.png").read_bytes()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    again = cli("task=report", f"run={run}", f"paths.root_dir={tmp_path}", cwd=elsewhere)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert (run / "qualitative.png").read_bytes() == figure
+    shutil.move(str(work / "M2AD"), str(tmp_path / "moved"))  # images gone: one error line, nothing overwritten
+    refused = cli("task=report", f"run={run}", f"paths.root_dir={tmp_path}", cwd=elsewhere)
+    assert refused.returncode != 0 and refused.stderr.strip().splitlines()[-1].startswith("error: cannot read image")
+    assert (run / "qualitative.png").read_bytes() == figure

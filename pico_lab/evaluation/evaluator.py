@@ -108,9 +108,16 @@ class Evaluator(L.Callback):
             outputs = {**outputs, "anomaly_map": gaussian_smooth(maps[:, 0] if maps.ndim == 4 else maps, self.sigma)}
         self._writer.append(outputs)
 
+    @staticmethod
+    def _data_root(trainer: L.Trainer) -> str | None:
+        """The data module's root, absolute (predictions store image paths relative to it)."""
+        root = getattr(getattr(trainer, "datamodule", None), "root", None)
+        return str(Path(root).resolve()) if root else None
+
     def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         threshold = self._threshold(pl_module)
-        meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma, "settings": asdict(self.settings)}
+        meta = {"image_threshold": threshold, "evaluator_sigma": self.sigma, "settings": asdict(self.settings),
+                "data_root": self._data_root(trainer)}
         types = self._read_defect_types(trainer)
         if types:  # kept with the predictions, so task=report recomputes the per-type block from them alone
             meta["defect_types"] = [[c, o, t] for (c, o), t in sorted(types.items())]

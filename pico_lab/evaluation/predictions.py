@@ -1,4 +1,4 @@
-"""The per-image predictions file set every test run writes (framework-independent, format v1).
+"""The per-image predictions file set every test run writes (framework-independent, format v2).
 
 Directory ``<run dir>/predictions/``:
 
@@ -36,7 +36,8 @@ from pico_lab.metrics.arrays import PredictionArrays
 from pico_lab.metrics.errors import MetricInputError
 from pico_lab.metrics.keys import stable_keys
 
-FORMAT, VERSION = "pico-lab-predictions", 1
+FORMAT, VERSION = "pico-lab-predictions", 2
+READABLE_VERSIONS = (1, 2)
 STRING_COLUMNS = ("path", "mask_path", "category", "object", "view", "illumination")
 INT_COLUMNS = ("label", "object_label")
 FLOAT_COLUMNS = ("pred_score", "uncertainty")
@@ -136,6 +137,10 @@ class PredictionWriter:
         self._maps.close()
         self._masks.close()
         table = pd.DataFrame(self.records)
+        root = (meta or {}).get("data_root")
+        if root:
+            for column in ("path", "mask_path"):
+                table[column] = [relative_to_root(v, root) for v in table[column]]
         table.insert(0, "index", np.arange(len(table)))
         table.to_csv(self.directory / TABLE, index=False)
         info = {
@@ -187,6 +192,22 @@ class Predictions:
         )
 
 
+def relative_to_root(path: str, root: str) -> str:
+    """``path`` relative to ``root`` (POSIX) when it lies under it; else unchanged (empty, in-memory, elsewhere)."""
+    if not path or "://" in path:
+        return path
+    try:
+        return Path(path).resolve().relative_to(Path(root)).as_posix()
+    except ValueError:
+        return path
+
+
+def resolve_from_root(path: str, root: str) -> str:
+    if not path or "://" in path or Path(path).is_absolute():
+        return path
+    return str(Path(root) / path)
+
+
 def read_table(path: Path) -> pd.DataFrame:
     """``predictions.csv`` with string columns kept as strings (``007`` stays ``"007"``, ``""`` stays ``""``)."""
     return pd.read_csv(path, dtype={c: str for c in STRING_COLUMNS}, keep_default_na=False, na_values={})
@@ -199,11 +220,16 @@ def load_predictions(directory: str | Path) -> Predictions:
         if not (directory / name).is_file():
             raise FileNotFoundError(f"{directory / name} is missing: not a complete {FORMAT} directory")
     meta = json.loads((directory / META).read_text())
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
+    if meta.get("format") != FORMAT or meta.get("version") not in READABLE_VERSIONS:
         raise MetricInputError(
-            f"{directory / META}: format {meta.get('format')!r} v{meta.get('version')}, expected {FORMAT!r} v{VERSION}"
+            f"{directory / META}: format {meta.get('format')!r} v{meta.get('version')}, expected {FORMAT!r} "
+            f"v{' or v'.join(map(str, READABLE_VERSIONS))}"
         )
     table = read_table(directory / TABLE)
+    if meta.get("version", 1) >= 2 and meta.get("data_root"):
+        for column in ("path", "mask_path"):
+            if column in table.columns:
+                table[column] = [resolve_from_root(v, meta["data_root"]) for v in table[column]]
     absent = [c for c in COLUMNS if c not in table.columns]
     if absent:
         raise MetricInputError(f"{directory / TABLE} lacks columns {absent}")
@@ -244,6 +270,10 @@ def merge_shards(shards: Sequence[str | Path], directory: str | Path, dedupe: bo
     masks.close()
     table = table.drop(columns=["_shard", "_row"])
     table["index"] = np.arange(len(table))
+    root = parts[0].meta.get("data_root")
+    if root:  # the shards were read with resolved paths: store them relative again
+        for column in ("path", "mask_path"):
+            table[column] = [relative_to_root(v, root) for v in table[column]]
     table.to_csv(directory / TABLE, index=False)
     meta = dict(parts[0].meta, num_images=len(table), merged_from=len(parts), duplicates_dropped=dropped)
     (directory / META).write_text(json.dumps(meta, indent=2))
