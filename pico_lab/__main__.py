@@ -43,6 +43,10 @@ def _remove_unstarted_run(cfg: DictConfig) -> None:
     out = Path(cfg.paths.output_dir)
     if out.is_dir() and all(p.name == ".hydra" or p.suffix == ".log" for p in out.iterdir()):
         shutil.rmtree(out)
+        outputs = Path(cfg.paths.outputs_dir).resolve()
+        for parent in (out.parent, out.parent.parent):  # runs/<experiment>/ and runs/ when they are left empty
+            if parent.is_dir() and parent.resolve() != outputs and not any(parent.iterdir()):
+                parent.rmdir()
 
 
 AS_RUN = "as_run"  # .hydra/as_run/: the Hydra files a finished sweep job ran with

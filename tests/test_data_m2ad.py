@@ -218,7 +218,7 @@ def test_bad_input_is_one_clear_error_naming_the_file(m2ad, case):
         scan_m2ad(m2ad)
     message = str(info.value)
     assert str(m2ad / where) in message and words in message, message
-    assert "on_error=skip" in message
+    assert "data.on_error=skip" in message
 
 
 @pytest.mark.parametrize("case", sorted(BAD_INPUTS))

@@ -41,3 +41,11 @@ def test_wrong_type_names_the_key_and_the_expected_type(cli, tmp_path):
     result = cli("+experiment=smoke", "model.width=abc", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0
     assert result.stderr.strip().splitlines()[-1] == "error: model.width='abc' is a str; ToyAutoencoder expects int"
+
+
+def test_list_and_unknown_task_leave_no_empty_run_folders(cli, tmp_path):
+    assert cli("task=list", f"paths.root_dir={tmp_path}").returncode == 0
+    bad = cli("task=lsit", f"paths.root_dir={tmp_path}")
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines()[-1].startswith("error: task=lsit")
+    runs = tmp_path / "outputs" / "runs"
+    assert not runs.exists() or not any(runs.iterdir()), f"left behind: {list(runs.rglob('*'))}"

@@ -57,7 +57,7 @@ class ProblemLog:
             tail = f"\n  ... and {more} more problem(s)" if more > 0 else ""
             raise DataError(
                 f"{self.source}: {len(self.problems)} problem(s) in the data set:\n  {lines}{tail}\n"
-                "(set on_error=skip to skip the affected files and log a count instead)"
+                "(set data.on_error=skip to skip the affected files and log a count instead)"
             )
         for kind, count in sorted(self.counts.items()):
             example = next(p for p in self.problems if p.kind == kind)

@@ -163,7 +163,13 @@ class Evaluator(L.Callback):
         if buffer is None:
             return None
         value = float(torch.as_tensor(buffer).float().item())
-        return value if math.isfinite(value) else None
+        if not math.isfinite(value):
+            log.warning(
+                "no image threshold: the validation split gave no scores (no validation images? data.val_fraction, "
+                "data.on_error=skip); decision metrics (accuracy, TPR, TNR) are null, ranking metrics are unaffected"
+            )
+            return None
+        return value
 
     def _evaluate(self, world_size: int, threshold: float | None) -> dict:
         if world_size > 1:
