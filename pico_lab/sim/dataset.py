@@ -441,5 +441,26 @@ def ensure_dataset(cfg: SimDatasetConfig, data_dir: Path, processes: int = 1) ->
         if held.get("config_hash") == cfg.config_hash():
             return root
     log.info("rendering PiCo-Sim %r into %s (cached there for later runs)", cfg.name, root)
-    generate(cfg, root, processes=processes)
+    generate(cfg, root, on_object=RenderProgress(cfg, root), processes=processes)
     return root
+
+
+class RenderProgress:
+    """``on_object`` callback: a log line about every 5 % of the objects (done / total, objects/s, ETA)."""
+
+    def __init__(self, cfg: SimDatasetConfig, root: Path) -> None:
+        plan = [(c, p[0]) for c in cfg.categories for p in cfg.object_plan(c)]
+        self.total = len(plan)
+        self.done = sum(_progress_path(root, c, name).exists() for c, name in plan)
+        self.start, self.start_done = time.perf_counter(), self.done
+        self.every = max(1, self.total // 20)
+        if self.done:
+            log.info("rendering: %d of %d objects already done (an interrupted run goes on)", self.done, self.total)
+
+    def __call__(self, record: dict) -> None:
+        self.done += 1
+        if self.done % self.every and self.done != self.total:
+            return
+        rate = (self.done - self.start_done) / max(time.perf_counter() - self.start, 1e-9)
+        left = (self.total - self.done) / rate if rate > 0 else float("nan")
+        log.info("rendering: %d/%d objects, %.2f objects/s, ETA %d s", self.done, self.total, rate, left)

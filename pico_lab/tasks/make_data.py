@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 def make_data(cfg: DictConfig) -> dict:
     """Render, resume or reuse the configured PiCo-Sim set; returns a summary."""
     from pico_lab.data.pico_sim import PicoSimDataModule
-    from pico_lab.sim.dataset import SimDatasetConfig, generate
+    from pico_lab.sim.dataset import RenderProgress, SimDatasetConfig, generate
 
     target = cfg.data.get("_target_")
     wanted = f"{PicoSimDataModule.__module__}.{PicoSimDataModule.__qualname__}"
@@ -38,32 +38,25 @@ def make_data(cfg: DictConfig) -> dict:
         raise ConfigError(str(err)) from err
     root = Path(cfg.data.data_dir) / sim.directory_name()
     total = len(sim.categories) * (sim.good_objects + sim.ng_objects)
-    done = {"n": 0}
     per_object = len(sim.views) * len(sim.illuminations)
     start = time.perf_counter()
-
-    def progress(record: dict) -> None:
-        done["n"] += 1
-        if done["n"] % 10 == 0 or done["n"] == total:
-            rate = done["n"] * per_object / (time.perf_counter() - start)
-            print(f"  rendered {record['category']}/{record['status']}/{record['object']} "
-                  f"({done['n']} objects this run, {rate:.1f} images/s)", flush=True)
-
     print(f"PiCo-Sim {sim.name!r}: {total} objects, {total * per_object} images -> {root}", flush=True)
+    progress = RenderProgress(sim, root)  # log lines: objects done / total, objects/s, ETA
     manifest = generate(sim, root, on_object=progress, processes=int(cfg.data.get("render_processes", 1)))
     seconds = time.perf_counter() - start
+    rendered = progress.done - progress.start_done
     summary = {
         "root": str(root),
         "config_hash": manifest["config_hash"],
         "num_images": manifest["num_images"],
-        "objects_rendered": done["n"],
+        "objects_rendered": rendered,
         "seconds": round(seconds, 1),
-        "images_per_second": round(done["n"] * per_object / seconds, 1) if done["n"] else None,
+        "images_per_second": round(rendered * per_object / seconds, 1) if rendered else None,
         "contact_sheets": sorted(str(p) for p in (root / "_contact_sheets").glob("*.png")),
     }
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     (out / "make_data.json").write_text(json.dumps(summary, indent=2))
-    state = "rendered" if done["n"] else "already complete (cached)"
+    state = "rendered" if rendered else "already complete (cached)"
     print(f"PiCo-Sim set {state}: {summary['num_images']} images in {root} ({seconds:.1f} s)")
     return summary
