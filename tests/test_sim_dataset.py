@@ -149,6 +149,7 @@ def test_make_data_cli(cli, tmp_path, capsys):
     summary = json.loads((tmp_path / "run" / "make_data.json").read_text())
     assert summary["num_images"] == 4 and Path(summary["root"]).parent == tmp_path
     assert (Path(summary["root"]) / "Ring/GT/001/A270_mask.png").exists()
+    assert "rendering: 2/2 objects" in (tmp_path / "run" / "__main__.log").read_text()  # progress in the log file
     # the same config again (in-process, same task function): the cached set is reused
     from pico_lab.configs import compose_config
     from pico_lab.tasks.common import ConfigError
