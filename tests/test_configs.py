@@ -92,7 +92,8 @@ def test_experiment_composes(option, tmp_path):
 
 
 def test_every_group_directory_is_known():
-    known = set(PLUGIN_GROUPS) | set(PRIMARY_GROUPS) | {"paths", "hydra", "experiment", "ablation", "hparams_search"}
+    known = set(PLUGIN_GROUPS) | set(PRIMARY_GROUPS) | {"paths", "hydra", "experiment", "ablation", "hparams_search",
+                                                         "schedule"}
     unexpected = [g for g in _all_groups() if g not in known and g.split("/")[0] not in known]
     assert not unexpected, f"config groups nobody tests: {unexpected}"
 
@@ -112,3 +113,13 @@ def test_every_plugin_has_a_config_and_every_config_a_plugin():
                 entry = registry.find_target(target) if target else None
                 assert entry is not None, f"{group}/{option}.yaml targets {target!r}, which is not a registered plugin"
                 assert entry.kind == kind, f"{group}/{option}.yaml targets a {entry.kind} plugin, expected a {kind}"
+
+
+@pytest.mark.parametrize("option", group_options("schedule"))
+def test_schedule_option_replaces_the_protocol_schedule(option, tmp_path):
+    cfg = _compose(["model=dinomaly", f"+schedule={option}"], tmp_path)
+    scheduler = instantiate(cfg.scheduler)
+    import torch
+
+    optimizer = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    assert scheduler(optimizer, total_steps=100, **({"stop_step": 100} if option == "wsd" else {})) is not None

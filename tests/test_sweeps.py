@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
 
 TABLE = [
@@ -41,3 +43,15 @@ def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
     assert (ok_job / ".hydra" / "config.yaml").read_text() == as_run, "the finished job's config was overwritten"
     assert "elsewhere" in (bad_job / ".hydra" / "config.yaml").read_text()  # the job that ran again: its new config
     assert (bad_job / "error.txt").is_file(), "the failing job ran again and failed again"
+
+
+def test_main_defaults_grid_tables_the_validation_loss_per_grid_point(cli, tmp_path):
+    sweep = tmp_path / "grid"
+    result = cli("+experiment=main_defaults", "model=toy", "data=synthetic", "trainer.max_steps=3",
+                 "trainer.precision=32-true",
+                 f"hydra.sweep.dir={sweep}", f"paths.root_dir={tmp_path}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    table = (sweep / "main_defaults.md").read_text()
+    assert "validation.loss" in table and "+schedule=cosine" in table and "+schedule=wsd" in table
+    for job in sweep.glob("*schedule*"):
+        assert json.loads((job / "metrics.json").read_text())["validation"]["loss"] is not None

@@ -23,6 +23,16 @@ from pico_lab.reports.tables import mean_std, write_table
 log = logging.getLogger(__name__)
 
 
+def metric_value(metrics: dict, name: str):
+    """A class-mean test metric (``O-AUROC``) or a dotted path into ``metrics.json`` (``validation.loss``)."""
+    if name in metrics.get("mean", {}):
+        return metrics["mean"][name]
+    node = metrics
+    for part in name.split("."):
+        node = node.get(part) if isinstance(node, dict) else None
+    return node
+
+
 def summary_frame(
     records: list[JobRecord],
     row_key: str,
@@ -30,10 +40,15 @@ def summary_frame(
     row_order: list[str] | None = None,
     labels: dict[str, str] | None = None,
 ) -> pd.DataFrame:
-    """One row per ``row_key`` value: mean ± std over its jobs of each metric's class mean."""
+    """One row per ``row_key`` value: mean ± std over its jobs of each metric's class mean.
+
+    ``row_key``: a dotted config key, or ``overrides`` (the job's sweep overrides, e.g. one row per grid point).
+    """
     groups: dict[str, list[JobRecord]] = {}
     for record in records:
-        groups.setdefault(str(record.value(row_key, "?")), []).append(record)
+        key = (",".join(o for o in record.overrides if not o.startswith("+experiment=")) if row_key == "overrides"
+               else str(record.value(row_key, "?")))
+        groups.setdefault(key, []).append(record)
     order = [r for r in (row_order or []) if r in groups] + sorted(set(groups) - set(row_order or []))
     rows = []
     for key in order:
@@ -41,7 +56,7 @@ def summary_frame(
         done = [j for j in jobs if j.ok]
         row: dict[str, Any] = {"variant": (labels or {}).get(key, key)}
         for metric in metrics:
-            values = [j.metrics["mean"].get(metric) for j in done]
+            values = [metric_value(j.metrics, metric) for j in done]
             values = [v for v in values if v is not None]
             row[metric] = mean_std(values) if values else "failed" if not done else "n/a"
         row["runs"] = f"{len(done)}/{len(jobs)}" + (" (failed: see sweep_summary.md)" if len(done) < len(jobs) else "")

@@ -17,12 +17,17 @@ from pico_lab.tasks.common import ConfigError, build_module, build_trainer, find
 log = logging.getLogger(__name__)
 
 
-def _finish(cfg: DictConfig, trainer: L.Trainer) -> dict:
+def _finish(cfg: DictConfig, trainer: L.Trainer, validation: dict | None = None) -> dict:
+    """``metrics.json``: the evaluator's test metrics, plus ``validation`` (the validation loss and threshold,
+    the only numbers configurations are chosen on)."""
     evaluator = find_evaluator(trainer)
     metrics = evaluator.metrics if evaluator else {}
     out = output_dir(cfg)
     if not evaluator:  # still leave a metrics.json: the callback-metrics of the test loop
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    if validation:
+        metrics = {**metrics, "validation": validation}
+    if validation or not evaluator:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     log.info("outputs written to %s", out)
     return metrics
@@ -66,10 +71,18 @@ def train(cfg: DictConfig) -> dict:
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None, weights_only=True)
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
-    trainer.validate(module, datamodule=datamodule, verbose=False)
+    results = trainer.validate(module, datamodule=datamodule, verbose=False)
     trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt", weights_only=False)  # full: resumable
     trainer.test(module, datamodule=datamodule)
-    return _finish(cfg, trainer)
+    return _finish(cfg, trainer, validation_summary(results, module))
+
+
+def validation_summary(results: list[dict] | None, module) -> dict:
+    """``{"loss": val/loss or None, "image_threshold": ...}`` of a finished ``trainer.validate``."""
+    loss = (results or [{}])[0].get("val/loss")
+    threshold = float(module.image_threshold)
+    return {"loss": None if loss is None else float(loss),
+            "image_threshold": threshold if threshold == threshold else None}
 
 
 @register("task", "test")
