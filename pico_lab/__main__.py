@@ -93,9 +93,12 @@ def main(cfg: DictConfig):
     (out / "error.txt").unlink(missing_ok=True)
     try:
         result = task(cfg)
-    except InstantiationException as err:  # a config node that cannot be built: the user's own error class
-        cause = err.__cause__
-        message = str(cause) if isinstance(cause, USER_ERRORS) else instantiation_message(err, cfg)
+    except (InstantiationException, *USER_ERRORS) as err:  # errors the user can cause: one line
+        cause = err.__cause__ if isinstance(err, InstantiationException) else err
+        if isinstance(err, InstantiationException):
+            message = str(cause) if isinstance(cause, USER_ERRORS) else instantiation_message(err, cfg)
+        else:
+            message = str(err)
         if sweep:
             (out / "error.txt").write_text(f"{type(cause or err).__name__}: {message}\n")
             log.error("job %s failed: %s", out.name, message)
@@ -104,15 +107,6 @@ def main(cfg: DictConfig):
             raise
         _remove_unstarted_run(cfg)
         sys.exit(f"error: {message}")
-    except USER_ERRORS as err:
-        if sweep:
-            (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
-            log.error("job %s failed: %s", out.name, err)
-            return None
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        _remove_unstarted_run(cfg)
-        sys.exit(f"error: {err}")
     except Exception as err:
         if not sweep:
             raise
