@@ -50,7 +50,7 @@ class PairedDataset(Dataset):
             "view": [[j for j in by_light[(r.category, r.object, r.illumination)] if j != i]
                      for i, r in enumerate(base.records)],
         }
-        kinds = ("illumination", "view") if mode == "mixed" else (mode,)
+        kinds = self.kinds()
         lonely = [i for i in range(len(base.records)) if not any(self._partners[k][i] for k in kinds)]
         if lonely:
             example = base.records[lonely[0]]
