@@ -167,7 +167,12 @@ def learning_curve(cfg: DictConfig) -> dict:
             seg = _segment_cfg(cfg, point_dir, budget, budget, horizon)
             log.info("learning curve: branch %d -> %d (decay), then validate and test", start, budget)
             branch_ckpt = point_dir / "checkpoints" / "last.ckpt"
-            branch_seconds = _fit(seg, main_ckpt, branch_ckpt) if start < budget else 0.0
+            branch_seconds = 0.0
+            if start < budget:
+                branch_seconds = _fit(seg, main_ckpt, branch_ckpt)
+            else:  # decay_fraction 0: the main run's checkpoint is the point
+                branch_ckpt.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(main_ckpt, branch_ckpt)
             val_loss, test_seconds, metrics = _validate_and_test(seg, branch_ckpt)
             shutil.rmtree(point_dir / "predictions", ignore_errors=True)  # ~0.5 GB per point; metrics stay
             point = {"steps": budget, **{m: metrics["mean"][m] for m in METRICS}, "val_loss": val_loss,
