@@ -139,6 +139,17 @@ def write_curve(frame: pd.DataFrame, directory: Path, title: str) -> None:
     plt.close(fig)
 
 
+def model_name(cfg: DictConfig) -> str:
+    """The ``model=`` choice (``dinomaly``) when Hydra runs the task, else the model class."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        choice = HydraConfig.get().runtime.choices.get("model")
+        if choice:
+            return str(choice)
+    return cfg.model._target_.rsplit(".", 1)[-1]
+
+
 @register("task", "learning_curve")
 def learning_curve(cfg: DictConfig) -> dict:
     """Main run + one decayed branch per budget; ``learning_curve.{csv,md,png}`` in the output directory."""
@@ -180,7 +191,7 @@ def learning_curve(cfg: DictConfig) -> dict:
             point_file.write_text(json.dumps(point, indent=2))
         points.append(json.loads(point_file.read_text()))
         frame = curve_frame(points)
-        name = cfg.model._target_.rsplit(".", 1)[-1]
+        name = model_name(cfg)
         write_curve(frame, out, f"Learning curve: {name}, {cfg.protocol_name} optimiser, WSD schedule")
         log.info("learning curve so far:\n%s", frame.to_string(index=False))
     return {"points": points}
