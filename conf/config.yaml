@@ -14,6 +14,9 @@ defaults:
   - _self_
   - optional hparams_search: null   # e.g. hparams_search=pico_optuna (Optuna sweeper); after _self_
 
+hydra:
+  searchpath: ${pico_lab_plugin_configs:}   # the conf/ package of every installed plugin (README "Writing a plugin")
+
 # The main job's budget (python -m pico_lab): fixed optimiser steps (200 x 16 images, 1.4 epochs of the
 # small set: what fits the 10-minute bound on 2 CPU cores), bf16 on CPU.
 trainer:

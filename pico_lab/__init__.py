@@ -18,4 +18,23 @@ def home() -> Path:
     return Path(env).expanduser().resolve() if env else CONF_DIR.parent
 
 
+def plugin_config_dirs() -> list[str]:
+    """``pkg://<package>.conf`` of every installed ``pico_lab.plugins`` entry point that ships a ``conf`` package:
+    the config search path of external plugins (``hydra.searchpath`` in ``conf/config.yaml``), so their YAML
+    composes without a command-line ``hydra.searchpath``."""
+    import importlib.util
+    from importlib.metadata import entry_points
+
+    found = []
+    for ep in entry_points(group="pico_lab.plugins"):
+        package = ep.value.split(":")[0].split(".")[0]
+        try:
+            if importlib.util.find_spec(f"{package}.conf") is not None:
+                found.append(f"pkg://{package}.conf")
+        except (ImportError, ValueError):
+            continue
+    return found
+
+
 OmegaConf.register_new_resolver("pico_lab_home", lambda: str(home()), replace=True)
+OmegaConf.register_new_resolver("pico_lab_plugin_configs", plugin_config_dirs, replace=True)

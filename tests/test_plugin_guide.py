@@ -1,9 +1,12 @@
-"""The README's plugin-author guide, executed: an external package found through its entry point."""
+"""The README's plugin-author guide, executed as written: a separate package installed with pip (offline),
+found through its entry point, its configs on the search path without ``hydra.searchpath``."""
 
 from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 from conftest import REPO
@@ -11,35 +14,36 @@ from conftest import REPO
 FILE_BLOCK = re.compile(r"<!-- file: (?P<path>[^ ]+) -->\n```\w*\n(?P<body>.*?)```", re.S)
 
 
-def _install_readme_plugin(root: Path) -> None:
-    """Write the README's file blocks and a dist-info with the entry point (what pip would make)."""
+def _install_readme_plugin(source: Path, site: Path) -> None:
+    """Write the README's file blocks into ``source`` and pip-install them into ``site`` (no index, no network)."""
     blocks = FILE_BLOCK.findall((REPO / "README.md").read_text())
-    assert len(blocks) >= 3, "README plugin guide lost its file blocks"
+    assert {rel for rel, _ in blocks} >= {"pyproject.toml", "pico_lab_gamma/__init__.py", "pico_lab_gamma/gamma.py",
+                                          "pico_lab_gamma/conf/stage/photometric/gamma.yaml"}
     for rel, body in blocks:
-        (root / rel).parent.mkdir(parents=True, exist_ok=True)
-        (root / rel).write_text(body)
-    entry = re.search(r'\[project.entry-points."pico_lab.plugins"\]\n(\w+) = "(\w+)"', (REPO / "README.md").read_text())
-    assert entry, "README lost the entry-point declaration"
-    dist = root / "pico_lab_gamma-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: pico-lab-gamma\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text(f"[pico_lab.plugins]\n{entry.group(1)} = {entry.group(2)}\n")
+        (source / rel).parent.mkdir(parents=True, exist_ok=True)
+        (source / rel).write_text(body)
+    install = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-index", "--no-build-isolation", "--no-deps",
+         "--target", str(site), str(source)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert install.returncode == 0, install.stdout[-2000:] + install.stderr[-2000:]
+    assert (site / "pico_lab_gamma" / "conf" / "stage" / "photometric" / "gamma.yaml").is_file(), "YAML installed"
 
 
-def test_external_plugin_is_discovered_listed_and_runs(cli, tmp_path):
-    pkg_root = tmp_path / "site"
-    _install_readme_plugin(pkg_root)
-    env = {"PYTHONPATH": str(pkg_root)}
-    search = "hydra.searchpath=[pkg://pico_lab_gamma.conf]"
+def test_external_plugin_is_installed_discovered_listed_and_runs(cli, tmp_path):
+    site = tmp_path / "site"
+    _install_readme_plugin(tmp_path / "src", site)
+    env = {"PYTHONPATH": str(site)}
 
-    listing = cli("task=list", search, f"paths.root_dir={tmp_path}", env=env)
+    listing = cli("task=list", f"paths.root_dir={tmp_path}", env=env)
     assert listing.returncode == 0, listing.stderr[-3000:]
     line = next(row for row in listing.stdout.splitlines() if " gamma " in row)
     assert line.split()[:2] == ["stage", "gamma"] and "stage/photometric/gamma.yaml" in line
+    assert "Warning" not in listing.stderr or "__init__" not in listing.stderr
 
     run = cli(
         "+experiment=smoke",
-        search,
         "stage/photometric@model.photometric=gamma",
         "model.photometric.gamma=0.6",
         f"paths.root_dir={tmp_path}",
