@@ -56,6 +56,8 @@ def test_primary_group_option_composes_and_instantiates(group, option, tmp_path)
     cfg = _compose([f"{group}={option}", *extra], tmp_path)
     if group == "trainer" and cfg.trainer.accelerator == "gpu" and not torch.cuda.is_available():
         cfg.trainer.accelerator = "cpu"  # no GPU here: every other argument is still checked
+    if group == "data" and cfg.data.get("root") and not getattr(get_object(cfg.data._target_), "creates_root", True):
+        Path(cfg.data.root).mkdir(parents=True, exist_ok=True)  # a reader's root must exist (checked at construction)
     if group == "protocol":  # a global config: it sets the optimiser and scheduler partials
         assert cfg.protocol_name == option and instantiate(cfg.optimizer) is not None
         return
