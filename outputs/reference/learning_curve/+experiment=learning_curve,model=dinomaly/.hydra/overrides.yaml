@@ -1,0 +1,2 @@
+- model=dinomaly
+- +experiment=learning_curve
