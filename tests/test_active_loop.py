@@ -98,7 +98,7 @@ def trained(tmp_path_factory):
             "data.num_workers=0",
             "data.batch_size=8",
             "data.val_fraction=0.3",
-            "trainer.max_epochs=12",
+            "trainer.max_epochs=14",  # 12 before the last incomplete batch of an epoch was dropped
             *QUIET_RUN,
             f"paths.output_dir={out}",
             f"paths.root_dir={root}",

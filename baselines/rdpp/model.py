@@ -139,6 +139,10 @@ class RDPP(AnomalyModel):
         outputs["student"] = self.decoder(self.ocbe(projected), [tuple(f.shape[-2:]) for f in teacher])
         return outputs
 
+    def validation_losses(self, batch: dict, step: int) -> dict[str, Tensor]:
+        """None: RD++'s objective needs the training forward's synthetic anomalies and noisy projections."""
+        return {}
+
     def predict(self, batch: dict) -> dict[str, Tensor]:
         outputs = self(batch)
         teacher, student = outputs["teacher"], outputs["student"]

@@ -80,6 +80,10 @@ class AnomalyModel(nn.Module):
         outputs = self(batch)
         return {name: loss.weight * loss(outputs, batch, step) for name, loss in self.losses.items()}
 
+    def validation_losses(self, batch: dict, step: int) -> dict[str, Tensor]:
+        """The training objective on a validation batch (eval mode); ``{}`` where it is not defined there."""
+        return self.compute_losses(batch, step)
+
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]
 

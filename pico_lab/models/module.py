@@ -143,9 +143,10 @@ class AnomalyModule(L.LightningModule):
         if self.model.losses and not self.model.training_free:
             # The training objective on held-out normal objects (eval mode, partners included when the
             # validation loader pairs): the only signal schedules and learning rates are chosen on.
-            terms = self.model.compute_losses(batch, step=self.global_step)
-            total = torch.stack([t.detach().float() for t in terms.values()]).sum()
-            self.log("val/loss", total, batch_size=len(batch["image"]), sync_dist=self.trainer.world_size > 1)
+            terms = self.model.validation_losses(batch, step=self.global_step)
+            if terms:
+                total = torch.stack([t.detach().float() for t in terms.values()]).sum()
+                self.log("val/loss", total, batch_size=len(batch["image"]), sync_dist=self.trainer.world_size > 1)
 
     def on_validation_epoch_end(self) -> None:
         if self._val_scores:

@@ -33,9 +33,8 @@ def report_run(run: Path) -> list[Path]:
     metrics["predictions"] = "predictions"
     metrics["evaluator_sigma"] = pred.meta.get("evaluator_sigma", 0.0)
     figures = run_figures(pred)  # first: a figure that cannot be drawn stops the report before it writes anything
-    previous = json.loads((run / "metrics.json").read_text()) if (run / "metrics.json").is_file() else {}
-    if "validation" in previous:  # not recomputable from test predictions: kept
-        metrics["validation"] = previous["validation"]
+    if pred.meta.get("validation"):  # the validation loss and threshold travel with the predictions
+        metrics["validation"] = pred.meta["validation"]
     (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return [run / "metrics.json", *write_tables(metrics, run), *save_figures(figures, run)]
 

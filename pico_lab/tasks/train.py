@@ -27,6 +27,9 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, validation: dict | None = None)
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     if validation:
         metrics = {**metrics, "validation": validation}
+        meta = out / "predictions" / "meta.json"
+        if meta.is_file():  # with the predictions too, so task=report rebuilds metrics.json with it
+            meta.write_text(json.dumps({**json.loads(meta.read_text()), "validation": validation}, indent=2))
     if validation or not evaluator:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     log.info("outputs written to %s", out)
