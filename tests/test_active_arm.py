@@ -91,3 +91,22 @@ def test_a_defective_case_is_rebuilt_identically_and_its_mask_follows_the_pose(e
     assert a.mask.any()  # the +x defect side faces the camera at 270 degrees
     _, back = env.move(Pose(90.0))
     assert not back.mask.any()  # ... and is hidden by the object itself at 90 degrees
+
+
+def test_the_surface_model_projects_onto_the_object_and_follows_the_pose(env):
+    """The class's defect-free template at the object's known pose, through the inspection camera: the points
+    it calls visible land on the rendered silhouette, and turning the object half a turn shows other points."""
+    first = env.reset(_case(Pose(0.0)))
+    model = env.coverage_model()
+    visible = model.visible(Pose(0.0))
+    assert 0.15 * model.size < visible.sum() < 0.7 * model.size
+    _, pixel = model._view(Pose(0.0))
+    on_object = first.foreground[pixel[visible, 1], pixel[visible, 0]]
+    assert on_object.mean() > 0.85, on_object.mean()
+    opposite = model.visible(Pose(180.0))
+    assert (visible & opposite).sum() < 0.25 * visible.sum()
+    reliable = model.reliable(Pose(0.0), first.image, first.foreground)
+    assert not (reliable & ~visible).any() and reliable.sum() > 0.3 * visible.sum()
+    glare = first.image.copy()
+    glare[first.foreground] = 255  # the whole object washed out: nothing is seen reliably
+    assert not model.reliable(Pose(0.0), glare, first.foreground).any()

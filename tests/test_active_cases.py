@@ -124,3 +124,37 @@ def test_the_recorded_commit_is_the_code_repository_and_says_when_it_is_dirty(tm
     (tmp_path / "plugin.py").write_text("")
     commit, dirty = _git_commit(tmp_path)
     assert commit == f"{head}-dirty" and sorted(d.split()[-1] for d in dirty) == ["code.py", "plugin.py"]
+
+
+def test_hard_case_kinds_have_their_quotas_and_prefixes_stay_balanced():
+    from pico_lab.active.cases import alternate_kinds, kind_of
+    from pico_lab.active.hard_cases import kind_quotas, lacking_kinds
+
+    assert kind_quotas(200) == {"hidden": 50, "washed_out": 50, "nuisance": 100}
+    assert kind_quotas(2) == {"hidden": 1, "washed_out": 0, "nuisance": 1}
+    assert lacking_kinds(kind_quotas(8), {"hidden": 2}, 1) == ("washed_out",)
+    assert lacking_kinds(kind_quotas(8), {"hidden": 1}, 1) == ("washed_out", "hidden")
+    assert lacking_kinds(kind_quotas(8), {"hidden": 2, "washed_out": 2}, 1) == ()
+    assert [kind_of(1, r) for r in ("occluded", "glare", "shadow")] == ["hidden", "washed_out", "washed_out"]
+    assert kind_of(0, "glare") == "nuisance"
+    made = [Case(f"c{k}", "e", "Plate", f"NG/{k}", 1, Pose(0.0), "X01", "r", kind=kind)
+            for k, kind in enumerate(["hidden"] * 3 + ["washed_out"] * 3)]
+    assert [c.kind for c in alternate_kinds(made)] == ["hidden", "washed_out"] * 3
+
+
+def test_the_defect_shadow_fraction_makes_a_washed_out_start():
+    import numpy as np
+
+    from pico_lab.active.hard_cases import HardCaseCriteria, defect_visible, hard_reason, view_stats
+
+    criteria = HardCaseCriteria()
+    rgb = np.full((32, 32, 3), 120, np.uint8)
+    lit = rgb.copy()
+    rgb[8:20, 8:20] = 10  # a cast shadow over the defect (a shadowless render shows it lit)
+    defect = np.zeros((32, 32), bool)
+    defect[10:18, 10:18] = True
+    stats = view_stats(rgb, defect, np.ones((32, 32), bool), criteria, shadowless=lit)
+    assert stats["defect_shadow"] == 1.0 and hard_reason(stats, 1, criteria) == "shadow"
+    assert not defect_visible(stats, criteria)
+    clear = view_stats(lit, defect, np.ones((32, 32), bool), criteria, shadowless=lit)
+    assert clear["defect_shadow"] == 0.0 and hard_reason(clear, 1, criteria) is None

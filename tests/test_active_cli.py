@@ -1,7 +1,8 @@
 """``python -m pico_lab +experiment=active`` end to end on a tiny PiCo-Sim set (real MuJoCo, Lightning).
 
-One run trains the (toy) default first, generates 2 hard cases per environment, runs all five
-policies on ``sim_arm`` and ``replay`` and writes the table, both figures and the strips.
+One run trains the (toy) default first, generates 2 hard cases and 4 normal calibration cases per
+environment, runs all seven policies on ``sim_arm`` and ``replay`` and writes the tables, both figures
+and the strips.
 """
 
 from __future__ import annotations
@@ -33,9 +34,10 @@ TINY = [
     "callbacks.evaluator.bootstrap_samples=0",
     "callbacks.evaluator.figures=false",
     "active.num_cases=2",
+    "active.calibration.num_cases=4",
     "active.strip_cases=1",
 ]
-POLICIES = ["passive", "random", "coverage", "uncertainty_greedy", "oracle"]
+POLICIES = ["passive", "paper", "paper_map", "evidence_seeking", "random", "coverage", "oracle"]
 
 
 def replay_passive_only(root, ckpt, name: str, *extra: str):
@@ -72,11 +74,14 @@ def test_one_command_writes_the_table_both_figures_and_strips(run):
         "active.csv",
         "active.tex",
         "active_tests.md",
+        "active_kinds.md",
         "fig6a_uncertainty.png",
         "fig6b_accuracy.png",
         "calibration.json",
         "cases_sim_arm.json",
         "cases_replay.json",
+        "calibration_cases_sim_arm.json",
+        "calibration_cases_replay.json",
     ):
         assert (out / name).is_file(), name
     for env in ("sim_arm", "replay"):
@@ -85,12 +90,14 @@ def test_one_command_writes_the_table_both_figures_and_strips(run):
     table = (out / "active.md").read_text()
     assert "oracle (upper bound)" in table and "Acc@3 % [95% CI]" in table
     metrics = json.loads((out / "metrics.json").read_text())
-    assert len(metrics["rows"]) == 2 * (1 + 4 * 2)  # per env: passive once, the others under both rules
+    assert len(metrics["rows"]) == 2 * len(POLICIES)
+    assert {(r["policy"], r["protocol"], r["uncertainty"]) for r in metrics["rows"] if r["env"] == "sim_arm"} >= {
+        ("paper", "paper", "eq7"), ("paper_map", "paper", "map"), ("evidence_seeking", "evidence", "map")}
     assert metrics["run"]["commit"] and metrics["run"]["wall_seconds"] > 0
     assert "no ckpt given" in result.stdout  # the default model was trained first
 
 
-def test_cases_come_first_and_calibration_from_validation(run):
+def test_cases_come_first_and_thresholds_from_normal_calibration_trajectories(run):
     _, out, _ = run
     ckpt = out / "train" / "checkpoints" / "last.ckpt"
     assert ckpt.is_file()
@@ -100,8 +107,16 @@ def test_cases_come_first_and_calibration_from_validation(run):
         assert payload["settings"]["seed"] == 0 and payload["settings_hash"]
         assert (out / f"cases_{env}.json").stat().st_mtime < ckpt.stat().st_mtime  # fixed before the model existed
     calibration = json.loads((out / "calibration.json").read_text())
-    assert calibration["split"] == "val" and calibration["threshold_source"] == "checkpoint"
-    assert calibration["tau"] > 0 and calibration["num_images"] > 0
+    for env in ("sim_arm", "replay"):
+        cal = calibration[env]
+        assert set(cal["tau"]) == {"eq7", "map"} and cal["cases"] > 0 and cal["false_positive_rate"] == 0.05
+        assert set(cal["thresholds"]) == set(POLICIES) and all(len(t) == 4 for t in cal["thresholds"].values())
+        cases = json.loads((out / f"calibration_cases_{env}.json").read_text())["cases"]
+        test = {(c["category"], c["object"], c["recipe"].get("seed")) for c in
+                json.loads((out / f"cases_{env}.json").read_text())["cases"]}
+        assert all(c["label"] == 0 for c in cases)
+        assert not {(c["category"], c["object"], c["recipe"].get("seed")) for c in cases} & test
+    assert set(calibration["sim_arm"]["rigs"]) <= {"X01", "X02"}  # the hard-case rigs (the default)
 
 
 def test_every_episode_records_poses_uncertainty_scores_and_decisions(run):
@@ -109,13 +124,11 @@ def test_every_episode_records_poses_uncertainty_scores_and_decisions(run):
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert len(records) == 2 * len(POLICIES) * 2
     for record in records:
-        assert record["failure"] is None
-        assert set(record["decisions"]) == {"min_uncertainty", "max_score"}
-        assert all(len(v) == 4 for v in record["decisions"].values())
-        assert all(set(step) >= {"pose", "uncertainty", "score"} for step in record["steps"])
-        assert record["correct"]["min_uncertainty"][-1] == int(
-            record["decisions"]["min_uncertainty"][-1] == record["label"]
-        )
+        assert record["failure"] is None and record["kind"] in {"hidden", "washed_out", "nuisance"}
+        assert len(record["decisions"]) == 4 and len(record["statistics"]) == 4
+        keys = {"pose", "uncertainty", "score", "uncertainties", "coverage"}
+        assert all(set(step) >= keys for step in record["steps"])
+        assert record["correct"][-1] == int(record["decisions"][-1] == record["label"])
         if record["env"] == "sim_arm":
             for step in record["steps"][1:]:
                 assert step["move"]["settle_seconds"] > 0 and step["move"]["orientation_error_deg"] < 1.0

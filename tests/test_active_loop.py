@@ -9,6 +9,7 @@ says so). A toy autoencoder is trained on it by the real ``task=train`` (Lightni
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf, open_dict
 
-from pico_lab.active.calibration import Calibration, calibrate
+from pico_lab.active.calibration import Calibration, decision_thresholds, start_calibration
 from pico_lab.active.cases import Case
 from pico_lab.active.env import EnvContext
 from pico_lab.active.loop import LoopSettings, decide, run_case
@@ -29,6 +30,7 @@ from pico_lab.configs import compose_config
 from pico_lab.data.m2ad import official_split
 from pico_lab.models.loading import load_module
 from plugins.policies.coverage import CoveragePolicy
+from plugins.policies.evidence_seeking import EvidenceSeekingPolicy
 from plugins.policies.oracle import OraclePolicy
 from plugins.policies.passive import PassivePolicy
 from plugins.policies.random_views import RandomPolicy
@@ -114,13 +116,17 @@ def trained(tmp_path_factory):
 
     datamodule = instantiate(config, _convert_="all")
     datamodule.setup("validate")
-    calibration = calibrate(scorer, datamodule.val_records, 0.9, float(module.image_threshold), 0.99)
     env = ReplayEnv()
-    env.setup(EnvContext(data=config))
+    env.setup(EnvContext(data=config, validation=list(datamodule.val_records)))
+    calibration_cases, _ = env.calibration_cases(200, seed=1, rigs=None)
+    unbounded = LoopSettings({}, (math.inf,) * 4)
+    starts, _ = run_policy(env, PassivePolicy(), "passive", scorer, calibration_cases, unbounded, seed=0)
+    calibration = start_calibration(starts, 0.9, 0.05, ["I01", "I02"])
     goods = sorted(obj for _, obj in env._objects if obj.startswith("Good/"))
     return {
         "scorer": scorer,
         "calibration": calibration,
+        "calibration_cases": calibration_cases,
         "env": env,
         "datamodule": datamodule,
         "goods": goods,
@@ -142,59 +148,108 @@ def _case(obj: str, view: int, light: str, label: int) -> Case:
     )
 
 
-def _settings(trained, **kw) -> LoopSettings:
+def _thresholds(trained, policy: Policy, name: str = "policy") -> tuple[float, ...]:
+    """The policy's thresholds per budget from its own normal calibration trajectories (5 % FPR)."""
     cal = trained["calibration"]
-    return LoopSettings(kw.pop("tau", cal.tau), cal.threshold, **kw)
+    policy.setup(cal)
+    normal, _ = run_policy(trained["env"], policy, name, trained["scorer"], trained["calibration_cases"],
+                           LoopSettings(cal.tau, (math.inf,) * 4), seed=0)
+    return tuple(decision_thresholds(normal, 3, 0.05))
 
 
-def test_decide_follows_the_stated_rules():
+def _settings(trained, tau: float | None = None, thresholds=None, **kw) -> LoopSettings:
+    cal = trained["calibration"]
+    taus = dict(cal.tau) if tau is None else {"eq7": tau, "map": tau}
+    return LoopSettings(taus, tuple(thresholds or (math.inf,) * 4), **kw)
+
+
+def test_decide_follows_the_stated_protocols():
     u, s = [0.9, 0.5, 0.7, 0.6], [0.1, 0.2, 0.8, 0.3]
-    assert decide(u, s, 3, tau=0.55, threshold=0.25, rule="min_uncertainty") == (0, 1)  # first view with U < tau
-    assert decide(u, s, 3, tau=0.1, threshold=0.25, rule="min_uncertainty") == (0, 1)  # lowest U visited
-    assert decide(u, s, 3, tau=0.1, threshold=0.25, rule="max_score") == (1, 2)  # highest score visited
-    assert decide(u, s, 0, tau=0.1, threshold=0.25, rule="max_score") == (0, 0)  # budget 0: the first view
-    assert decide(u, s, 1, tau=0.1, threshold=0.15, rule="max_score") == (1, 1)
-    with pytest.raises(ValueError, match="rule"):
+    assert decide(u, s, 3, tau=0.55, threshold=0.25, protocol="paper") == (0, 1)  # first view with U < tau
+    assert decide(u, s, 3, tau=0.1, threshold=0.25, protocol="paper") == (0, 1)  # none: the lowest U visited
+    assert decide(u, s, 3, tau=0.1, threshold=0.25, protocol="evidence") == (1, 2)  # the highest score visited
+    assert decide(u, s, 0, tau=0.1, threshold=0.25, protocol="evidence") == (0, 0)  # budget 0: the first view
+    assert decide(u, s, 1, tau=0.1, threshold=0.15, protocol="evidence") == (1, 1)
+    with pytest.raises(ValueError, match="protocol"):
         decide(u, s, 3, 0.1, 0.25, "vote")
 
 
-def test_calibration_uses_normal_validation_objects_only(trained):
-    cal, dm = trained["calibration"], trained["datamodule"]
+def test_thresholds_come_from_normal_objects_that_are_not_test_objects(trained):
+    cal, dm, cases = trained["calibration"], trained["datamodule"], trained["calibration_cases"]
     test_objects = {f"{r.category}/{r.object}" for r in dm.test_records}
     fit_objects = {f"{r.category}/{r.object}" for r in dm.train_records}
-    assert cal.objects and not set(cal.objects) & (test_objects | fit_objects)
-    assert cal.num_images == len(dm.val_records) and cal.threshold_source == "checkpoint"
-    own = [trained["scorer"](np.ascontiguousarray(cv2.imread(r.path)[..., ::-1])).uncertainty for r in dm.val_records]
-    assert cal.tau == pytest.approx(float(np.quantile(own, 0.9)), rel=1e-5)
-    assert set(cal.prior) == {"I01", "I02"} and set(cal.prior["I01"]) == {f"A{v:03d}" for v in VIEWS}
+    val_objects = {f"{r.category}/{r.object}" for r in dm.val_records}
+    assert cal.objects and set(cal.objects) <= val_objects and not set(cal.objects) & (test_objects | fit_objects)
+    assert all(c.label == 0 for c in cases) and cal.cases == len(cases)
+    own = [trained["scorer"](trained["env"].reset(c).image).uncertainties["eq7"] for c in cases]
+    assert cal.tau["eq7"] == pytest.approx(float(np.quantile(own, 0.9)), rel=1e-5)
+    assert set(cal.prior["eq7"]) == {"I01", "I02"}
+    thresholds = _thresholds(trained, EvidenceSeekingPolicy())
+    assert list(thresholds) == sorted(thresholds)  # a max over more views: a higher null quantile
+    passive = _thresholds(trained, PassivePolicy())
+    starts = [trained["scorer"](trained["env"].reset(c).image).score for c in cases]
+    assert passive[0] == float(np.quantile(starts, 0.95, method="higher"))
+    assert np.mean(np.array(starts) > passive[0]) <= 0.05
+    fake = [dataclasses.replace(r, label=1) for r in run_policy(
+        trained["env"], PassivePolicy(), "passive", trained["scorer"], cases[:2], LoopSettings({}, (math.inf,) * 4),
+        seed=0)[0]]
+    with pytest.raises(ValueError, match="normal"):
+        decision_thresholds(fake, 3, 0.05)
 
 
 def test_a_plainly_visible_defect_is_decided_at_step_zero(trained):
     env, scorer = trained["env"], trained["scorer"]
-    policy = UncertaintyGreedyPolicy()
-    policy.setup(trained["calibration"])
-    result = run_case(env, policy, "uncertainty_greedy", scorer, _case("NG/100", 0, "I01", 1), _settings(trained))
+    policy = UncertaintyGreedyPolicy()  # the paper's loop (Eq. 7)
+    thresholds = _thresholds(trained, policy, "paper")
+    case = _case("NG/100", 0, "I01", 1)
+    result = run_case(env, policy, "paper", scorer, case, _settings(trained, thresholds=thresholds))
     first = result.steps[0]
     assert first.defect_pixels == 36
-    assert first.uncertainty < trained["calibration"].tau  # a familiar view ...
-    assert first.score > trained["calibration"].threshold  # ... with plain defect evidence
+    assert first.uncertainty < trained["calibration"].tau["eq7"]  # a familiar view ...
+    assert first.score > thresholds[0]  # ... with plain defect evidence
     assert result.stop == "tau" and result.moves == 0 and env.log == [("observe", Pose(0.0))]
-    assert all(d == 1 for d in result.decisions["min_uncertainty"]) and result.correct("max_score")[0] == 1
+    assert result.decisions == [1, 1, 1, 1] and result.correct()[0] == 1
 
 
-@pytest.mark.parametrize("rule", ["min_uncertainty", "max_score"])
-def test_a_case_that_exhausts_its_moves_follows_the_stated_rule(trained, rule):
-    env, scorer, cal = trained["env"], trained["scorer"], trained["calibration"]
-    settings = _settings(trained, tau=-math.inf, rule=rule)  # no view is ever familiar enough
-    result = run_case(env, CoveragePolicy(), "coverage", scorer, _case("NG/101", 60, "I02", 1), settings)
+def test_a_policy_stops_once_a_view_scores_above_the_decision_threshold(trained):
+    env, scorer = trained["env"], trained["scorer"]
+    case = _case("NG/101", 120, "I02", 1)  # the defect shows only from A000
+    probe = run_case(env, RandomPolicy(), "random", scorer, case, _settings(trained, thresholds=(math.inf,) * 4))
+    scores = [s.score for s in probe.steps]
+    assert probe.stop in ("budget", "covered") and len(scores) >= 2
+    threshold = float(np.mean(sorted(scores)[-2:]))  # only the best view exceeds it
+    best = int(np.argmax(scores))
+    result = run_case(env, RandomPolicy(), "random", scorer, case, _settings(trained, thresholds=(threshold,) * 4))
+    assert result.stop == "evidence" and result.moves == best  # the same views, up to the first above
+    assert [s.pose for s in result.steps] == [s.pose for s in probe.steps[: best + 1]]
+    assert result.decisions[-1] == 1
+
+
+@pytest.mark.parametrize("protocol", ["paper", "evidence"])
+def test_a_case_that_exhausts_its_moves_follows_the_stated_protocol(trained, protocol):
+    env, scorer = trained["env"], trained["scorer"]
+    settings = _settings(trained, tau=-math.inf, thresholds=(math.inf,) * 4, coverage_target=1.0)
+    result = run_case(env, CoveragePolicy(protocol, "eq7"), "coverage", scorer, _case("NG/101", 60, "I02", 1), settings)
     assert result.stop == "budget" and result.moves == 3
     u = [s.uncertainty for s in result.steps]
     s = [s.score for s in result.steps]
-    chosen = int(np.argmin(u)) if rule == "min_uncertainty" else int(np.argmax(s))
-    assert result.decided_at[rule][3] == chosen
-    assert result.decisions[rule][3] == int(s[chosen] > cal.threshold)
-    assert result.decided_at[rule][0] == 0  # with no move allowed the first view decides
+    chosen = int(np.argmin(u)) if protocol == "paper" else int(np.argmax(s))
+    assert result.decided_at[3] == chosen and result.statistics[3] == s[chosen]
+    assert result.decided_at[0] == 0  # with no move allowed the first view decides
     assert [p for kind, p in env.log] == [Pose.from_dict(st.pose) for st in result.steps]  # one capture per view
+
+
+def test_a_case_whose_defect_is_hidden_at_the_start_is_moved_until_the_surface_is_covered(trained):
+    env, scorer = trained["env"], trained["scorer"]
+    settings = _settings(trained, thresholds=(math.inf,) * 4, coverage_target=0.9)  # no evidence stop
+    result = run_case(env, EvidenceSeekingPolicy(), "evidence_seeking", scorer, _case("NG/101", 180, "I01", 1),
+                      settings)
+    visited = [Pose.from_dict(s.pose).angle_deg for s in result.steps]
+    coverage = [s.coverage for s in result.steps]
+    assert result.steps[0].defect_pixels == 0 and visited[1] == 0.0  # first to the unseen side: the defect
+    assert result.steps[1].defect_pixels == 36
+    assert coverage == sorted(coverage) and coverage[0] < 0.9
+    assert result.stop == "covered" and coverage[-1] >= 0.9 and coverage[-2] < 0.9
 
 
 class _Spy(Policy):
@@ -214,29 +269,61 @@ class _Spy(Policy):
         self.inner.reset(context, rng)
 
     def select(self, history, options, peek=None):
-        self.shown.append(tuple(h.pose for h in history))
+        self.shown.append(tuple(history))
         return self.inner.select(history, options, peek)
 
 
-@pytest.mark.parametrize("policy", [PassivePolicy, RandomPolicy, CoveragePolicy, UncertaintyGreedyPolicy, OraclePolicy])
+POLICIES = [PassivePolicy, RandomPolicy, CoveragePolicy, UncertaintyGreedyPolicy, EvidenceSeekingPolicy, OraclePolicy]
+
+
+@pytest.mark.parametrize("policy", POLICIES)
 def test_a_policy_never_sees_an_observation_it_has_not_moved_to(trained, policy):
     env, scorer = trained["env"], trained["scorer"]
     spy = _Spy(policy())
     spy.setup(trained["calibration"])
-    settings = _settings(trained, tau=-math.inf)
+    settings = _settings(trained, tau=-math.inf, thresholds=(math.inf,) * 4)
     for case in (_case(trained["goods"][0], 0, "I02", 0), _case("NG/101", 120, "I02", 1)):
         spy.shown.clear()
         result = run_case(env, spy, policy.__name__, scorer, case, settings)
         visited = [Pose.from_dict(s.pose) for s in result.steps]
         observed = [p for kind, p in env.log if kind == "observe"]
-        peeked = [p for kind, p in env.log if kind == "peek"]
-        assert observed == visited  # every captured view is one the arm moved to (or started at)
+        assert observed == visited and not [k for k, _ in env.log if k != "observe"]  # no image of an unvisited pose
         for k, shown in enumerate(spy.shown):
-            assert list(shown) == visited[: k + 1]  # the policy is told only about visited views
-        if policy is OraclePolicy:
-            assert peeked and result.peeks == len(set(peeked))
-        else:
-            assert not peeked and result.peeks == 0
+            assert [h.pose for h in shown] == visited[: k + 1]  # the policy is told only about visited views
+        assert (result.peeks > 0) == (policy is OraclePolicy) or result.moves == 0
+
+
+def test_policies_see_no_ground_truth_and_corrupted_truth_changes_no_action(trained, monkeypatch):
+    from pico_lab.active.policy import PolicyContext, Seen
+
+    assert {f.name for f in dataclasses.fields(Seen)} == {"pose", "uncertainty", "score"}
+    assert {f.name for f in dataclasses.fields(PolicyContext)} == {
+        "category", "rig", "initial_pose", "candidates", "coverage"}
+    env, scorer = trained["env"], trained["scorer"]
+    settings = _settings(trained, thresholds=(math.inf,) * 4)
+    case = _case("NG/101", 120, "I02", 1)
+    rng = np.random.default_rng(5)
+
+    def actions(run_env, run_case_):
+        out = {}
+        for policy in POLICIES[:-1]:  # every policy but the oracle, whose privilege is the truth
+            instance = policy()
+            instance.setup(trained["calibration"])
+            result = run_case(run_env, instance, policy.__name__, scorer, run_case_, settings)
+            out[policy.__name__] = [s.pose for s in result.steps]
+        return out
+
+    clean = actions(env, case)
+    load = env._load
+
+    def corrupted(pose):
+        obs = load(pose)
+        return dataclasses.replace(obs, mask=rng.uniform(size=obs.mask.shape) > 0.5)
+
+    monkeypatch.setattr(env, "_load", corrupted)
+    noisy_case = dataclasses.replace(case, label=0, reason="nonsense",
+                                     truth={"poses": {"0": {"defect_pixels": 10**6}}, "visible_poses": ["60"]})
+    assert actions(env, noisy_case) == clean
 
 
 class _Rogue(Policy):
@@ -251,7 +338,7 @@ def test_a_policy_outside_the_candidates_is_a_recorded_failure_and_the_run_goes_
     assert len(results) == 2 and all("not among the" in r.failure for r in results)
     assert all(r.stop == "failure" and not r.decisions for r in results)
     results, _ = run_policy(env, RandomPolicy(), "random", scorer, cases, _settings(trained), seed=0)
-    assert all(r.failure is None and len(r.decisions["max_score"]) == 4 for r in results)
+    assert all(r.failure is None and len(r.decisions) == 4 for r in results)
 
 
 def test_replay_hard_cases_come_from_ground_truth_and_are_balanced(trained):
@@ -264,10 +351,13 @@ def test_replay_hard_cases_come_from_ground_truth_and_are_balanced(trained):
     for case in cases:
         start = case.truth["start"]
         assert case.object.split("/")[0] in {"Good", "NG"} and case.rig == "I02"
-        if case.label:  # the starting view hides the defect, another view shows it
+        if case.label:  # the starting view hides the defect, another view shows it (no washed-out view here)
             assert case.reason == "occluded" and start["defect_pixels"] == 0 and case.truth["visible_poses"] == ["0"]
+            assert case.kind == "hidden"
         else:
             assert case.reason == "glare" and start["object_glare"] >= 0.03 and case.initial_pose.angle_deg <= 120
+            assert case.kind == "nuisance"
+    assert stats["kinds"] == {"hidden": 2, "nuisance": 2}
 
 
 def test_replay_short_of_cases_gives_the_balanced_part_it_can_make(trained):
@@ -328,14 +418,15 @@ def test_a_baseline_checkpoint_gives_passive_rows(trained, tmp_path):
         cases,
         _settings(trained),
         seed=0,
-        passive_scorers={"rdpp": (other, float(module.image_threshold))},
+        passive_scorers={"rdpp": other},
     )
-    assert other.calls == len(cases) and len(extra["rdpp"]) == len(cases) and set(extra["rdpp"]) <= {0, 1}
-    calibration = trained["calibration"].to_dict()
-    runs, more = {"replay": {"passive": results}}, {"replay": extra}
-    metrics = write_report(tmp_path, runs, more, calibration, 3, "max_score", 0)
+    assert other.calls == len(cases) and len(extra["rdpp"]) == len(cases)
+    assert all(math.isfinite(v) for v in extra["rdpp"])
+    outcomes = {"rdpp": [int(int(v > 0.5) == c.label) for v, c in zip(extra["rdpp"], cases)]}
+    runs, more = {"replay": {"passive": results}}, {"replay": outcomes}
+    metrics = write_report(tmp_path, runs, more, {"replay": trained["calibration"].to_dict()}, 3, 0)
     row = next(r for r in metrics["rows"] if r["policy"] == "passive (rdpp)")
-    assert row["n"] == len(cases) and row["acc@0"] == sum(extra["rdpp"]) / len(cases)
+    assert row["n"] == len(cases) and row["acc@0"] == sum(outcomes["rdpp"]) / len(cases)
 
 
 def _context(rig: str = "I07") -> PolicyContext:
@@ -345,7 +436,7 @@ def _context(rig: str = "I07") -> PolicyContext:
 def test_uncertainty_greedy_expects_the_validation_prior_updated_by_what_it_has_seen():
     prior = {"I07": {"A000": 1.0, "A060": 0.2, "A120": 0.6, "A180": 0.3, "A240": 0.9, "A300": 0.8}}
     policy = UncertaintyGreedyPolicy(length_scale_deg=45.0, prior_strength=1.0)
-    policy.setup(Calibration(0.1, 0.9, 0.5, "test", 0.99, "val", 6, prior=prior))
+    policy.setup(Calibration({"eq7": 0.1}, 0.9, 0.05, 6, ["I07"], prior={"eq7": prior}))
     policy.reset(_context(), np.random.default_rng(0))
     assert policy.prior(Pose(30.0)) == pytest.approx(0.6)  # interpolated between A000 and A060
     options = [Pose(a) for a in range(30, 360, 30)]

@@ -4,7 +4,7 @@ angles: null             # null: the data set's capture views + per_gap interpol
 per_gap: 1               # A000, A060, ... -> also A030, A090, ... (12 candidate poses)
 tilts: [[0.0, 0.0]]      # tilt offsets (deg) on top of the object's grasp tilt
 max_tilt_deg: null       # null: 3 x data.sim.view_tilt_deg (the training jitter)
-rigs: [I04, I07]         # adversarial light per case: hard-shadow spot, specular glare ("I01+I07": both on)
+rigs: [X01, X02]         # adversarial light per case: extreme glare, deep shadow (never trained on; "I01+I07": both on)
 categories: null         # null: every class the model was trained on
 object_seed: 1000        # seed namespace of the case objects (never the data set's seed)
 criteria: {}             # overrides of pico_lab.active.hard_cases.HardCaseCriteria
@@ -16,3 +16,4 @@ orientation_tolerance_deg: 1.0   # a settled move counts as reached within these
 position_tolerance_mm: 5.0
 hold_seconds: 0.2        # physics after the case set-up so the grasp settles
 sim: null                # null: the checkpoint's data.sim (same cell, objects and lights as training)
+surface_points: 1500     # points on the class's defect-free template: the evidence-seeking surface model

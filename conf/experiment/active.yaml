@@ -19,9 +19,11 @@ defaults:
   - /env@active.envs.sim_arm: sim_arm
   - /env@active.envs.replay: replay
   - /policy@active.policies.passive: passive
+  - /policy@active.policies.paper: uncertainty_greedy          # Algorithm 1 as published (Eq. 7 U)
+  - /policy@active.policies.paper_map: uncertainty_greedy      # the same loop with the scale-free U (below)
+  - /policy@active.policies.evidence_seeking: evidence_seeking
   - /policy@active.policies.random: random
   - /policy@active.policies.coverage: coverage
-  - /policy@active.policies.uncertainty_greedy: uncertainty_greedy
   - /policy@active.policies.oracle: oracle
   - override /data: pico_sim
   - override /model: pico
@@ -41,11 +43,22 @@ active:
   case_seed: 0             # fixes the cases (objects, lights, starting views) before any model runs
   cases_dir: ${paths.data_dir}/active_cases   # cache of generated cases (ground truth only)
   max_moves: 3             # T of Algorithm 1
-  tau_quantile: 0.9        # tau = this quantile of U over the validation split (normal images)
-  decision_rule: min_uncertainty   # when T moves are used up: min_uncertainty | max_score (both reported)
+  tau_quantile: 0.9        # tau = this quantile of U over the calibration cases' starting views (normal objects)
+  false_positive_rate: 0.05  # every policy's threshold per budget: this FPR on its own normal calibration trajectories
+  coverage_target: 0.9     # evidence protocol: stop once this share of the reachable surface is reliably seen
+  calibration:             # normal objects that are not test objects (sim arm: a separate seed; replay: validation)
+    num_cases: 200
+    seed: 1                # must differ from case_seed
+    rigs: null             # null: the hard-case rigs; e.g. [I01,I04,I07,I10] holds them out (training lights only)
+  uncertainty:             # the scale-free U: the detector's map over the object's pixels
+    reduction: top         # mean | top (mean of the top_fraction largest values)
+    top_fraction: 0.1
   max_failed_moves: 3      # a case stops after this many failed (unreachable / unsettled) moves
   autocast: auto           # auto (as the model was trained) | bf16 | fp32
-  batch_size: 16           # images per forward pass (calibration, oracle peeks)
+  batch_size: 16           # images per forward pass
   strip_cases: 4           # per-case strip images for the first cases of every policy
   passive_models: {}       # name: ckpt of other models deciding at the starting view (baselines; add with +)
   caption: "Active canonicalization: accuracy (%) after k re-orientations with 95% Wilson intervals"
+  policies:
+    paper_map:
+      uncertainty: map

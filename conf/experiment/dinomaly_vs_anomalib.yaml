@@ -22,8 +22,8 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
+      seed: 0,1,2  # seeds outermost: a stopped sweep leaves complete pairs
       model: dinomaly,anomalib_dinomaly
-      seed: 0,1,2
   callbacks:
     table:
       _target_: pico_lab.reports.comparison_table.ComparisonTable

@@ -1,2 +1,5 @@
-# UPPER BOUND: peeks at every candidate and moves to the true minimum of U.
+# UPPER BOUND: reads the ground truth of the candidates; moves to the view that best shows the defect
+# (largest visible area, not washed out), or the cleanest view of a normal object.
 _target_: plugins.policies.oracle.OraclePolicy
+protocol: evidence
+uncertainty: map

@@ -3,3 +3,5 @@
 _target_: plugins.policies.uncertainty_greedy.UncertaintyGreedyPolicy
 length_scale_deg: 45.0
 prior_strength: 1.0
+protocol: paper          # Algorithm 1: stop once U < tau, decide at that view
+uncertainty: eq7         # the paper's Eq. 7 (squared reconstruction error, in feature space); map: scale-free

@@ -21,8 +21,10 @@ class Case:
     """One closed-loop episode.
 
     ``label``: 1 when the object is defective (the decision is scored against it). ``reason``: why the
-    starting view is hard (``occluded``/``glare`` for defective objects, ``glare``/``shadow`` for normal
-    ones). ``truth``: ground-truth statistics of the starting view and of every candidate pose.
+    starting view is hard (``occluded``/``glare``/``shadow`` for defective objects, ``glare``/``shadow`` for
+    normal ones); ``kind``: ``hidden`` (defect self-occluded), ``washed_out`` (defect in view under glare or
+    shadow) or ``nuisance`` (normal object under glare or shadow); calibration cases: ``calibration``.
+    ``truth``: ground-truth statistics of the starting view and of every candidate pose.
     ``recipe``: what the environment needs to rebuild the case (object seed, record paths, ...).
     """
 
@@ -36,6 +38,7 @@ class Case:
     reason: str
     truth: dict = field(default_factory=dict)
     recipe: dict = field(default_factory=dict)
+    kind: str = ""
 
     def to_dict(self) -> dict:
         return {
@@ -49,6 +52,7 @@ class Case:
             "reason": self.reason,
             "truth": self.truth,
             "recipe": self.recipe,
+            "kind": self.kind,
         }
 
     @classmethod
@@ -64,12 +68,35 @@ class Case:
             values["reason"],
             dict(values.get("truth") or {}),
             dict(values.get("recipe") or {}),
+            values["kind"] if "kind" in values else kind_of(int(values["label"]), values["reason"]),  # older files
         )
 
 
+def kind_of(label: int, reason: str) -> str:
+    """The hard-case kind of a starting view's ``reason``."""
+    if not label:
+        return "nuisance"
+    return "hidden" if reason == "occluded" else "washed_out"
+
+
+def alternate_kinds(cases: list[Case]) -> list[Case]:
+    """``cases`` round-robin over their kinds (in order of first appearance), so any prefix stays balanced."""
+    by_kind: dict[str, list[Case]] = {}
+    for case in cases:
+        by_kind.setdefault(case.kind, []).append(case)
+    out, queues = [], [list(v) for v in by_kind.values()]
+    while any(queues):
+        for queue in queues:
+            if queue:
+                out.append(queue.pop(0))
+    return out
+
+
 def interleave(found: dict[int, list[Case]], env: str) -> list[Case]:
-    """Defective and normal cases alternated (so that any prefix stays balanced), ids ``<env>-0000``…"""
-    cases = [c for pair in zip(found[1], found[0]) for c in pair] + found[0][len(found[1]) :]
+    """Defective and normal cases alternated, the defective ones over their kinds (so that any prefix stays
+    balanced), ids ``<env>-0000``…"""
+    defective = alternate_kinds(found[1])
+    cases = [c for pair in zip(defective, found[0]) for c in pair] + found[0][len(defective) :]
     return [dataclasses.replace(c, case_id=f"{env}-{k:04d}") for k, c in enumerate(cases)]
 
 

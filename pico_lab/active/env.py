@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from pico_lab.active.cases import Case
+from pico_lab.active.coverage import AngularCoverage, CoverageModel
 from pico_lab.active.poses import Pose
 
 
@@ -34,12 +35,14 @@ class TooFewCases(EnvError):
 
 @dataclass
 class Observation:
-    """One camera image at a pose. ``mask`` (ground truth) is for reports only, never for policies."""
+    """One camera image at a pose. ``mask`` (ground truth) is for reports only, never for policies;
+    ``foreground`` (the object's silhouette: what a robot gets by background subtraction) is public."""
 
     pose: Pose
     image: np.ndarray  # (H, W, 3) uint8 RGB, as the camera / the recorded file gives it
     rig: str
     mask: np.ndarray | None = None  # (H, W) bool defect mask
+    foreground: np.ndarray | None = None  # (H, W) bool object pixels; None: unknown (every pixel)
 
 
 @dataclass
@@ -68,6 +71,7 @@ class EnvContext:
 
     data: dict  # the checkpoint's (resolved) data config
     data_dir: str = "data"
+    validation: list = field(default_factory=list)  # the validation split's records (normal, never test)
 
 
 class ActiveEnv(ABC):
@@ -129,6 +133,15 @@ class ActiveEnv(ABC):
     @abstractmethod
     def candidates(self) -> list[Pose]:
         """Poses the loop may move to for the current case."""
+
+    def coverage_model(self) -> CoverageModel:
+        """The surface model of the current case (default: azimuth bins, no geometry)."""
+        return AngularCoverage()
+
+    def calibration_cases(self, num_cases: int, seed: int, rigs: list[str] | None) -> tuple[list[Case], dict]:
+        """Normal objects that are not test objects, each with a starting pose and a light (from ``rigs``;
+        None: the env's case lights) — the trajectories the decision thresholds are fixed on."""
+        raise EnvError(f"{self.name}: this environment makes no calibration cases")
 
     def close(self) -> None:  # noqa: B027 - optional hook: most environments hold nothing to free
         """Free renderers and other resources."""

@@ -1,8 +1,8 @@
 """Fig. 6 of the paper from closed-loop results, and per-case strips.
 
-- ``fig6a_uncertainty.png``: (a) U of the view the decision is made at with a budget of k moves, per
-  policy (box plots for the uncertainty-driven policy, medians for the others), with tau: the
-  "uncertainty collapse".
+- ``fig6a_uncertainty.png``: (a) U of the view the decision is made at with a budget of k moves, for the
+  policies under the paper's protocol (box plots for ``paper``, medians for the others), with their tau:
+  the "uncertainty collapse".
 - ``fig6b_accuracy.png``: (b) accuracy after k moves with 95 % Wilson intervals, active policies
   as lines, passive models (deciding at the starting view) as horizontal lines.
 - ``strips/<env>/<policy>/<case>.png``: the views a policy chose, each with its anomaly map, U and score.
@@ -23,13 +23,15 @@ from pico_lab.active.poses import Pose  # noqa: E402
 from pico_lab.active.summary import wilson_interval  # noqa: E402
 
 COLOURS = {
-    "uncertainty_greedy": "tab:red",
+    "paper": "tab:red",
+    "paper_map": "tab:orange",
+    "evidence_seeking": "tab:brown",
     "oracle": "tab:purple",
     "random": "tab:blue",
     "coverage": "tab:green",
     "passive": "tab:gray",
 }
-FOCUS = "uncertainty_greedy"
+FOCUS = "paper"
 
 
 def _colour(name: str, k: int) -> str:
@@ -37,18 +39,19 @@ def _colour(name: str, k: int) -> str:
 
 
 def uncertainty_figure(
-    results: dict[str, dict[str, list[CaseResult]]], taus: dict[str, float], max_moves: int, path: Path, rule: str
+    results: dict[str, dict[str, list[CaseResult]]], taus: dict[str, dict[str, float]], max_moves: int, path: Path
 ) -> Path:
-    """(a) U of the deciding view per step (budget of k moves) for each environment (one panel each)."""
+    """(a) U of the deciding view per step (budget of k moves) for each environment (one panel each); only
+    policies under the paper's protocol, whose decisions U drives; ``taus``: env -> policy -> its tau."""
     envs = list(results)
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False)
     steps = np.arange(max_moves + 1)
     for ax, env in zip(axes[0], envs):
         for k, (policy, cases) in enumerate(results[env].items()):
             done = [r for r in cases if r.failure is None]
-            if not done or policy.startswith("passive"):
+            if not done or policy.startswith("passive") or done[0].protocol != "paper":
                 continue
-            values = [[r.uncertainty_at(s, rule) for r in done] for s in steps]
+            values = [[r.uncertainty_at(s) for r in done] for s in steps]
             if policy == FOCUS:
                 ax.boxplot(
                     values,
@@ -68,8 +71,10 @@ def uncertainty_figure(
                 label=f"{policy} (median)",
                 linewidth=1.5 if policy == FOCUS else 1.0,
             )
-        if env in taus:
-            ax.axhline(taus[env], color="black", linestyle="--", linewidth=1, label=r"$\tau$ (validation)")
+        for k, (policy, tau) in enumerate((taus.get(env) or {}).items()):
+            if policy in results[env] and results[env][policy] and results[env][policy][0].protocol == "paper":
+                ax.axhline(tau, color=_colour(policy, k), linestyle="--", linewidth=1,
+                           label=rf"$\tau$ of {policy} (calibration)")
         ax.set(
             title=f"(a) uncertainty collapse — {env}",
             xlabel="re-orientations",
@@ -85,7 +90,6 @@ def uncertainty_figure(
 
 def accuracy_figure(
     results: dict[str, dict[str, list[CaseResult]]],
-    rule: str,
     max_moves: int,
     path: Path,
     passive_extra: dict[str, dict[str, list[int]]] | None = None,
@@ -99,7 +103,7 @@ def accuracy_figure(
             done = [r for r in cases if r.failure is None]
             if not done:
                 continue
-            correct = np.array([r.correct(rule) for r in done])
+            correct = np.array([r.correct() for r in done])
             acc = correct.mean(axis=0)
             if policy.startswith("passive"):
                 ax.axhline(
@@ -142,14 +146,14 @@ def accuracy_figure(
     return path
 
 
-def case_strip(result: CaseResult, rule: str, threshold: float, tau: float, path: Path) -> Path | None:
+def case_strip(result: CaseResult, threshold: float, tau: float, path: Path) -> Path | None:
     """The views of one case (top) and their anomaly maps over them (bottom)."""
     if not result.images:
         return None
     n = len(result.images)
     fig, axes = plt.subplots(2, n, figsize=(2.4 * n, 5.6), squeeze=False)
     vmax = max(threshold, max(float(m.max()) for _, m in result.images))
-    decided = result.decided_at.get(rule, [None])[-1]
+    decided = result.decided_at[-1] if result.decided_at else None
     for j, ((image, anomaly_map), step) in enumerate(zip(result.images, result.steps)):
         pose = Pose.from_dict(step.pose)
         h, w = anomaly_map.shape
@@ -160,16 +164,18 @@ def case_strip(result: CaseResult, rule: str, threshold: float, tau: float, path
         mark = " ◀ decided" if j == decided else ""
         axes[0, j].set_title(f"t={j}  {pose.label()}{mark}", fontsize=8)
         flag = "<τ" if step.uncertainty < tau else "≥τ"
-        axes[1, j].set_xlabel(f"U={step.uncertainty:.3g} ({flag})  s={step.score:.3g}", fontsize=7)
+        axes[1, j].set_xlabel(
+            f"U={step.uncertainty:.3g} ({flag})  s={step.score:.3g}  cov={step.coverage:.2f}", fontsize=7
+        )
         for ax in axes[:, j]:
             ax.set_xticks([])
             ax.set_yticks([])
-    decision = result.decisions.get(rule, [None])[-1]
+    decision = result.decisions[-1] if result.decisions else None
     verdict = {None: "failed", 1: "anomalous", 0: "normal"}[decision]
     truth = "defective" if result.label else "normal"
     ok = "correct" if decision == result.label else "wrong"
     fig.suptitle(
-        f"{result.case_id} ({result.category}, {truth}, start: {result.reason}) — {result.policy}: "
+        f"{result.case_id} ({result.category}, {truth}, {result.kind}: {result.reason}) — {result.policy}: "
         f"{verdict} ({ok}), stop={result.stop}",
         fontsize=9,
     )

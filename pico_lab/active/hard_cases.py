@@ -4,6 +4,8 @@ Per view the generator measures, from the rendered (or recorded) RGB image and g
 
 - ``defect_pixels``: visible defect pixels (occlusion-aware segmentation; 0 when self-occluded),
 - ``defect_glare``: the fraction of those pixels washed out by glare (every channel >= ``glare_level``),
+- ``defect_shadow``: the fraction of those pixels in cast shadow (only with a shadowless render: on recorded
+  data a dark defect and a shadowed one look alike, so it is 0 there),
 - ``object_glare``: the fraction of object pixels washed out by glare,
 - ``object_shadow``: the fraction of object pixels in hard (cast) shadow. With a render of the same
   view without shadows (the simulator can make one) a pixel is in cast shadow when its luma drops
@@ -11,9 +13,11 @@ Per view the generator measures, from the rendered (or recorded) RGB image and g
   ``shadow_level``.
 
 A defective object's view is hard when the defect is hidden (``defect_pixels < hidden_pixels``:
-``occluded``) or mostly under the glare (``defect_glare >= defect_glare_fraction``: ``glare``); it is
-*solvable* when some candidate pose shows the defect (at least ``visible_pixels``, not under the glare). A normal
-object's view is hard under strong glare (``object_glare >= object_glare_fraction``) or strong shadow
+``occluded``, kind ``hidden``) or in view (at least ``hidden_pixels``) but mostly washed out by the glare
+(``defect_glare >= defect_glare_fraction``: ``glare``) or lost in shadow (``defect_shadow >=
+defect_shadow_fraction``: ``shadow``) — kind ``washed_out``; it is *solvable* when some candidate pose shows
+the defect (at least ``visible_pixels``, neither under the glare nor in shadow). A normal object's view is hard
+(kind ``nuisance``) under strong glare (``object_glare >= object_glare_fraction``) or strong shadow
 (``object_shadow >= object_shadow_fraction``). No model is involved.
 """
 
@@ -37,6 +41,7 @@ class HardCaseCriteria:
     hidden_pixels: int = 20  # fewer visible defect pixels: the defect is hidden (self-occlusion)
     visible_pixels: int = 60  # a defect this large (and not under the glare) counts as visible
     defect_glare_fraction: float = 0.5
+    defect_shadow_fraction: float = 0.5
     object_glare_fraction: float = 0.03
     object_shadow_fraction: float = 0.3
     require_solvable: bool = True  # defective cases need a candidate pose where the defect is visible
@@ -82,13 +87,18 @@ def view_stats(
         n_defect = int(defect_mask.sum())
         stats["defect_pixels"] = n_defect
         stats["defect_glare"] = round(float((glare & defect_mask).sum() / n_defect), 4) if n_defect else 0.0
+        # without a shadowless render a dark defect cannot be told from a shadowed one: no defect shadow then
+        in_shadow = (shadow & defect_mask).sum() if shadowless is not None else 0
+        stats["defect_shadow"] = round(float(in_shadow / n_defect), 4) if n_defect else 0.0
     return stats
 
 
 def defect_visible(stats: dict, criteria: HardCaseCriteria) -> bool:
+    """The defect is in view and neither washed out by glare nor lost in shadow."""
     return (
         stats.get("defect_pixels", 0) >= criteria.visible_pixels
         and stats.get("defect_glare", 0.0) < criteria.defect_glare_fraction
+        and stats.get("defect_shadow", 0.0) < criteria.defect_shadow_fraction
     )
 
 
@@ -99,6 +109,8 @@ def hard_reason(stats: dict, label: int, criteria: HardCaseCriteria) -> str | No
             return "occluded"
         if stats.get("defect_glare", 0.0) >= criteria.defect_glare_fraction:
             return "glare"
+        if stats.get("defect_shadow", 0.0) >= criteria.defect_shadow_fraction:
+            return "shadow"
         return None
     if stats["object_glare"] >= criteria.object_glare_fraction:
         return "glare"
@@ -108,13 +120,40 @@ def hard_reason(stats: dict, label: int, criteria: HardCaseCriteria) -> str | No
 
 
 def pick_hard_start(
-    per_pose: dict[str, dict], label: int, criteria: HardCaseCriteria, rng: np.random.Generator
+    per_pose: dict[str, dict],
+    label: int,
+    criteria: HardCaseCriteria,
+    rng: np.random.Generator,
+    kinds: tuple[str, ...] | None = None,
 ) -> tuple[str, str] | None:
     """(pose key, reason) of a hard starting view drawn with ``rng``; None when there is none (or,
-    for a defective object, when no pose shows the defect and solvability is required)."""
+    for a defective object, when no pose shows the defect and solvability is required).
+
+    ``kinds``: the hard-case kinds wanted, in order of preference (the first kind with a hard view wins)."""
+    from pico_lab.active.cases import kind_of
+
     if label and criteria.require_solvable and not any(defect_visible(s, criteria) for s in per_pose.values()):
         return None
     hard = [(key, reason) for key, s in per_pose.items() if (reason := hard_reason(s, label, criteria))]
-    if not hard:
-        return None
-    return hard[int(rng.integers(len(hard)))]
+    for kind in kinds or (None,):
+        pool = [h for h in hard if kind is None or kind_of(label, h[1]) == kind]
+        if pool:
+            return pool[int(rng.integers(len(pool)))]
+    return None
+
+
+KINDS = ("hidden", "washed_out", "nuisance")
+
+
+def kind_quotas(num_cases: int) -> dict[str, int]:
+    """Cases wanted per kind: half normal (``nuisance``), the defective half split between ``hidden`` and
+    ``washed_out`` — each kind at least a quarter of the cases."""
+    defective = num_cases // 2
+    return {"hidden": defective - defective // 2, "washed_out": defective // 2, "nuisance": num_cases - defective}
+
+
+def lacking_kinds(quotas: dict[str, int], counts: dict[str, int], label: int) -> tuple[str, ...]:
+    """The kinds of ``label`` still short of their quota, the most lacking first."""
+    mine = ("hidden", "washed_out") if label else ("nuisance",)
+    short = [k for k in mine if counts.get(k, 0) < quotas.get(k, 0)]
+    return tuple(sorted(short, key=lambda k: counts.get(k, 0) - quotas[k]))

@@ -1,20 +1,21 @@
-"""The closed loop of Algorithm 1 (paper §3.6) with its two open points made explicit.
+"""The closed loop of Algorithm 1 (paper §3.6) and the evidence-seeking loop, each with its open points explicit.
 
-At step t (t = 0 is the starting view) the model gives the observation's U_t (global reconstruction
-error: familiarity / nuisance) and s_t (top-1 % local error: defect evidence). Algorithm 1 leaves
-open how the two relate and what happens when the moves run out; PiCo-Lab defines:
+At step t (t = 0 is the starting view) the model gives the observation's U_t (the policy's ``uncertainty``:
+Eq. 7 or the scale-free map U) and s_t (top-1 % local error: defect evidence). The policy's ``protocol``
+fixes when the loop stops and how it decides; a decision with a budget of k moves compares a statistic of
+the views visited within k moves with the policy's threshold for k (fixed on normal trajectories,
+:mod:`pico_lab.active.calibration`):
 
-1. **Stopping**: if U_t < tau the loop decides at this view: anomalous iff s_t > threshold. U never
-   enters the decision itself, only the choice of the view it is made at.
-2. **Budget exhausted** (T moves made, U still >= tau; also when the policy stops or no candidate is
-   left): ``min_uncertainty`` (default) decides at the lowest-U view visited; ``max_score`` calls the
-   object anomalous iff the highest score over the visited views exceeds the threshold. Both rules
-   are evaluated for every case.
+- ``paper`` (Algorithm 1): stop once U_t < tau; the statistic is the score of the first view with U < tau,
+  or, when none was found, of the lowest-U view visited (Algorithm 1 leaves that case open).
+- ``evidence``: stop once a view scores above the threshold of the full budget (positive evidence) or the
+  reachable surface has been seen under reliable light (``coverage_target`` of it,
+  :class:`~pico_lab.active.coverage.CoverageTracker`); the statistic is the maximum score visited.
 
-Accuracy "at step k" is the decision the same loop would have made with a budget of k moves: the
-trajectory does not depend on T (only the stopping test does), so one run with T = 3 gives k = 0..3.
-A move that fails (unreachable, not settled) is recorded, does not count against T, and makes the
-pose unavailable for the rest of the case.
+Both also stop when T moves are made, the policy stops, or no candidate is left. The trajectory does not
+depend on T (the stop rules only truncate it), so one run with T = 3 gives the decisions for k = 0..3.
+A move that fails (unreachable, not settled) is recorded, does not count against T, and makes the pose
+unavailable for the rest of the case.
 """
 
 from __future__ import annotations
@@ -28,35 +29,41 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from pico_lab.active.cases import Case
+from pico_lab.active.coverage import CoverageTracker
 from pico_lab.active.env import ActiveEnv, EnvError
-from pico_lab.active.policy import Policy, PolicyContext, PolicyError, Seen
+from pico_lab.active.policy import PROTOCOLS, Policy, PolicyContext, PolicyError, Seen
 from pico_lab.active.scorer import ModelScorer, Scored
-
-RULES = ("min_uncertainty", "max_score")
 
 
 @dataclass(frozen=True)
 class LoopSettings:
-    tau: float
-    threshold: float
+    """``thresholds[k]``: the decision threshold with a budget of k moves (+inf while calibrating: the
+    evidence stop never fires, so a normal trajectory runs its full course); ``tau``: per uncertainty kind."""
+
+    tau: dict[str, float]
+    thresholds: tuple[float, ...]
     max_moves: int = 3
-    rule: str = "min_uncertainty"
     max_failed_moves: int = 3
+    coverage_target: float = 0.9
 
     def __post_init__(self) -> None:
-        if self.rule not in RULES:
-            raise ValueError(f"active.decision_rule must be one of {RULES}, got {self.rule!r}")
         if self.max_moves < 0:
             raise ValueError(f"active.max_moves must be >= 0, got {self.max_moves}")
-        if math.isnan(self.threshold):
-            raise ValueError("the decision threshold is NaN: was it fixed on the validation split?")
+        if len(self.thresholds) != self.max_moves + 1:
+            raise ValueError(f"{len(self.thresholds)} thresholds for budgets 0..{self.max_moves}")
+        if any(math.isnan(t) for t in self.thresholds):
+            raise ValueError("a decision threshold is NaN: were the normal calibration trajectories scored?")
+        if not 0.0 < self.coverage_target <= 1.0:
+            raise ValueError(f"active.coverage_target must be in (0, 1], got {self.coverage_target}")
 
 
 @dataclass
 class StepRecord:
     pose: dict
-    uncertainty: float
+    uncertainty: float  # the U the policy reads
     score: float
+    uncertainties: dict = field(default_factory=dict)  # every U kind (eq7, map) of this view
+    coverage: float = math.nan  # share of the reachable surface reliably seen after this view
     defect_pixels: int | None = None  # ground truth at this view (reports only; never shown to the policy)
     move: dict | None = None  # the MoveReport that brought the arm here (None at step 0)
     seconds: float = 0.0  # wall time of this step: move + observation + inference
@@ -70,12 +77,18 @@ class CaseResult:
     category: str
     label: int
     reason: str
+    kind: str = ""  # hard-case kind (hidden | washed_out | nuisance | calibration)
+    protocol: str = "evidence"
+    object: str = ""
+    rig: str = ""
+    uncertainty_kind: str = "map"  # which U the policy read (eq7 | map)
     steps: list[StepRecord] = field(default_factory=list)
-    stop: str = ""  # tau | budget | policy | no_candidates | move_failures | failure
+    stop: str = ""  # tau | evidence | covered | budget | policy | no_candidates | move_failures | failure
     failed_moves: list[dict] = field(default_factory=list)
     failure: str | None = None
-    decisions: dict[str, list[int]] = field(default_factory=dict)  # rule -> decision with a budget of k moves
-    decided_at: dict[str, list[int]] = field(default_factory=dict)  # rule -> index of the deciding view
+    statistics: list[float] = field(default_factory=list)  # the decision statistic with a budget of k moves
+    decisions: list[int] = field(default_factory=list)  # decision with a budget of k moves
+    decided_at: list[int] = field(default_factory=list)  # index of the view whose score decides
     peeks: int = 0
     seconds: float = 0.0
     images: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)  # (view, map) if kept
@@ -84,39 +97,43 @@ class CaseResult:
     def moves(self) -> int:
         return max(len(self.steps) - 1, 0)
 
-    def correct(self, rule: str) -> list[int]:
-        return [int(d == self.label) for d in self.decisions.get(rule, [])]
+    def correct(self) -> list[int]:
+        return [int(d == self.label) for d in self.decisions]
 
-    def uncertainty_at(self, k: int, rule: str) -> float:
+    def uncertainty_at(self, k: int) -> float:
         """U of the view the decision is made at with a budget of k moves (Fig. 6a's "collapse")."""
-        if not self.steps or rule not in self.decided_at:
+        if not self.steps or not self.decided_at:
             return math.nan
-        return self.steps[self.decided_at[rule][k]].uncertainty
+        return self.steps[self.decided_at[k]].uncertainty
 
     def to_dict(self) -> dict:
         out = asdict(self)
         out.pop("images")
         out["moves"] = self.moves
-        out["correct"] = {rule: self.correct(rule) for rule in self.decisions}
+        out["correct"] = self.correct()
         return out
 
 
-def decide(
-    uncertainty: Sequence[float], scores: Sequence[float], budget: int, tau: float, threshold: float, rule: str
-) -> tuple[int, int]:
-    """(decision, index of the deciding view) using the views visited within ``budget`` moves."""
-    if rule not in RULES:
-        raise ValueError(f"decision rule must be one of {RULES}, got {rule!r}")
-    n = min(budget + 1, len(uncertainty))
+def decision_view(uncertainty: Sequence[float], scores: Sequence[float], budget: int, tau: float, protocol: str) -> int:
+    """Index of the view whose score is the decision statistic with a budget of ``budget`` moves."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    n = min(budget + 1, len(scores))
     if n == 0:
-        raise ValueError("decide needs at least one observed view")
+        raise ValueError("a decision needs at least one observed view")
+    if protocol == "evidence":
+        return int(np.argmax(scores[:n]))
     for j in range(n):
         if uncertainty[j] < tau:
-            return int(scores[j] > threshold), j
-    if rule == "min_uncertainty":
-        j = int(np.argmin(uncertainty[:n]))
-    else:
-        j = int(np.argmax(scores[:n]))
+            return j
+    return int(np.argmin(uncertainty[:n]))
+
+
+def decide(
+    uncertainty: Sequence[float], scores: Sequence[float], budget: int, tau: float, threshold: float, protocol: str
+) -> tuple[int, int]:
+    """(decision, index of the deciding view) using the views visited within ``budget`` moves."""
+    j = decision_view(uncertainty, scores, budget, tau, protocol)
     return int(scores[j] > threshold), j
 
 
@@ -135,40 +152,65 @@ def run_case(
     seed: int = 0,
     keep_images: bool = False,
 ) -> CaseResult:
-    """One episode of Algorithm 1; environment and policy failures are recorded, not raised."""
-    result = CaseResult(case.case_id, case.env, policy_name, case.category, case.label, case.reason)
+    """One episode under the policy's protocol; environment and policy failures are recorded, not raised."""
+    protocol, kind = policy.protocol, policy.uncertainty
+    result = CaseResult(
+        case.case_id, case.env, policy_name, case.category, case.label, case.reason, case.kind, protocol,
+        case.object, case.rig, kind,
+    )
+    tau = float(settings.tau.get(kind, math.nan))
+    if protocol == "paper" and math.isnan(tau):
+        raise ValueError(f"policy {policy_name!r}: no tau for uncertainty {kind!r} (calibrate first)")
+    evidence_threshold = settings.thresholds[-1]
     start = time.perf_counter()
+    coverage: CoverageTracker | None = None
 
-    def record(observation, scored: Scored, move: dict | None, began: float) -> None:
+    def observe(observation, move: dict | None, began: float) -> Seen:
+        scored: Scored = scorer(observation.image, case.category, observation.foreground)
+        if coverage is not None:
+            coverage.update(observation.pose, observation.image, observation.foreground)
         pixels = int(observation.mask.sum()) if observation.mask is not None else None
         result.steps.append(
             StepRecord(
-                observation.pose.to_dict(), scored.uncertainty, scored.score, pixels, move, time.perf_counter() - began
+                observation.pose.to_dict(),
+                scored.uncertainties[kind],
+                scored.score,
+                dict(scored.uncertainties),
+                coverage.fraction() if coverage is not None else math.nan,
+                pixels,
+                move,
+                time.perf_counter() - began,
             )
         )
         if keep_images:
             result.images.append((observation.image, scored.anomaly_map))
+        return Seen(observation.pose, scored.uncertainties[kind], scored.score)
 
     try:
         began = time.perf_counter()
         observation = env.reset(case)
-        record(observation, scorer(observation.image, case.category), None, began)
         candidates = tuple(env.candidates())
-        context = PolicyContext(case.category, case.rig, case.initial_pose, candidates)
+        coverage = CoverageTracker(env.coverage_model(), candidates)
+        seen = [observe(observation, None, began)]
+        context = PolicyContext(case.category, case.rig, case.initial_pose, candidates, coverage)
         policy.reset(context, case_rng(seed, case.case_id))
-        seen = [Seen(observation.pose, result.steps[0].uncertainty, result.steps[0].score)]
         visited, unreachable = {observation.pose}, set()
-        peek_cache: dict = {}
+        peeked: set = set()
 
-        def peek(pose):
-            if pose not in peek_cache:
-                scored = scorer(env.peek(pose).image, case.category)
-                peek_cache[pose] = Seen(pose, scored.uncertainty, scored.score)
-            return peek_cache[pose]
+        def peek(pose) -> dict:
+            """The ground truth of a candidate pose (the oracle's privilege; counted)."""
+            peeked.add(pose)
+            return dict((case.truth.get("poses") or {}).get(pose.key) or {})
 
         while True:
-            if seen[-1].uncertainty < settings.tau:
+            if protocol == "paper" and seen[-1].uncertainty < tau:
                 result.stop = "tau"
+                break
+            if protocol == "evidence" and seen[-1].score > evidence_threshold:
+                result.stop = "evidence"
+                break
+            if protocol == "evidence" and coverage.fraction() >= settings.coverage_target:
+                result.stop = "covered"
                 break
             if len(seen) - 1 >= settings.max_moves:
                 result.stop = "budget"
@@ -198,17 +240,17 @@ def run_case(
                     break
                 continue
             visited.add(pose)
-            record(observation, scorer(observation.image, case.category), report.to_dict(), began)
-            seen.append(Seen(pose, result.steps[-1].uncertainty, result.steps[-1].score))
-        result.peeks = len(peek_cache)
+            seen.append(observe(observation, report.to_dict(), began))
+        result.peeks = len(peeked)
     except (EnvError, PolicyError) as err:
         result.failure, result.stop = f"{type(err).__name__}: {err}", "failure"
     if result.failure is None:
         u = [s.uncertainty for s in result.steps]
         s = [s.score for s in result.steps]
-        for rule in RULES:
-            pairs = [decide(u, s, k, settings.tau, settings.threshold, rule) for k in range(settings.max_moves + 1)]
-            result.decisions[rule] = [d for d, _ in pairs]
-            result.decided_at[rule] = [j for _, j in pairs]
+        for k in range(settings.max_moves + 1):
+            j = decision_view(u, s, k, tau, protocol)
+            result.decided_at.append(j)
+            result.statistics.append(float(s[j]))
+            result.decisions.append(int(s[j] > settings.thresholds[k]))
     result.seconds = time.perf_counter() - start
     return result

@@ -8,6 +8,11 @@ Moves are instantaneous and always succeed. Hard starting views are picked from 
 ground truth only (:mod:`pico_lab.active.hard_cases`): the defect mask of the view (empty = the
 defect is not visible) and the image's glare / dark-pixel fractions (no shadow-free reference
 exists for recorded data, so shadow is the fraction of pixels at most ``shadow_level``).
+
+Calibration cases are the validation split's normal objects (held out of fitting, never test objects).
+The object's silhouette comes from the difference to an image of the empty cell (``background``); without
+one it is unknown and every pixel counts. The surface model is :class:`~pico_lab.active.coverage.AngularCoverage`
+(no geometry is recorded).
 """
 
 from __future__ import annotations
@@ -19,9 +24,18 @@ from collections import defaultdict
 
 import numpy as np
 
-from pico_lab.active.cases import Case, interleave
+from pico_lab.active.cases import Case, interleave, kind_of
+from pico_lab.active.coverage import foreground_from_background
 from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation, TooFewCases
-from pico_lab.active.hard_cases import HardCaseCriteria, defect_visible, pick_hard_start, view_stats
+from pico_lab.active.hard_cases import (
+    KINDS,
+    HardCaseCriteria,
+    defect_visible,
+    kind_quotas,
+    lacking_kinds,
+    pick_hard_start,
+    view_stats,
+)
 from pico_lab.active.poses import Pose
 from pico_lab.data.records import SampleRecord, read_mask, read_rgb
 from pico_lab.registry import register
@@ -33,7 +47,9 @@ class ReplayEnv(ActiveEnv):
 
     ``root``: the data set (null: the one the checkpoint was trained on — its test split);
     ``categories`` / ``illuminations``: restrict the cases (null: all); ``criteria``: overrides of
-    :class:`~pico_lab.active.hard_cases.HardCaseCriteria` for recorded data.
+    :class:`~pico_lab.active.hard_cases.HardCaseCriteria` for recorded data; ``background``: an image of
+    the empty cell (same camera) for the object's silhouette (null: none, every pixel counts);
+    ``foreground_threshold``: the channel difference that counts as object.
     """
 
     name = "replay"
@@ -44,13 +60,19 @@ class ReplayEnv(ActiveEnv):
         categories: list[str] | None = None,
         illuminations: list[str] | None = None,
         criteria: dict | None = None,
+        background: str | None = None,
+        foreground_threshold: float = 25.0,
     ) -> None:
         super().__init__()
+        self.background_path = background
+        self.foreground_threshold = float(foreground_threshold)
+        self._background: np.ndarray | None = None
         self.root = root
         self.categories = list(categories) if categories else None
         self.illuminations = list(illuminations) if illuminations else None
         self.criteria = HardCaseCriteria.from_dict(criteria, "env.criteria")
         self._objects: dict[tuple[str, str], dict[tuple[str, str], SampleRecord]] = {}
+        self._calibration_objects: dict[tuple[str, str], dict[tuple[str, str], SampleRecord]] = {}
         self._source = ""
 
     # ------------------------------------------------------------------ set-up
@@ -78,6 +100,13 @@ class ReplayEnv(ActiveEnv):
             self._objects[(record.category, record.object)][(record.view, record.illumination)] = record
         if not self._objects:
             raise EnvError(f"replay: the test split of {root} holds no objects")
+        self._calibration_objects = defaultdict(dict)
+        for record in context.validation:
+            if record.label or record.object_label:
+                raise EnvError(f"replay: calibration records must be normal; {record.path} is not")
+            self._calibration_objects[(record.category, record.object)][(record.view, record.illumination)] = record
+        if self.background_path:
+            self._background = np.ascontiguousarray(read_rgb(self.background_path))
         self._source = root
 
     @staticmethod
@@ -102,11 +131,18 @@ class ReplayEnv(ActiveEnv):
             "categories": self.categories,
             "illuminations": self.illuminations,
             "criteria": dataclasses.asdict(self.criteria),
-            "generator": 1,
+            "generator": 2,
         }
 
+    def _images(self, key: tuple[str, str]) -> dict[tuple[str, str], SampleRecord]:
+        if key in self._objects:
+            return self._objects[key]
+        if key in self._calibration_objects:
+            return self._calibration_objects[key]
+        raise EnvError(f"replay: object {key} is in neither the test split nor the validation split of {self._source}")
+
     def _views(self, key: tuple[str, str], light: str) -> list[Pose]:
-        return sorted({Pose.from_view(v) for v, i in self._objects[key] if i == light}, key=lambda p: p.angle_deg)
+        return sorted({Pose.from_view(v) for v, i in self._images(key) if i == light}, key=lambda p: p.angle_deg)
 
     def candidates(self) -> list[Pose]:
         if self.case is None:
@@ -115,8 +151,10 @@ class ReplayEnv(ActiveEnv):
 
     # ------------------------------------------------------------------ cases
     def generate_cases(self, num_cases: int, seed: int) -> tuple[list[Case], dict]:
-        wanted = {1: num_cases // 2, 0: num_cases - num_cases // 2}
+        quotas = kind_quotas(num_cases)
+        wanted = {1: quotas["hidden"] + quotas["washed_out"], 0: quotas["nuisance"]}
         found: dict[int, list[Case]] = {1: [], 0: []}
+        counts: dict[str, int] = {}
         stats = {"surveyed": 0, "no_hard_start": 0, "not_solvable": 0, "reasons": {}}
         start = time.perf_counter()
         keys = sorted(self._objects)
@@ -143,12 +181,17 @@ class ReplayEnv(ActiveEnv):
                 per_pose[pose.key] = view_stats(
                     np.ascontiguousarray(read_rgb(record.path)), mask if label else None, None, self.criteria
                 )
-            picked = pick_hard_start(per_pose, label, self.criteria, rng)
+            # recorded data may not hold every kind: the kinds short of their quota first, then the others
+            lacking = lacking_kinds(quotas, counts, label)
+            kinds = lacking + tuple(k for k in KINDS if k not in lacking and (k != "nuisance") == bool(label))
+            picked = pick_hard_start(per_pose, label, self.criteria, rng, kinds)
             if picked is None:
                 solvable = any(defect_visible(s, self.criteria) for s in per_pose.values())
                 stats["not_solvable" if label and not solvable else "no_hard_start"] += 1
                 continue
             pose_key, reason = picked
+            kind = kind_of(label, reason)
+            counts[kind] = counts.get(kind, 0) + 1
             status = obj.split("/")[0]
             stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
             visible = [p for p, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
@@ -164,8 +207,10 @@ class ReplayEnv(ActiveEnv):
                     reason,
                     {"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
                     {"illumination": light},
+                    kind,
                 )
             )
+        stats["kinds"] = counts
         stats["seconds"] = round(time.perf_counter() - start, 1)
         if any(len(found[k]) < wanted[k] for k in wanted):
             raise TooFewCases(
@@ -177,12 +222,46 @@ class ReplayEnv(ActiveEnv):
             )
         return interleave(found, self.name), stats
 
+    def calibration_cases(self, num_cases: int, seed: int, rigs: list[str] | None) -> tuple[list[Case], dict]:
+        """The validation split's normal objects, each under every light of ``rigs`` (None: all recorded
+        lights), starting at a uniformly drawn recorded view, until ``num_cases``."""
+        start = time.perf_counter()
+        pairs = sorted(
+            (key, light)
+            for key, images in self._calibration_objects.items()
+            for light in sorted({i for _, i in images})
+            if rigs is None or light in rigs
+        )
+        order = np.random.default_rng([seed, 13]).permutation(len(pairs))
+        cases = []
+        for k in order[:num_cases]:
+            (category, obj), light = pairs[k]
+            rng = np.random.default_rng([seed, zlib.crc32(f"{category}/{obj}/{light}".encode())])
+            poses = self._views((category, obj), light)
+            per_pose = {
+                p.key: view_stats(
+                    np.ascontiguousarray(read_rgb(self._calibration_objects[(category, obj)][(p.view, light)].path)),
+                    None,
+                    None,
+                    self.criteria,
+                )
+                for p in poses
+            }
+            pose = poses[int(rng.integers(len(poses)))]
+            cases.append(
+                Case(
+                    f"{self.name}-cal-{len(cases):04d}", self.name, category, obj, 0, pose, light, "calibration",
+                    {"start": per_pose[pose.key], "poses": per_pose, "visible_poses": []},
+                    {"illumination": light, "split": "val"}, "calibration",
+                )
+            )
+        stats = {"pairs": len(pairs), "rigs": rigs, "seconds": round(time.perf_counter() - start, 1)}
+        return cases, stats
+
     # ------------------------------------------------------------------ episode
     def _record(self, pose: Pose) -> SampleRecord:
         key = (self.case.category, self.case.object)
-        if key not in self._objects:
-            raise EnvError(f"replay: case {self.case.case_id}: object {key} is not in the test split of {self._source}")
-        record = self._objects[key].get((pose.view, self.case.rig))
+        record = self._images(key).get((pose.view, self.case.rig))
         if record is None:
             raise EnvError(f"replay: {key[0]}/{key[1]} has no recorded image {pose.view}_{self.case.rig}.png")
         return record
@@ -194,7 +273,10 @@ class ReplayEnv(ActiveEnv):
         record = self._record(pose)
         image = np.ascontiguousarray(read_rgb(record.path))
         mask = read_mask(record.mask_path) if record.mask_path else np.zeros(image.shape[:2], bool)
-        return Observation(pose, image, self.case.rig, mask)
+        foreground = None
+        if self._background is not None:
+            foreground = foreground_from_background(image, self._background, self.foreground_threshold)
+        return Observation(pose, image, self.case.rig, mask, foreground)
 
     def _capture(self) -> Observation:
         return self._load(self.pose)

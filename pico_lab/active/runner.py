@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -83,6 +84,28 @@ def prepare_cases(env: ActiveEnv, num_cases: int, seed: int, cases_dir: Path | N
     return cases, payload
 
 
+def prepare_calibration_cases(
+    env: ActiveEnv, num_cases: int, seed: int, rigs: list[str] | None, cases_dir: Path | None
+) -> tuple[list[Case], dict]:
+    """The env's normal calibration cases (:meth:`ActiveEnv.calibration_cases`), cached like the test cases."""
+    settings = {**case_settings(env, num_cases, seed), "calibration": True, "rigs": rigs}
+    cached = Path(cases_dir) / f"{env.name}_calibration_{settings_hash(settings)[:12]}.json" if cases_dir else None
+    if cached is not None and cached.is_file():
+        cases, payload = read_cases(cached, settings)
+        log.info("%s: %d calibration cases from %s", env.name, len(cases), cached)
+        return cases, payload
+    print(f"{env.name}: making {num_cases} normal calibration cases (seed {seed}, rigs {rigs or 'the case rigs'}) ...",
+          flush=True)
+    cases, stats = env.calibration_cases(num_cases, seed, rigs)
+    if not cases:
+        raise EnvError(f"{env.name}: no calibration case could be made ({stats})")
+    if len(cases) < num_cases:
+        stats["short"] = f"{len(cases)} of {num_cases} calibration cases"
+    if cached is not None:
+        write_cases(cached, cases, settings, stats)
+    return cases, cases_payload(cases, settings, stats)
+
+
 def run_policy(
     env: ActiveEnv,
     policy: Policy,
@@ -94,18 +117,17 @@ def run_policy(
     keep_images: int = 0,
     passive_scorers: dict | None = None,
     results_file: Path | None = None,
-) -> tuple[list[CaseResult], dict[str, list[int]]]:
-    """Every case with one policy. ``passive_scorers`` (name -> (scorer, threshold)): other models that
-    decide at each starting view (the passive baselines); returns their per-case correctness too."""
+) -> tuple[list[CaseResult], dict[str, list[float]]]:
+    """Every case with one policy. ``passive_scorers`` (name -> scorer): other models scoring each starting
+    view (the passive baselines); returns their per-case scores too (NaN where the case failed)."""
     results, extra = [], {n: [] for n in (passive_scorers or {})}
     start = time.perf_counter()
     for k, case in enumerate(cases):
         keep = k < keep_images or bool(passive_scorers)
         result = run_case(env, policy, name, scorer, case, settings, seed, keep_images=keep)
-        if passive_scorers and result.failure is None:
-            first = result.images[0][0]
-            for other, (other_scorer, threshold) in passive_scorers.items():
-                extra[other].append(int(int(other_scorer(first, case.category).score > threshold) == case.label))
+        for other, other_scorer in (passive_scorers or {}).items():
+            first = result.images[0][0] if result.failure is None and result.images else None
+            extra[other].append(math.nan if first is None else other_scorer(first, case.category).score)
         if k >= keep_images:
             result.images = []
         results.append(result)

@@ -2,17 +2,23 @@
 
 The cell (UR5e + Robotiq 2F-85, :mod:`pico_lab.sim.cell`) holds a *new* object — drawn with the
 data set's jitter settings but from another seed, so never a training object — under one of the
-adversarial rigs (default ``I04`` hard-shadow spot and ``I07`` specular glare; ``I01+I07`` switches
-two rigs on together). A move plans the joint angles with ``mink`` (:class:`pico_lab.sim.ik.ArmIK`)
-and executes them with the arm's position actuators through physics until settled
-(:func:`pico_lab.sim.motion.drive_to`); its report carries the settle time and the final
-orientation / position error. Targets that IK cannot reach, that lie outside the actuator ranges,
-or that do not settle within tolerance are reported as failed moves and the arm returns to where it
-was: nothing is teleported during an episode. Only the case set-up (the object presented at its
-starting pose, as after a pick) places the arm directly, exactly as the data set renderer does.
+adversarial rigs (default ``X01`` extreme glare and ``X02`` deep shadow, harder than any training rig:
+:mod:`pico_lab.sim.lights`; ``I01+I07`` switches two rigs on together). A move plans the joint
+angles with ``mink`` (:class:`pico_lab.sim.ik.ArmIK`) and executes them with the arm's position
+actuators through physics until settled (:func:`pico_lab.sim.motion.drive_to`); its report carries
+the settle time and the final orientation / position error. Targets that IK cannot reach, that lie
+outside the actuator ranges, or that do not settle within tolerance are reported as failed moves and
+the arm returns to where it was: nothing is teleported during an episode. Only the case set-up (the
+object presented at its starting pose, as after a pick) places the arm directly, exactly as the data
+set renderer does.
 
 Candidate poses are the data set's capture views and the interpolations between neighbouring
 views, with tilts within three standard deviations of the training jitter.
+
+Public to policies: the image and the object's silhouette (``foreground``: its physical parts in the
+segmentation render, what background subtraction gives a real cell) and the surface model
+(:class:`~pico_lab.active.coverage.MeshCoverage` on the class's nominal, defect-free template at the
+object's known pose). The defect mask and ``Case.truth`` are for reports and the oracle only.
 """
 
 from __future__ import annotations
@@ -27,9 +33,17 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from pico_lab.active.cases import Case, interleave
+from pico_lab.active.cases import Case, interleave, kind_of
+from pico_lab.active.coverage import MeshCoverage, PinholeCamera, sample_parts
 from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation, TooFewCases
-from pico_lab.active.hard_cases import HardCaseCriteria, defect_visible, pick_hard_start, view_stats
+from pico_lab.active.hard_cases import (
+    HardCaseCriteria,
+    defect_visible,
+    kind_quotas,
+    lacking_kinds,
+    pick_hard_start,
+    view_stats,
+)
 from pico_lab.active.poses import Pose, candidate_poses
 from pico_lab.registry import register
 
@@ -63,7 +77,7 @@ class SimArmEnv(ActiveEnv):
     ``move_seconds`` / ``joint_tolerance`` / ``speed_tolerance``: the physics move (``drive_to``);
     ``orientation_tolerance_deg`` / ``position_tolerance_mm``: when a settled move counts as reached;
     ``hold_seconds``: physics after the case set-up so the grasp settles; ``sim``: a PiCo-Sim config to
-    use instead of the checkpoint's ``data.sim``.
+    use instead of the checkpoint's ``data.sim``; ``surface_points``: points of the surface model.
     """
 
     name = "sim_arm"
@@ -74,7 +88,7 @@ class SimArmEnv(ActiveEnv):
         per_gap: int = 1,
         tilts: list[list[float]] | tuple = ((0.0, 0.0),),
         max_tilt_deg: float | None = None,
-        rigs: list[str] | tuple[str, ...] = ("I04", "I07"),
+        rigs: list[str] | tuple[str, ...] = ("X01", "X02"),
         categories: list[str] | None = None,
         object_seed: int = 1000,
         criteria: dict | None = None,
@@ -86,6 +100,7 @@ class SimArmEnv(ActiveEnv):
         position_tolerance_mm: float = 5.0,
         hold_seconds: float = 0.2,
         sim: dict | None = None,
+        surface_points: int = 1500,
     ) -> None:
         super().__init__()
         self.angles = None if angles is None else [float(a) for a in angles]
@@ -106,12 +121,14 @@ class SimArmEnv(ActiveEnv):
         self.position_tolerance_mm = float(position_tolerance_mm)
         self.hold_seconds = float(hold_seconds)
         self.sim_override = dict(sim) if sim else None
+        self.surface_points = int(surface_points)
         self.sim = None
         self._stations: dict[str, _Station] = {}
         self._poses: list[Pose] = []
         self._object = None  # the ObjectInstance of the current case
         self._q: np.ndarray | None = None
         self._station_now: _Station | None = None
+        self._surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ set-up
     def setup(self, context: EnvContext) -> None:
@@ -158,7 +175,7 @@ class SimArmEnv(ActiveEnv):
             "object_seed": self.object_seed,
             "criteria": dataclasses.asdict(self.criteria),
             "sim_hash": self.sim.config_hash() if self.sim else None,
-            "generator": 1,
+            "generator": 2,
         }
 
     def candidates(self) -> list[Pose]:
@@ -254,16 +271,19 @@ class SimArmEnv(ActiveEnv):
 
     # ------------------------------------------------------------------ ground truth
     def _masks(self, station: _Station) -> tuple[np.ndarray, np.ndarray]:
-        """(defect mask, object mask) from one segmentation render (occlusion-aware)."""
+        """(defect mask, foreground) from one segmentation render (occlusion-aware). The foreground is
+        the object as it physically is (its parts and surface defects; a missing part is not there)."""
         from pico_lab.sim.cell import GROUP_GHOST
 
         cell = station.cell
         ids = station.renderer.geom_ids()
         m = cell.model
+        ghosts = [g for g in cell.index.part_geoms if m.geom_group[g] == GROUP_GHOST]
         defect_ids = np.zeros(m.ngeom + 1, bool)
         defect_ids[cell.defect_geoms] = True
-        defect_ids[[g for g in cell.index.part_geoms if m.geom_group[g] == GROUP_GHOST]] = True
-        object_ids = defect_ids.copy()
+        defect_ids[ghosts] = True
+        object_ids = np.zeros(m.ngeom + 1, bool)
+        object_ids[cell.defect_geoms] = True
         object_ids[[g for g in cell.index.part_geoms if m.geom_group[g] != GROUP_GHOST]] = True
         defect = defect_ids[ids]
         if defect.sum() < self.sim.min_mask_pixels:  # the data set's rule: tiny slivers are no defect
@@ -303,12 +323,23 @@ class SimArmEnv(ActiveEnv):
         finally:
             model.light_castshadow[:] = saved
 
+    def _light(
+        self, seed: int, category: str, label: int, index: int, rigs: list[str]
+    ) -> tuple[str, np.random.Generator]:
+        key = (seed, zlib.crc32(category.encode()), label, index)
+        rng = np.random.default_rng(np.random.SeedSequence(entropy=20240, spawn_key=key))
+        return rigs[int(rng.integers(len(rigs)))], rng
+
     def generate_cases(self, num_cases: int, seed: int) -> tuple[list[Case], dict]:
-        """Survey new objects until ``num_cases`` hard cases (half defective) are found; GT only."""
+        """Survey new objects until ``num_cases`` hard cases are found, each kind to its quota
+        (:func:`~pico_lab.active.hard_cases.kind_quotas`: half ``nuisance``, a quarter each ``hidden`` and
+        ``washed_out``); ground truth only."""
         if self.sim is None:
             raise EnvError("sim_arm: call setup() before generating cases")
-        wanted = {1: num_cases // 2, 0: num_cases - num_cases // 2}
+        quotas = kind_quotas(num_cases)
+        wanted = {1: quotas["hidden"] + quotas["washed_out"], 0: quotas["nuisance"]}
         found: dict[int, list[Case]] = {1: [], 0: []}
+        counts: dict[str, int] = {}
         stats = {"surveyed": 0, "no_hard_start": 0, "not_solvable": 0, "placement_failed": 0, "reasons": {}}
         start = time.perf_counter()
         budget = self.max_objects_per_case * max(num_cases, 1)
@@ -318,7 +349,8 @@ class SimArmEnv(ActiveEnv):
             index = i // len(self.categories)
             i += 1
             for label, status in ((1, "NG"), (0, "Good")):
-                if len(found[label]) >= wanted[label]:
+                kinds = lacking_kinds(quotas, counts, label)
+                if not kinds:
                     continue
                 stats["surveyed"] += 1
                 station = self._station(category)
@@ -327,16 +359,16 @@ class SimArmEnv(ActiveEnv):
                 except EnvError:
                     stats["placement_failed"] += 1
                     continue
-                key = (seed, zlib.crc32(category.encode()), label, index)
-                rng = np.random.default_rng(np.random.SeedSequence(entropy=20240, spawn_key=key))
-                rig = self.rigs[int(rng.integers(len(self.rigs)))]
+                rig, rng = self._light(seed, category, label, index, self.rigs)
                 per_pose = self._survey(station, rig, label)
-                picked = pick_hard_start(per_pose, label, self.criteria, rng)
+                picked = pick_hard_start(per_pose, label, self.criteria, rng, kinds)
                 if picked is None:
                     solvable = any(defect_visible(s, self.criteria) for s in per_pose.values())
                     stats["not_solvable" if label and not solvable else "no_hard_start"] += 1
                     continue
                 pose_key, reason = picked
+                kind = kind_of(label, reason)
+                counts[kind] = counts.get(kind, 0) + 1
                 pose = next(p for p in self._poses if p.key == pose_key)
                 stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
                 visible = [k for k, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
@@ -352,8 +384,10 @@ class SimArmEnv(ActiveEnv):
                         reason=reason,
                         truth={"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
                         recipe={"status": status, "index": index, "seed": seed},
+                        kind=kind,
                     )
                 )
+        stats["kinds"] = counts
         stats["seconds"] = round(time.perf_counter() - start, 1)
         if any(len(found[k]) < wanted[k] for k in wanted):
             raise TooFewCases(
@@ -363,8 +397,76 @@ class SimArmEnv(ActiveEnv):
                 wanted,
                 stats,
             )
-        # Defective and normal cases interleaved so that any prefix (active.num_cases) stays balanced.
         return interleave(found, self.name), stats
+
+    def calibration_cases(self, num_cases: int, seed: int, rigs: list[str] | None) -> tuple[list[Case], dict]:
+        """``num_cases`` new normal objects (seed namespace ``object_seed + seed``: pass a seed no test case
+        uses), each under a light drawn from ``rigs`` (None: the case rigs) at a uniformly drawn reachable
+        candidate pose — hard or not, as a normal object comes."""
+        if self.sim is None:
+            raise EnvError("sim_arm: call setup() before generating calibration cases")
+        rigs = list(rigs or self.rigs)
+        start, cases, i = time.perf_counter(), [], 0
+        while len(cases) < num_cases and i < self.max_objects_per_case * max(num_cases, 1):
+            category = self.categories[i % len(self.categories)]
+            index = i // len(self.categories)
+            i += 1
+            station = self._station(category)
+            try:
+                self._object, _ = self._make_object(station, category, "Good", index, seed)
+            except EnvError:
+                continue
+            rig, rng = self._light(seed, category, 0, index, rigs)
+            per_pose = self._survey(station, rig, 0)
+            if not per_pose:
+                continue
+            keys = sorted(per_pose)
+            pose_key = keys[int(rng.integers(len(keys)))]
+            cases.append(
+                Case(
+                    case_id=f"{self.name}-cal-{len(cases):04d}",
+                    env=self.name,
+                    category=category,
+                    object=f"Good/{index:04d}",
+                    label=0,
+                    initial_pose=next(p for p in self._poses if p.key == pose_key),
+                    rig=rig,
+                    reason="calibration",
+                    truth={"start": per_pose[pose_key], "poses": per_pose, "visible_poses": []},
+                    recipe={"status": "Good", "index": index, "seed": seed},
+                    kind="calibration",
+                )
+            )
+        stats = {"surveyed": i, "rigs": rigs, "seconds": round(time.perf_counter() - start, 1)}
+        return cases, stats
+
+    def coverage_model(self) -> MeshCoverage:
+        """Points on the class's nominal (defect-free) template, held at the pose the arm will give them."""
+        from pico_lab.sim.ik import view_rotation
+        from pico_lab.sim.objects import template
+
+        station = self._station_now
+        if station is None or self.case is None:
+            raise EnvError("sim_arm: reset to a case before asking for its surface model")
+        category = self.case.category
+        if category not in self._surfaces:
+            self._surfaces[category] = sample_parts(template(category).nominal().parts, self.surface_points)
+        points, normals = self._surfaces[category]
+        cell = station.cell
+        mujoco.mj_forward(cell.model, cell.data)
+        cam = cell.index.camera
+        camera = PinholeCamera(
+            cell.data.cam_xpos[cam].copy(), cell.data.cam_xmat[cam].reshape(3, 3).copy(),
+            float(cell.model.cam_fovy[cam]), int(cell.cfg.image_size),
+        )
+        centre = np.asarray(cell.cfg.inspection_point, float)
+
+        def object_frame(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+            return view_rotation(pose.angle_deg, self._arm_tilt(pose)), centre
+
+        return MeshCoverage(
+            points, normals, object_frame, camera, self.criteria.glare_level, self.criteria.shadow_level
+        )
 
     # ------------------------------------------------------------------ episode
     def _reset(self, case: Case) -> None:
@@ -413,8 +515,8 @@ class SimArmEnv(ActiveEnv):
     def _render(self) -> Observation:
         station = self._station_now
         image = station.renderer.rgb()
-        defect, _ = self._masks(station) if self.case.label else (np.zeros(image.shape[:2], bool), None)
-        return Observation(self.pose, image, self.case.rig, defect)
+        defect, foreground = self._masks(station)
+        return Observation(self.pose, image, self.case.rig, defect if self.case.label else defect & False, foreground)
 
     def _capture(self) -> Observation:
         return self._render()
@@ -439,12 +541,12 @@ class SimArmEnv(ActiveEnv):
         try:
             cell.set_arm_qpos(q)
             image = station.renderer.rgb()
-            defect, _ = self._masks(station) if self.case.label else (np.zeros(image.shape[:2], bool), None)
+            defect, foreground = self._masks(station)
         finally:
             cell.data.qpos[:], cell.data.qvel[:], cell.data.ctrl[:], cell.data.act[:] = saved[:4]
             cell.data.time = saved[4]
             mujoco.mj_forward(cell.model, cell.data)
-        return Observation(pose, image, self.case.rig, defect)
+        return Observation(pose, image, self.case.rig, defect if self.case.label else defect & False, foreground)
 
     def _move(self, pose: Pose) -> MoveReport:
         from pico_lab.sim.ik import IKError

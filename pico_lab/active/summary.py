@@ -39,18 +39,18 @@ def mcnemar_exact(a: Sequence[int], b: Sequence[int]) -> dict:
     return {"n": int(a.size), "only_first_correct": only_a, "only_second_correct": only_b, "p_value": float(p)}
 
 
-def policy_summary(results: list[CaseResult], rule: str, max_moves: int, confidence: float = 0.95) -> dict:
-    """Numbers of one (env, policy, rule) row."""
+def policy_summary(results: list[CaseResult], max_moves: int, confidence: float = 0.95) -> dict:
+    """Numbers of one (env, policy) row (or of one hard-case kind: pass only its results)."""
     done = [r for r in results if r.failure is None]
     row: dict = {"n": len(done), "failures": len(results) - len(done)}
     for k in range(max_moves + 1):
-        correct = sum(r.correct(rule)[k] for r in done)
+        correct = sum(r.correct()[k] for r in done)
         low, high = wilson_interval(correct, len(done), confidence)
         row[f"acc@{k}"] = correct / len(done) if done else math.nan
         row[f"acc@{k}_low"], row[f"acc@{k}_high"] = low, high
-        row[f"U@{k}"] = float(np.mean([r.uncertainty_at(k, rule) for r in done])) if done else math.nan
+        row[f"U@{k}"] = float(np.mean([r.uncertainty_at(k) for r in done])) if done else math.nan
     row["mean_moves"] = float(np.mean([r.moves for r in done])) if done else math.nan
-    row["stopped_by_tau"] = sum(r.stop == "tau" for r in done)
+    row["stops"] = {stop: sum(r.stop == stop for r in done) for stop in sorted({r.stop for r in done})}
     row["failed_moves"] = sum(len(r.failed_moves) for r in results)
     moves = [s.move for r in done for s in r.steps if s.move]
     settle = [m["settle_seconds"] for m in moves if m.get("settle_seconds")]
@@ -67,14 +67,14 @@ def percent_with_interval(value: float, low: float, high: float) -> str:
     return f"{100 * value:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
 
 
-def paired_outcomes(results: list[CaseResult], rule: str, k: int) -> dict[str, int]:
+def paired_outcomes(results: list[CaseResult], k: int) -> dict[str, int]:
     """case id -> correct (0/1) at step ``k`` for completed cases."""
-    return {r.case_id: r.correct(rule)[k] for r in results if r.failure is None}
+    return {r.case_id: r.correct()[k] for r in results if r.failure is None}
 
 
-def compare(first: list[CaseResult], second: list[CaseResult], rule: str, k: int) -> dict:
+def compare(first: list[CaseResult], second: list[CaseResult], k: int) -> dict:
     """McNemar on the cases both policies completed."""
-    a, b = paired_outcomes(first, rule, k), paired_outcomes(second, rule, k)
+    a, b = paired_outcomes(first, k), paired_outcomes(second, k)
     common = sorted(set(a) & set(b))
     out = mcnemar_exact([a[c] for c in common], [b[c] for c in common])
     out["accuracy_first"] = float(np.mean([a[c] for c in common])) if common else math.nan

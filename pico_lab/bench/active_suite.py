@@ -62,9 +62,9 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     inference: list[float] = []
     score = scorer.score
 
-    def timed(images, categories=None):
+    def timed(images, categories=None, foregrounds=None):
         start = time.perf_counter()
-        out = score(images, categories)
+        out = score(images, categories, foregrounds)
         inference.append((time.perf_counter() - start) / len(images))
         return out
 
@@ -72,9 +72,9 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     sim = SimDatasetConfig(categories=tuple(categories))
     env = SimArmEnv()
     env.setup(EnvContext(data={"sim": sim.to_dict()}))
-    policy = UncertaintyGreedyPolicy()
-    policy.setup(Calibration(-math.inf, 0.9, 0.0, "bench", 0.99, "none", 0))
-    settings = LoopSettings(-math.inf, 0.0, 3)
+    policy = UncertaintyGreedyPolicy()  # the paper's loop; tau -inf: every case makes all its moves
+    policy.setup(Calibration({"eq7": -math.inf, "map": -math.inf}, 0.9, 0.05, 0, []))
+    settings = LoopSettings({"eq7": -math.inf, "map": -math.inf}, (0.0,) * 4, 3)
     cases = [
         Case(
             f"bench-{k}",

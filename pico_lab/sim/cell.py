@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from pico_lab.sim.geometry import axis_angle_matrix, mat_to_quat
-from pico_lab.sim.lights import LIGHT_RIGS, LightRig
+from pico_lab.sim.lights import ADVERSARIAL_RIGS, LIGHT_RIGS, LightRig
 from pico_lab.sim.objects import MATERIAL_SLOTS, ObjectInstance, ObjectTemplate
 
 GROUP_OBJECT, GROUP_FIXTURE, GROUP_ROBOT, GROUP_COLLISION, GROUP_GHOST, GROUP_HIDDEN = range(6)
@@ -81,7 +81,7 @@ class CellConfig:
     )
     defect_segments: int = 14  # box slots for scratch and crack polylines
     texture_size: int = 128  # side of each cube-map face of the object texture
-    rigs: tuple[str, ...] = tuple(LIGHT_RIGS)
+    rigs: tuple[str, ...] = tuple(r for r in LIGHT_RIGS if r not in ADVERSARIAL_RIGS)  # I01..I10
 
     def camera_position(self) -> np.ndarray:
         p = np.asarray(self.inspection_point, float)

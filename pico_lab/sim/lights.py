@@ -1,4 +1,4 @@
-"""The ten illumination rigs I01..I10 of the PiCo-Sim cell.
+"""The ten illumination rigs I01..I10 of the PiCo-Sim cell, and two adversarial rigs X01, X02.
 
 M2AD (Cao et al., 2024) photographs every view under 10 illuminations. The exact rigs of the real
 benchmark are not published, so these are designed to span the nuisances the PiCo paper (Sec. 1,
@@ -6,6 +6,12 @@ Sec. 4.5) names: soft and coloured fills from varying directions, hard shadow-ca
 a dim rig, and specular glare that can wash out part of the object. Positions are offsets from
 the inspection point in world axes (x right, y away from the camera, z up); every light points at
 the inspection point. Each rig has at most one shadow-casting light (one shadow pass per render).
+
+X01 and X02 are never used to render a data set by default; they are the active cell's hard-case lights
+(issue #22), out of the training distribution by construction: X01 is I07's glare made harder (specular
+6 instead of 3, a brighter and more focused spot from the same side of the camera, no fill light), X02 is
+I04/I05's hard shadow made harder (a grazing spot from behind the object's side, no fill and no ambient
+light, so that cast shadows are black rather than dim).
 """
 
 from __future__ import annotations
@@ -120,8 +126,20 @@ LIGHT_RIGS: dict[str, LightRig] = {
                 LightSpec("directional", (0.9, -0.6, 0.3), (0.25, 0.55, 0.65), _grey(0.1)),
             ),
         ),
+        LightRig(
+            "X01",
+            "adversarial glare: a bright focused spot beside the camera with a very strong specular, no fill",
+            (LightSpec("spot", (0.04, -0.36, 0.06), _grey(1.0), _grey(6.0), _grey(0.12), True, 12.0, 0.3),),
+        ),
+        LightRig(
+            "X02",
+            "adversarial shadow: a grazing hard spot from behind the left side, no fill, no ambient",
+            (LightSpec("spot", (-0.42, 0.12, 0.14), _grey(1.1), _grey(0.3), _grey(0.0), True, 14.0, 2.0),),
+        ),
     )
 }
+
+ADVERSARIAL_RIGS = ("X01", "X02")
 
 
 def rig(name: str) -> LightRig:

@@ -8,14 +8,16 @@ Order of work, so that nothing about the cases can depend on the model:
    ``active.num_cases`` runs the balanced part of those it made, one that makes none (or cannot be
    set up) is not run — both recorded (``metrics.json`` ``envs``, notes in ``active.md``, ``run.md``)
    while the run goes on with the others;
+   Each also makes its normal calibration cases (``active.calibration``: objects that are not test objects);
 3. the model: ``ckpt=PATH`` (checked against ``model=`` when given on the command line), or the
    default trained first by ``task=train`` into ``<run>/train/``;
-4. calibration on the validation split (normal training objects held out of fitting): tau, the
-   decision threshold (the checkpoint's), the prior of U per (view, light) -> ``calibration.json``;
-5. every policy of ``active.policies`` on every environment's cases (Algorithm 1), the passive
-   baselines of ``active.passive_models`` at the starting views;
-6. ``active.{md,csv,tex}``, ``active_tests.*``, ``fig6a_uncertainty.png``, ``fig6b_accuracy.png``,
-   ``strips/``, ``results.jsonl``, ``metrics.json``.
+4. calibration on the normal calibration cases only (:mod:`pico_lab.active.calibration`): a passive pass
+   gives tau and the U prior (and the passive baselines' thresholds), then every policy runs its own loop
+   on them and gets a threshold per budget at ``active.false_positive_rate`` -> ``calibration.json``;
+5. every policy of ``active.policies`` on every environment's hard cases, the passive baselines of
+   ``active.passive_models`` at the starting views;
+6. ``active.{md,csv,tex}``, ``active_kinds.*``, ``active_tests.*``, ``fig6a_uncertainty.png``,
+   ``fig6b_accuracy.png``, ``strips/``, ``results.jsonl``, ``metrics.json``.
 """
 
 from __future__ import annotations
@@ -119,7 +121,16 @@ def _scorer(module, settings):
     if autocast == "auto":
         autocast = autocast_from_precision((config.get("trainer") or {}).get("precision"))
     image_size = data.get("image_size", 224)
-    return ModelScorer(module, image_size, data.get("mask_size", image_size), autocast, int(settings.batch_size))
+    reduction = settings.get("uncertainty") or {}
+    return ModelScorer(
+        module,
+        image_size,
+        data.get("mask_size", image_size),
+        autocast,
+        int(settings.batch_size),
+        str(reduction.get("reduction", "top")),
+        float(reduction.get("top_fraction", 0.1)),
+    )
 
 
 def _load(path: str, cfg: DictConfig | None):
@@ -184,14 +195,83 @@ def _env_lines(env_status: dict) -> list[str]:
     return lines
 
 
+def calibrations_line(calibrations: dict) -> str:
+    return "; ".join(
+        f"{env}: {c['cases']} normal calibration cases (rigs {', '.join(c['rigs'])}), tau "
+        + ", ".join(f"{k} {v:.4g}" for k, v in c["tau"].items())
+        + f", FPR {c['false_positive_rate']}"
+        for env, c in calibrations.items()
+    )
+
+
+def _validation_records(data: dict) -> list:
+    """The validation split of the model's data (normal training objects held out of fitting)."""
+    from pico_lab.models.loading import CheckpointError, check_targets
+
+    try:
+        check_targets(data, "the model's data config")
+    except CheckpointError as err:
+        raise ConfigError(str(err)) from err
+    datamodule = instantiate(OmegaConf.create(data), _convert_="all")
+    datamodule.setup("validate")
+    return list(datamodule.val_records)
+
+
+def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, settings, cfg, results_file):
+    """Calibration (passive pass, then every policy's own normal trajectories) and the hard cases."""
+    import numpy as np
+
+    from pico_lab.active.calibration import decision_thresholds, start_calibration
+    from pico_lab.active.loop import LoopSettings
+    from plugins.policies.passive import PassivePolicy
+
+    max_moves, fpr = int(settings.max_moves), float(settings.false_positive_rate)
+    common = {"max_moves": max_moves, "max_failed_moves": int(settings.max_failed_moves),
+              "coverage_target": float(settings.coverage_target)}
+    unbounded = (math.inf,) * (max_moves + 1)
+    from pico_lab.active.runner import run_policy
+
+    print(f"active: {env.name}: calibration pass on {len(calibration_cases)} normal cases", flush=True)
+    starts, passive_scores = run_policy(
+        env, PassivePolicy(), "passive", scorer, calibration_cases,
+        LoopSettings({}, unbounded, **common), int(cfg.seed), 0, passive or None,
+    )
+    rigs = sorted({c.rig for c in calibration_cases})
+    calibration = start_calibration(starts, float(settings.tau_quantile), fpr, rigs)
+    baseline_thresholds = {
+        name: float(np.quantile(np.asarray(scores)[np.isfinite(scores)], 1.0 - fpr, method="higher"))
+        for name, scores in passive_scores.items()
+    }
+    results, extra = {}, {}
+    for name, policy in policies.items():
+        policy.setup(calibration)
+        normal, _ = run_policy(
+            env, policy, name, scorer, calibration_cases, LoopSettings(calibration.tau, unbounded, **common),
+            int(cfg.seed),
+        )
+        calibration.thresholds[name] = decision_thresholds(normal, max_moves, fpr)
+        print(f"active: {env.name} / {name} on {len(cases)} cases", flush=True)
+        res, scores = run_policy(
+            env, policy, name, scorer, cases,
+            LoopSettings(calibration.tau, tuple(calibration.thresholds[name]), **common),
+            int(cfg.seed), int(settings.strip_cases), passive if name == "passive" else None, results_file,
+        )
+        results[name] = res
+        for other, values in scores.items():
+            calibration.thresholds[f"passive ({other})"] = [baseline_thresholds[other]] * (max_moves + 1)
+            extra[other] = [
+                int(int(v > baseline_thresholds[other]) == case.label)
+                for v, case in zip(values, cases) if math.isfinite(v)
+            ]
+    return calibration, (results, extra)
+
+
 @register("task", "active")
 def active(cfg: DictConfig) -> dict:
     """Closed-loop evaluation of every policy on every environment's hard cases (see module docstring)."""
-    from pico_lab.active.calibration import calibrate
     from pico_lab.active.env import EnvContext, EnvError
-    from pico_lab.active.loop import LoopSettings
     from pico_lab.active.report import write_report
-    from pico_lab.active.runner import prepare_cases, run_policy
+    from pico_lab.active.runner import prepare_calibration_cases, prepare_cases
 
     settings = cfg.get("active")
     if settings is None:
@@ -202,18 +282,25 @@ def active(cfg: DictConfig) -> dict:
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     data = _data_config(cfg)
+    validation = _validation_records(data)
     envs = _instantiate_plugins(settings.envs, "env")
     policies = _instantiate_plugins(settings.policies, "policy")
 
     # 2. cases from ground truth, before any model exists. An environment that cannot make the
     # requested cases runs the balanced part of those it made (recorded); one that makes none, or
     # cannot be set up, is recorded as failed and the run goes on with the others.
-    cases, env_status, notes = {}, {}, []
+    cases, calibration_cases, env_status, notes = {}, {}, {}, []
     requested = int(settings.num_cases)
+    calibration_settings = settings.calibration
+    if int(calibration_settings.seed) == int(settings.case_seed):
+        raise ConfigError(
+            f"active.calibration.seed={calibration_settings.seed} equals active.case_seed: the calibration objects "
+            "would be test objects; pick another seed"
+        )
     try:
         for name, env in list(envs.items()):
             try:
-                env.setup(EnvContext(data=data, data_dir=str(cfg.paths.data_dir)))
+                env.setup(EnvContext(data=data, data_dir=str(cfg.paths.data_dir), validation=validation))
                 env_cases, payload = prepare_cases(
                     env,
                     requested,
@@ -227,6 +314,14 @@ def active(cfg: DictConfig) -> dict:
                 notes.append(f"{name}: not run: {err}")
                 print(f"active: environment {name} not run: {err}", flush=True)
                 continue
+            calibration_cases[name], cal_payload = prepare_calibration_cases(
+                env,
+                int(calibration_settings.num_cases),
+                int(calibration_settings.seed),
+                list(calibration_settings.rigs) if calibration_settings.get("rigs") else None,
+                Path(settings.cases_dir) if settings.cases_dir else None,
+            )
+            (out / f"calibration_cases_{name}.json").write_text(json.dumps(cal_payload, indent=1))
             cases[name] = env_cases
             (out / f"cases_{name}.json").write_text(json.dumps(payload, indent=1))
             short = payload["generator_stats"].get("short")
@@ -246,88 +341,41 @@ def active(cfg: DictConfig) -> dict:
     scorer = _scorer(module, settings)
     passive = {}
     for name, path in (settings.passive_models or {}).items():
-        other = _load(str(path), None) if path else None  # baselines are other models by design
-        if other is None:
-            continue
-        threshold = float(other.image_threshold)
-        if not math.isfinite(threshold):
-            raise ConfigError(
-                f"active.passive_models.{name}: {path} has no validation threshold (image_threshold "
-                "is NaN); retrain it with task=train"
-            )
-        passive[name] = (_scorer(other, settings), threshold)
+        if path:  # baselines are other models by design
+            passive[name] = _scorer(_load(str(path), None), settings)
 
-    # 4. calibration on the validation split (normal data only)
-    from pico_lab.models.loading import CheckpointError, check_targets
-
-    data_cfg = module.hparams["config"]["data"]
-    try:
-        check_targets(data_cfg, f"checkpoint {ckpt} (data)")
-    except CheckpointError as err:
-        raise ConfigError(str(err)) from err
-    datamodule = instantiate(OmegaConf.create(data_cfg), _convert_="all")
-    datamodule.setup("validate")
-    calibration = calibrate(
-        scorer,
-        list(datamodule.val_records),
-        float(settings.tau_quantile),
-        float(module.image_threshold),
-        float(module.threshold_quantile),
-    )
-    (out / "calibration.json").write_text(json.dumps(calibration.to_dict(), indent=2))
-    print(
-        f"active: tau = {calibration.tau:.5g} (q{settings.tau_quantile} of U over {calibration.num_images} "
-        f"validation images), threshold = {calibration.threshold:.5g} ({calibration.threshold_source})",
-        flush=True,
-    )
-    loop = LoopSettings(
-        calibration.tau,
-        calibration.threshold,
-        int(settings.max_moves),
-        str(settings.decision_rule),
-        int(settings.max_failed_moves),
-    )
-
-    # 5. every policy on every environment
+    # 4 + 5. per environment: calibration on normal trajectories, then the hard cases
     results: dict = {}
     extra: dict = {}
+    calibrations: dict = {}
     results_file = out / "results.jsonl"
     results_file.unlink(missing_ok=True)
     timings: dict = {}
     try:
         for env_name, env in envs.items():
-            results[env_name], extra[env_name] = {}, {}
-            for policy_name, policy in policies.items():
-                policy.setup(calibration)
-                start = time.perf_counter()
-                print(f"active: {env_name} / {policy_name} on {len(cases[env_name])} cases", flush=True)
-                res, more = run_policy(
-                    env,
-                    policy,
-                    policy_name,
-                    scorer,
-                    cases[env_name],
-                    loop,
-                    int(cfg.seed),
-                    int(settings.strip_cases),
-                    passive if policy_name == "passive" else None,
-                    results_file,
-                )
-                results[env_name][policy_name] = res
-                extra[env_name].update(more)
-                timings[f"{env_name}/{policy_name}"] = round(time.perf_counter() - start, 1)
+            start = time.perf_counter()
+            calibration, outcomes = _calibrate_and_run(
+                env, policies, scorer, passive, calibration_cases[env_name], cases[env_name], settings, cfg,
+                results_file,
+            )
+            calibrations[env_name] = calibration.to_dict()
+            results[env_name], extra[env_name] = outcomes
+            timings[env_name] = round(time.perf_counter() - start, 1)
+            tau = ", ".join(f"{k} {v:.4g}" for k, v in calibration.tau.items())
+            print(f"active: {env_name}: tau {tau} (q{settings.tau_quantile} of {calibration.cases} calibration "
+                  f"starts), thresholds {calibration.thresholds}", flush=True)
     finally:
         for env in envs.values():
             env.close()
+    (out / "calibration.json").write_text(json.dumps(calibrations, indent=2))
 
     # 6. report
     metrics = write_report(
         out,
         results,
         extra,
-        calibration.to_dict(),
-        loop.max_moves,
-        loop.rule,
+        calibrations,
+        int(settings.max_moves),
         int(settings.strip_cases),
         caption=str(settings.caption),
         notes=notes,
@@ -352,8 +400,7 @@ def active(cfg: DictConfig) -> dict:
         f"- commit (at the start): {commit}{changed}\n- started: {started}\n"
         f"- machine: {metrics['run']['machine']} ({metrics['run']['processor']}, {torch_threads()} torch threads)\n"
         f"- wall time: {metrics['run']['wall_seconds']} s (per policy: {timings})\n- checkpoint: {ckpt}\n"
-        f"- tau = {calibration.tau:.6g} (q{settings.tau_quantile} of U on {calibration.num_images} validation images), "
-        f"threshold = {calibration.threshold:.6g} ({calibration.threshold_source})\n"
+        f"- calibration: {calibrations_line(calibrations)}\n"
         + "".join(f"- {line}\n" for line in _env_lines(env_status))
     )
     failures = sum(r.failure is not None for by in results.values() for rs in by.values() for r in rs)

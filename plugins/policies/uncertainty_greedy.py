@@ -5,7 +5,7 @@ E[U(p)] is estimated without looking at unseen views:
     E[U(p)] = mu(p, light) + sum_i w_i(p) r_i / (prior_strength + sum_i w_i(p)),
     r_i = U_i - mu(p_i, light),   w_i(p) = exp(-d(p, p_i)^2 / (2 length_scale^2)),
 
-where mu is the mean U of the *normal validation* images at that view and illumination
+where mu is the mean U of the starting views of the *normal calibration* cases at that pose and light
 (:class:`~pico_lab.active.calibration.Calibration.prior`, linearly interpolated over the turntable
 angle between recorded views), and the residuals r_i of the views this object has already shown
 update the estimate nearby — a Gaussian-kernel (Nadaraya–Watson) correction shrunk towards the
@@ -44,8 +44,14 @@ def interpolate_circular(angle: float, table: dict[float, float]) -> float:
 class UncertaintyGreedyPolicy(Policy):
     """Greedy in the estimated U; ``length_scale_deg`` and ``prior_strength`` shape the update."""
 
-    def __init__(self, length_scale_deg: float = 45.0, prior_strength: float = 1.0) -> None:
-        super().__init__()
+    def __init__(
+        self,
+        length_scale_deg: float = 45.0,
+        prior_strength: float = 1.0,
+        protocol: str = "paper",
+        uncertainty: str = "eq7",
+    ) -> None:
+        super().__init__(protocol, uncertainty)
         if length_scale_deg <= 0 or prior_strength < 0:
             raise ValueError("policy.length_scale_deg must be > 0 and policy.prior_strength >= 0")
         self.length_scale_deg = float(length_scale_deg)
@@ -55,7 +61,7 @@ class UncertaintyGreedyPolicy(Policy):
 
     def reset(self, context, rng) -> None:
         super().reset(context, rng)
-        prior = self.calibration.prior if self.calibration is not None else {}
+        prior = self.calibration.prior_for(self.uncertainty) if self.calibration is not None else {}
         rigs = [r for r in context.rig.split("+") if r in prior] or sorted(prior)
         per_angle: dict[float, list[float]] = {}
         for rig in rigs:
