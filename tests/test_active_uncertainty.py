@@ -38,3 +38,23 @@ def test_invariant_to_scaling_the_decoder_output_unlike_eq7(tmp_path):
     assert torch.allclose(map_uncertainty(plain["anomaly_map"], fg), map_uncertainty(scaled["anomaly_map"], fg),
                           rtol=1e-4, atol=1e-6)
     assert not torch.allclose(plain["uncertainty"], scaled["uncertainty"], rtol=0.1), "Eq. 7 follows the scale"
+
+
+def test_the_reduction_is_the_one_that_flags_the_calibration_nuisances():
+    from types import SimpleNamespace
+
+    from pico_lab.active.calibration import choose_reduction, use_reduction
+
+    def start(k, mean, top):
+        step = SimpleNamespace(uncertainties={"map_mean": mean, "map_top": top, "map": top})
+        return SimpleNamespace(case_id=f"c{k}", failure=None, steps=[step])
+
+    glare = [0.2, 0.0, 0.0, 0.1]  # cases 0 and 3 are under glare (their ground truth, non-test objects)
+    cases = [SimpleNamespace(case_id=f"c{k}", truth={"start": {"object_glare": g, "object_shadow": 0.0}})
+             for k, g in enumerate(glare)]
+    starts = [start(0, 0.1, 0.9), start(1, 0.3, 0.2), start(2, 0.2, 0.3), start(3, 0.4, 0.8)]
+    chosen = choose_reduction(starts, cases)
+    assert chosen["chosen"] == "top" and chosen["auroc_nuisance"] == {"mean": 0.5, "top": 1.0}
+    use_reduction(starts, "mean")
+    assert [s.steps[0].uncertainties["map"] for s in starts] == [0.1, 0.3, 0.2, 0.4]
+    assert choose_reduction(starts, cases[1:3])["rule"].startswith("default")  # clean starts only: one class

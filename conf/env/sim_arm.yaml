@@ -17,3 +17,4 @@ position_tolerance_mm: 5.0
 hold_seconds: 0.2        # physics after the case set-up so the grasp settles
 sim: null                # null: the checkpoint's data.sim (same cell, objects and lights as training)
 surface_points: 1500     # points on the class's defect-free template: the evidence-seeking surface model
+reference_rig: I01        # neutral light the ground-truth survey compares with (attached shadow vs dark surface)

@@ -51,7 +51,8 @@ active:
     seed: 1                # must differ from case_seed
     rigs: null             # null: the hard-case rigs; e.g. [I01,I04,I07,I10] holds them out (training lights only)
   uncertainty:             # the scale-free U: the detector's map over the object's pixels
-    reduction: top         # mean | top (mean of the top_fraction largest values)
+    reduction: auto        # mean | top (mean of the top_fraction largest values) | auto: the one whose U best
+                           # flags glare/shadow among the calibration starts (their own ground truth; non-test)
     top_fraction: 0.1
   max_failed_moves: 3      # a case stops after this many failed (unreachable / unsettled) moves
   autocast: auto           # auto (as the model was trained) | bf16 | fp32

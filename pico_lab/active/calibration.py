@@ -39,6 +39,7 @@ class Calibration:
     prior: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # kind -> light -> view -> mean U
     thresholds: dict[str, list[float]] = field(default_factory=dict)  # policy -> threshold per budget k
     uncertainty_quantiles: dict[str, dict[str, float]] = field(default_factory=dict)
+    reduction: dict = field(default_factory=dict)  # the map U's reduction and how it was chosen
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -103,3 +104,41 @@ def decision_thresholds(results: Sequence, max_moves: int, false_positive_rate: 
     if any(math.isnan(t) for t in out):
         raise ValueError("a calibration statistic is NaN")
     return out
+
+
+def _auroc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Probability that a positive outranks a negative (ties count half): the Mann-Whitney AUROC."""
+    from scipy.stats import rankdata
+
+    pos, neg = int(labels.sum()), int((~labels).sum())
+    if not pos or not neg:
+        return math.nan
+    ranks = rankdata(scores)
+    return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def choose_reduction(starts: Sequence, cases: Sequence, glare_fraction: float = 0.03,
+                     shadow_fraction: float = 0.3, default: str = "top") -> dict:
+    """The map U's reduction (``mean`` | ``top``) that best flags the nuisance among the calibration cases'
+    starting views: AUROC of U for "the normal object is under glare (>= ``glare_fraction`` of its pixels) or
+    in shadow (>= ``shadow_fraction``)" per the calibration cases' own ground truth (non-test objects). With one
+    class only, ``default``."""
+    truth = {c.case_id: c.truth.get("start") or {} for c in cases}
+    done = [r for r in starts if r.failure is None and r.steps and r.case_id in truth]
+    flags = np.array([truth[r.case_id].get("object_glare", 0.0) >= glare_fraction
+                      or truth[r.case_id].get("object_shadow", 0.0) >= shadow_fraction for r in done])
+    aurocs = {}
+    for reduction in ("mean", "top"):
+        values = np.array([r.steps[0].uncertainties[f"map_{reduction}"] for r in done])
+        aurocs[reduction] = _auroc(values, flags) if len(done) else math.nan
+    known = {k: v for k, v in aurocs.items() if not math.isnan(v)}
+    chosen = max(known, key=known.get) if known else default
+    return {"chosen": chosen, "auroc_nuisance": aurocs, "nuisance_starts": int(flags.sum()), "starts": len(done),
+            "rule": "max AUROC of U for nuisance vs clean calibration starts" if known else "default (one class)"}
+
+
+def use_reduction(starts: Sequence, reduction: str) -> None:
+    """Set every step's ``map`` U of ``starts`` to the ``reduction`` chosen after they were scored."""
+    for r in starts:
+        for step in r.steps:
+            step.uncertainties["map"] = step.uncertainties[f"map_{reduction}"]

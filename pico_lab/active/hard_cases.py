@@ -7,10 +7,11 @@ Per view the generator measures, from the rendered (or recorded) RGB image and g
 - ``defect_shadow``: the fraction of those pixels in cast shadow (only with a shadowless render: on recorded
   data a dark defect and a shadowed one look alike, so it is 0 there),
 - ``object_glare``: the fraction of object pixels washed out by glare,
-- ``object_shadow``: the fraction of object pixels in hard (cast) shadow. With a render of the same
-  view without shadows (the simulator can make one) a pixel is in cast shadow when its luma drops
-  by at least ``shadow_drop`` (relative); without one (recorded data) when its luma is at most
-  ``shadow_level``.
+- ``object_shadow``: the fraction of object pixels in hard shadow. With a render of the same view
+  without shadows (the simulator can make one) a pixel is in cast shadow when its luma drops by at
+  least ``shadow_drop`` (relative), and — given a render under a neutral reference light too — in
+  attached shadow when it is deep dark (luma at most ``shadow_level``) but not under the reference;
+  without them (recorded data) when its luma is at most ``shadow_level``.
 
 A defective object's view is hard when the defect is hidden (``defect_pixels < hidden_pixels``:
 ``occluded``, kind ``hidden``) or in view (at least ``hidden_pixels``) but mostly washed out by the glare
@@ -62,20 +63,31 @@ def view_stats(
     object_mask: np.ndarray | None,
     criteria: HardCaseCriteria,
     shadowless: np.ndarray | None = None,
+    reference: np.ndarray | None = None,
 ) -> dict:
-    """Ground-truth statistics of one view (see the module docstring); masks are (H, W) bool."""
-    for name, image in (("rgb", rgb), ("shadowless", shadowless)):
+    """Ground-truth statistics of one view (see the module docstring); masks are (H, W) bool.
+
+    ``reference``: the same view under a neutral light (the simulator renders one): then a pixel is in shadow
+    also when it is deep dark (luma <= ``shadow_level``) here but not under the reference (attached shadow:
+    a surface turned away from the light), and under glare only when it is not saturated there too — so a
+    dark or white surface is not mistaken for a lighting problem."""
+    for name, image in (("rgb", rgb), ("shadowless", shadowless), ("reference", reference)):
         if image is not None and (image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8):
             raise ValueError(
                 f"view_stats: {name} must be an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}"
             )
     glare = rgb.min(axis=2) >= criteria.glare_level
     luma = rgb.astype(np.float32) @ LUMA
+    dark = luma <= criteria.shadow_level
+    if reference is not None:
+        glare &= reference.min(axis=2) < criteria.glare_level
+        dark &= (reference.astype(np.float32) @ LUMA) > criteria.shadow_level
     if shadowless is None:
-        shadow = luma <= criteria.shadow_level
+        shadow = dark
     else:
         lit = shadowless.astype(np.float32) @ LUMA
-        shadow = (lit - luma) >= criteria.shadow_drop * np.maximum(lit, 1.0)
+        cast = (lit - luma) >= criteria.shadow_drop * np.maximum(lit, 1.0)
+        shadow = cast | dark if reference is not None else cast
     region = object_mask if object_mask is not None else np.ones(rgb.shape[:2], bool)
     n_region = max(int(region.sum()), 1)
     stats = {

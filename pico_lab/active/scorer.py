@@ -25,7 +25,7 @@ AUTOCAST = ("auto", "bf16", "fp32")
 
 @dataclass
 class Scored:
-    uncertainties: dict[str, float]  # eq7 | map -> value
+    uncertainties: dict[str, float]  # eq7, map_mean, map_top, and map (the chosen reduction) -> value
     score: float
     anomaly_map: np.ndarray  # (h, w) float32 at the evaluation (mask) size
 
@@ -53,7 +53,8 @@ class ModelScorer:
         reduction: str = "top",
         top_fraction: float = 0.1,
     ) -> None:
-        """``reduction`` / ``top_fraction``: the map U's reduction over the object's pixels (mean | top)."""
+        """``reduction`` / ``top_fraction``: the map U's reduction over the object's pixels (mean | top; ``auto``:
+        top until the calibration chooses, :func:`pico_lab.active.calibration.choose_reduction`)."""
         if autocast not in AUTOCAST[1:]:
             raise ValueError(f"scorer autocast must be one of {AUTOCAST[1:]}, got {autocast!r}")
         self.module = module.eval()
@@ -61,8 +62,10 @@ class ModelScorer:
         self.mask_size = (mask_size, mask_size) if isinstance(mask_size, int) else tuple(mask_size)
         self.autocast = autocast
         self.batch_size = int(batch_size)
-        self.reduction, self.top_fraction = reduction, float(top_fraction)
-        map_uncertainty(torch.zeros(1, 1, 2, 2), None, reduction, top_fraction)  # a bad reduction fails here
+        if reduction not in ("auto", "mean", "top"):
+            raise ValueError(f"active.uncertainty.reduction={reduction!r}; expected auto, mean or top")
+        self.reduction, self.top_fraction = ("top" if reduction == "auto" else reduction), float(top_fraction)
+        map_uncertainty(torch.zeros(1, 1, 2, 2), None, "top", top_fraction)  # a bad top_fraction fails here
         self.calls = 0  # images scored
 
     def prepare(self, image: np.ndarray) -> torch.Tensor:
@@ -106,9 +109,11 @@ class ModelScorer:
             u, s = result["uncertainty"].float(), result["pred_score"].float()
             masks = (foregrounds or [None] * len(images))[start : start + self.batch_size]
             foreground = torch.stack([self._foreground(m, tuple(maps.shape[-2:])) for m in masks])
-            mapped = map_uncertainty(maps, foreground, self.reduction, self.top_fraction)
+            mapped = {r: map_uncertainty(maps, foreground, r, self.top_fraction) for r in ("mean", "top")}
             for k in range(len(chunk)):
-                uncertainties = {"eq7": float(u[k]), "map": float(mapped[k])}
+                uncertainties = {"eq7": float(u[k]), "map_mean": float(mapped["mean"][k]),
+                                 "map_top": float(mapped["top"][k])}
+                uncertainties["map"] = uncertainties[f"map_{self.reduction}"]
                 out.append(Scored(uncertainties, float(s[k]), maps[k, 0].numpy().astype(np.float32)))
             self.calls += len(chunk)
         return out

@@ -77,7 +77,8 @@ class SimArmEnv(ActiveEnv):
     ``move_seconds`` / ``joint_tolerance`` / ``speed_tolerance``: the physics move (``drive_to``);
     ``orientation_tolerance_deg`` / ``position_tolerance_mm``: when a settled move counts as reached;
     ``hold_seconds``: physics after the case set-up so the grasp settles; ``sim``: a PiCo-Sim config to
-    use instead of the checkpoint's ``data.sim``; ``surface_points``: points of the surface model.
+    use instead of the checkpoint's ``data.sim``; ``surface_points``: points of the surface model;
+    ``reference_rig``: the neutral light the ground-truth survey compares with (attached shadow, glare).
     """
 
     name = "sim_arm"
@@ -101,6 +102,7 @@ class SimArmEnv(ActiveEnv):
         hold_seconds: float = 0.2,
         sim: dict | None = None,
         surface_points: int = 1500,
+        reference_rig: str = "I01",
     ) -> None:
         super().__init__()
         self.angles = None if angles is None else [float(a) for a in angles]
@@ -122,6 +124,7 @@ class SimArmEnv(ActiveEnv):
         self.hold_seconds = float(hold_seconds)
         self.sim_override = dict(sim) if sim else None
         self.surface_points = int(surface_points)
+        self.reference_rig = str(reference_rig)
         self.sim = None
         self._stations: dict[str, _Station] = {}
         self._poses: list[Pose] = []
@@ -142,7 +145,7 @@ class SimArmEnv(ActiveEnv):
                 f"({context.data.get('_target_')}) has no 'sim' section; train on data=pico_sim or set env.sim"
             )
         self.sim = SimDatasetConfig.from_dict(sim)
-        for rig in self.rigs:
+        for rig in [*self.rigs, self.reference_rig]:
             unknown = [r for r in rig.split("+") if r not in LIGHT_RIGS]
             if unknown:
                 raise ValueError(f"env.rigs: {unknown} unknown; known rigs: {', '.join(LIGHT_RIGS)}")
@@ -174,6 +177,7 @@ class SimArmEnv(ActiveEnv):
             "categories": self.categories,
             "object_seed": self.object_seed,
             "criteria": dataclasses.asdict(self.criteria),
+            "reference_rig": self.reference_rig,
             "sim_hash": self.sim.config_hash() if self.sim else None,
             "generator": 2,
         }
@@ -192,7 +196,8 @@ class SimArmEnv(ActiveEnv):
             if self.sim is None:
                 raise EnvError("sim_arm: call setup() before use")
             cell_cfg = self.sim.cell_config()
-            extra = tuple(r for rig in self.rigs for r in rig.split("+") if r not in cell_cfg.rigs)
+            wanted = [r for rig in self.rigs for r in rig.split("+")] + [self.reference_rig]
+            extra = tuple(r for r in wanted if r not in cell_cfg.rigs)
             cell_cfg = dataclasses.replace(cell_cfg, rigs=tuple(dict.fromkeys(cell_cfg.rigs + extra)))
             try:
                 cell = InspectionCell(template(category), cell_cfg)
@@ -309,8 +314,17 @@ class SimArmEnv(ActiveEnv):
                 obj,
                 self.criteria,
                 shadowless=self._shadowless_rgb(station),
+                reference=self._reference_rgb(station, rig),
             )
         return per_pose
+
+    def _reference_rgb(self, station: _Station, rig: str) -> np.ndarray:
+        """The same view under the neutral reference rig (``reference_rig``), then the case light again."""
+        self._set_lights(station.cell, self.reference_rig)
+        try:
+            return station.renderer.rgb()
+        finally:
+            self._set_lights(station.cell, rig)
 
     @staticmethod
     def _shadowless_rgb(station: _Station) -> np.ndarray:

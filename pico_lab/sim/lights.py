@@ -9,7 +9,8 @@ the inspection point. Each rig has at most one shadow-casting light (one shadow 
 
 X01 and X02 are never used to render a data set by default; they are the active cell's hard-case lights
 (issue #22), out of the training distribution by construction: X01 is I07's glare made harder (specular
-6 instead of 3, a brighter and more focused spot from the same side of the camera, no fill light), X02 is
+8 instead of 3 on a brighter spot beside the camera, a second specular spot from the upper right, no fill
+light), X02 is
 I04/I05's hard shadow made harder (a grazing spot from behind the object's side, no fill and no ambient
 light, so that cast shadows are black rather than dim).
 """
@@ -129,7 +130,10 @@ LIGHT_RIGS: dict[str, LightRig] = {
         LightRig(
             "X01",
             "adversarial glare: a bright focused spot beside the camera with a very strong specular, no fill",
-            (LightSpec("spot", (0.04, -0.36, 0.06), _grey(1.0), _grey(6.0), _grey(0.12), True, 12.0, 0.3),),
+            (
+                LightSpec("spot", (0.04, -0.36, 0.06), _grey(1.2), _grey(8.0), _grey(0.12), True, 12.0, 0.3),
+                LightSpec("spot", (0.16, -0.30, 0.16), _grey(0.6), _grey(8.0), _grey(0.0), False, 14.0, 0.3),
+            ),
         ),
         LightRig(
             "X02",

@@ -221,7 +221,7 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
     """Calibration (passive pass, then every policy's own normal trajectories) and the hard cases."""
     import numpy as np
 
-    from pico_lab.active.calibration import decision_thresholds, start_calibration
+    from pico_lab.active.calibration import choose_reduction, decision_thresholds, start_calibration, use_reduction
     from pico_lab.active.loop import LoopSettings
     from plugins.policies.passive import PassivePolicy
 
@@ -237,7 +237,15 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
         LoopSettings({}, unbounded, **common), int(cfg.seed), 0, passive or None,
     )
     rigs = sorted({c.rig for c in calibration_cases})
+    configured = str((settings.get("uncertainty") or {}).get("reduction", "top"))
+    if configured == "auto":
+        reduction = choose_reduction(starts, calibration_cases)
+    else:
+        reduction = {"chosen": configured, "rule": "configured"}
+    scorer.reduction = reduction["chosen"]
+    use_reduction(starts, reduction["chosen"])
     calibration = start_calibration(starts, float(settings.tau_quantile), fpr, rigs)
+    calibration.reduction = reduction
     baseline_thresholds = {
         name: float(np.quantile(np.asarray(scores)[np.isfinite(scores)], 1.0 - fpr, method="higher"))
         for name, scores in passive_scores.items()
