@@ -64,3 +64,16 @@ def test_unreadable_images_are_refused_not_drawn_blank(predictions, tmp_path):
         png.unlink()
     with pytest.raises(FigureError, match="cannot read image"):
         run_figures(predictions)
+
+
+def test_the_defect_type_figure_groups_rows_by_type(predictions):
+    from pico_lab.reports.figures import defect_type_figure
+
+    assert defect_type_figure(predictions) is None  # no types recorded (real M2AD): no figure
+    predictions.meta["defect_types"] = [["Cube", "002", "crack"], ["Cube", "003", "stain"],
+                                        ["Ring", "002", "crack"], ["Ring", "003", "crack"]]
+    fig = defect_type_figure(predictions, per_type=3)
+    grid = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
+    labels = [ax.get_ylabel() for ax in grid[::4]]
+    assert labels == ["crack\nCube", "crack\nRing", "stain\nCube"]  # one row per class and type
+    assert "obj 003" in grid[9].get_xlabel()  # the stain row shows the stained object

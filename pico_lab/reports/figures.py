@@ -60,17 +60,49 @@ def qualitative_figure(pred: Predictions, per_class: int = 2):
     rows = []
     for category in sorted(table["category"].unique()):
         sel = table[table["category"] == category]
-        bad = sel[sel["label"] == 1].index.to_numpy()
-        good = sel[(sel["label"] == 0) & (sel["object_label"] == 0)].index.to_numpy()
-        if len(bad) == 0 or len(good) == 0:
-            continue
-        area = pred.masks(bad).sum(axis=(1, 2))
-        for i in bad[np.argsort(-area)][:per_class]:
-            same_view = good[table.loc[good, "view"].to_numpy() == table.loc[i, "view"]]
-            rows.append((category, int((same_view if len(same_view) else good)[0]), int(i)))
+        rows += _largest_defects(pred, sel, per_class, category)
     if not rows:
         log.warning("no class has both normal and anomalous test images: no qualitative figure")
         return None
+    return _rows_figure(pred, rows)
+
+
+def defect_type_figure(pred: Predictions, per_type: int = 3):
+    """The qualitative layout with rows grouped by defect type (``predictions/meta.json`` ``defect_types``):
+    the ``per_type`` anomalous images of each type with the largest visible defect, one per class first.
+    None when the predictions carry no defect types (real M2AD)."""
+    types = (getattr(pred, "meta", None) or {}).get("defect_types")
+    if not types:
+        return None
+    of = {(c, o): t for c, o, t in types}
+    table = pred.table
+    kind = np.array([of.get((c, o), "") for c, o in zip(table["category"], table["object"])], dtype=object)
+    rows = []
+    for name in sorted({t for _, _, t in types}):
+        picked = []
+        for category in sorted(table.loc[kind == name, "category"].unique()):
+            sel = table[(table["category"] == category) & ((kind == name) | (table["label"] == 0))]
+            picked += _largest_defects(pred, sel, 1, f"{name}\n{category}")
+        rows += picked[:per_type]
+    return _rows_figure(pred, rows) if rows else None
+
+
+def _largest_defects(pred: Predictions, sel, count: int, label: str) -> list[tuple[str, int, int]]:
+    """(row label, a normal image of the same view, anomalous image) for the ``count`` largest defects of ``sel``."""
+    bad = sel[sel["label"] == 1].index.to_numpy()
+    good = sel[(sel["label"] == 0) & (sel["object_label"] == 0)].index.to_numpy()
+    if len(bad) == 0 or len(good) == 0:
+        return []
+    area = pred.masks(bad).sum(axis=(1, 2))
+    rows = []
+    for i in bad[np.argsort(-area)][:count]:
+        same_view = good[sel.loc[good, "view"].to_numpy() == sel.loc[i, "view"]]
+        rows.append((label, int((same_view if len(same_view) else good)[0]), int(i)))
+    return rows
+
+
+def _rows_figure(pred: Predictions, rows: list[tuple[str, int, int]]):
+    table = pred.table
     h, w = pred.map_shape
     shown = np.asarray(pred.maps[[r[2] for r in rows]], dtype=np.float32)
     vmin, vmax = float(shown.min()), float(np.quantile(shown, 0.999))
@@ -144,7 +176,11 @@ def roc_figure(pred: Predictions):
 
 def run_figures(pred: Predictions) -> dict[str, object]:
     """The run's figures by file name, drawn in memory (nothing is written if one cannot be drawn)."""
-    figures = {"qualitative.png": qualitative_figure(pred), "roc.png": roc_figure(pred)}
+    figures = {
+        "qualitative.png": qualitative_figure(pred),
+        "defect_types.png": defect_type_figure(pred),
+        "roc.png": roc_figure(pred),
+    }
     return {name: fig for name, fig in figures.items() if fig is not None}
 
 
