@@ -116,6 +116,38 @@ def test_disk_cache_is_reused_by_a_new_run_and_keyed_by_config(cnn, tmp_path) ->
     assert other.encoded == 2 and counter.images == 8
 
 
+def test_file_cache_round_trips_features_and_leaves_no_file(cnn, tmp_path) -> None:
+    """The "file" storage (the pipelines' default): the values the memory storage returns, from a file
+    that is never linked in the directory and is closed when the cache is cleared."""
+    counter = EncodeCounter(cnn)
+    data = batches()
+    in_file = FeatureCache(cnn, storage="file", directory=str(tmp_path), key="k")
+    in_memory = FeatureCache(cnn, storage="memory", key="k")
+    for _ in range(2):
+        for x, keys in data:
+            for a, b in zip(in_file(x, keys), in_memory(x, keys)):
+                assert a.dtype == torch.float32 and torch.equal(a, b)
+    assert in_file.encoded == 6 and in_file.hits == 6 and counter.images == 12
+    assert in_file.stats()["file_items"] == 6 and in_file.stats()["memory_items"] == 0
+    assert list(tmp_path.rglob("*")) == []  # unlinked at creation: nothing to leave behind
+    with pytest.raises(RuntimeError, match="differs from the one cached under that key"):
+        in_file(torch.rand_like(data[0][0]), data[0][1])  # the fingerprint check covers this storage too
+    in_file.clear()
+    assert in_file.stats()["file_items"] == 0
+    in_file(*data[0])  # a new file after clear(): encodes again
+    assert in_file.encoded == 8
+
+
+def test_file_cache_keeps_an_image_beyond_float16_in_memory(tmp_path) -> None:
+    cache = FeatureCache(Amplifier(), storage="file", directory=str(tmp_path))
+    small, large = torch.rand(1, 3, 8, 8) * 1e-3, torch.rand(1, 3, 8, 8)
+    cache(small, ["small"])  # 1e3 x: float16, in the file
+    cache(large, ["large"])  # 1e6 x: float32, in memory
+    assert cache.stats()["file_items"] == 1 and cache.stats()["memory_items"] == 1
+    torch.testing.assert_close(cache(large, ["large"])[0], large * 1e6)
+    torch.testing.assert_close(cache(small, ["small"])[0], small * 1e6, rtol=1e-3, atol=0)
+
+
 def test_cache_off_or_without_keys_always_encodes(cnn) -> None:
     counter = EncodeCounter(cnn)
     off = FeatureCache(cnn, enabled=False)

@@ -62,7 +62,7 @@ class INPFormer(AnomalyModel):
         score_fraction: float = 0.01,
         blur_sigma: float = 4.0,
         feature_cache: bool = True,
-        cache_storage: str = "memory",
+        cache_storage: str = "file",
         init_std: float = 0.01,
         init_bound: float = 0.03,
     ) -> None:

@@ -22,6 +22,6 @@ decoder_groups: [[0, 1, 2, 3], [4, 5, 6, 7]]
 score_fraction: 0.01         # mean of the top 1 % pixels
 blur_sigma: 4.0              # M2AD's map smoothing, as every method (the official repo: a 5 x 5 kernel of sigma 4)
 feature_cache: true          # reuse the frozen encoder's features of training images across epochs
-cache_storage: memory
+cache_storage: file           # training features in a run-local, unlinked file (page cache, not RSS); memory | file | disk
 init_std: 0.01
 init_bound: 0.03

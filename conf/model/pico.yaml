@@ -14,5 +14,5 @@ decoder_groups: [[0, 1, 2, 3], [4, 5, 6, 7]]
 score_fraction: 0.01
 blur_sigma: 4.0
 feature_cache: true
-cache_storage: memory
+cache_storage: file           # training features in a run-local, unlinked file (page cache, not RSS); memory | file | disk
 input_size: 224         # encoder input (16 x 16 patches of 14); data of another size is resized

@@ -6,8 +6,12 @@ output for an image never changes, so recomputing it every epoch is wasted work 
 most of a Dinomaly training step on CPU. ``FeatureCache(backbone)(images, keys)`` looks each
 ``keys[i]`` (the batch's ``path``) up and runs the encoder only on the images it has not seen.
 
-Storage: ``"memory"`` (a dict of CPU tensors) or ``"disk"`` (one ``torch.save`` file per image under
-``directory``, reusable by later runs with the same key). Features are stored in float16 by
+Storage: ``"memory"`` (a dict of CPU tensors), ``"file"`` (one run-local file of fixed-size slots, read back
+with ``pread``: the features live in the OS page cache, not in the process — ~0.9 GB less resident memory on
+PiCo-Sim small — and the file is unlinked as soon as it is created, so nothing is left behind, even by a
+killed run) or ``"disk"`` (one ``torch.save`` file per image under ``directory``, reusable by later runs with
+the same key). ``"file"`` is not a memory map on purpose: the pages of a mapped file count in the process's
+resident set while they are mapped, so a map would not lower the peak RSS a user sees. Features are stored in float16 by
 default (``dtype="auto"``): 10-bit mantissa, relative rounding <= 2**-11 ~ 5e-4, finer than
 bfloat16's 2**-8, which matters because even a bf16 backbone returns float32 residual-stream
 values that validation/test (uncached) see unrounded; an image whose features exceed float16's
@@ -25,12 +29,13 @@ encoder) are refused: cached features would cut that stage's gradients.
 
 from __future__ import annotations
 
-import ctypes
-import gc
 import hashlib
 import json
 import logging
+import math
+import os
 import re
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,10 +44,11 @@ import torch
 from torch import Tensor
 
 from pico_lab.backbones.weights import atomic_torch_save, default_cache_dir
+from pico_lab.memory import return_freed_memory
 
 log = logging.getLogger(__name__)
 
-STORAGES: tuple[str, ...] = ("memory", "disk")
+STORAGES: tuple[str, ...] = ("memory", "file", "disk")
 DTYPES: dict[str, torch.dtype | None] = {
     "auto": None,
     "float16": torch.float16,
@@ -62,6 +68,57 @@ def image_fingerprint(images: Tensor) -> Tensor:
     """(B, 6): per-channel mean and std of each image, float64 on CPU."""
     flat = images.detach().double().flatten(2)
     return torch.cat([flat.mean(-1), flat.std(-1)], dim=1).cpu()
+
+
+class SlotFile:
+    """Append-only store of equal-layout tensor lists in one anonymous (already unlinked) file.
+
+    The first ``put`` fixes the layout (shapes and dtype of each tensor); every entry is one slot of
+    that many bytes, written with ``pwrite`` and read with ``preadv`` into a fresh buffer.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        directory.mkdir(parents=True, exist_ok=True)
+        self._file = tempfile.TemporaryFile(dir=directory, prefix="pico-lab-features-")
+        self._fd = self._file.fileno()
+        self.layout: list[tuple[tuple[int, ...], torch.dtype]] | None = None
+        self.slot_bytes = 0
+        self.slots: dict[str, int] = {}
+
+    def fits(self, tensors: list[Tensor]) -> bool:
+        return self.layout is None or self.layout == [(tuple(t.shape), t.dtype) for t in tensors]
+
+    def put(self, item: str, tensors: list[Tensor]) -> None:
+        if self.layout is None:
+            self.layout = [(tuple(t.shape), t.dtype) for t in tensors]
+            self.slot_bytes = sum(t.numel() * t.element_size() for t in tensors)
+        elif not self.fits(tensors):
+            raise ValueError(f"SlotFile: {item!r} has another layout than the file's {self.layout}")
+        slot = self.slots.get(item, len(self.slots))
+        data = b"".join(t.contiguous().view(torch.uint8).numpy().tobytes() for t in tensors)
+        written = os.pwrite(self._fd, data, slot * self.slot_bytes)
+        if written != len(data):
+            raise OSError(f"feature cache file: wrote {written} of {len(data)} bytes (disk full?)")
+        self.slots[item] = slot
+
+    def get(self, item: str) -> list[Tensor] | None:
+        slot = self.slots.get(item)
+        if slot is None:
+            return None
+        buffer = bytearray(self.slot_bytes)
+        if os.preadv(self._fd, [buffer], slot * self.slot_bytes) != self.slot_bytes:
+            raise OSError(f"feature cache file: short read of slot {slot} ({item!r})")
+        flat = torch.frombuffer(buffer, dtype=torch.uint8)
+        tensors, start = [], 0
+        for shape, dtype in self.layout:
+            size = math.prod(shape) * torch.empty(0, dtype=dtype).element_size()
+            tensors.append(flat[start : start + size].view(dtype).reshape(shape))
+            start += size
+        return tensors
+
+    def close(self) -> None:
+        self._file.close()
+        self.slots.clear()
 
 
 class FeatureCache:
@@ -102,9 +159,11 @@ class FeatureCache:
         label = re.sub(r"[^A-Za-z0-9._-]+", "_", str(identity[0]))
         self.namespace = f"{label}-{cache_key(*identity)}"
         self.directory: Path | None = None
-        if storage == "disk":
+        self._slots: SlotFile | None = None
+        self._fingerprints: dict[str, Tensor] = {}  # of the "file" storage's entries (48 bytes each)
+        if storage in ("disk", "file"):
             self.directory = Path(directory).expanduser() if directory else default_cache_dir(cache_dir) / "features"
-            self.directory = self.directory / self.namespace
+            self.directory = self.directory / self.namespace if storage == "disk" else self.directory
         self._memory: dict[str, tuple[list[Tensor], Tensor]] = {}
         self._memory_bytes = 0
         self._memory_full_warned = False
@@ -118,8 +177,11 @@ class FeatureCache:
         return self.directory / digest[:2] / f"{digest}.pt"
 
     def _get(self, item: str) -> tuple[list[Tensor], Tensor] | None:
-        if self.storage == "memory":
+        if self.storage == "memory" or item in self._memory:
             return self._memory.get(item)
+        if self.storage == "file":
+            features = self._slots.get(item) if self._slots is not None else None
+            return None if features is None else (features, self._fingerprints[item])
         file = self._file(item)
         if not file.is_file():
             return None
@@ -137,6 +199,13 @@ class FeatureCache:
             payload = {"item": item, "features": features, "fingerprint": fingerprint}
             atomic_torch_save(payload, self._file(item))
             return
+        if self.storage == "file":
+            if self._slots is None:
+                self._slots = SlotFile(self.directory)
+            if self._slots.fits(features):  # else (float32 fallback of an image beyond float16): kept in memory
+                self._slots.put(item, features)
+                self._fingerprints[item] = fingerprint
+                return
         size = sum(f.numel() * f.element_size() for f in features)
         if self.max_memory_bytes is not None and self._memory_bytes + size > self.max_memory_bytes:
             if not self._memory_full_warned:
@@ -199,17 +268,19 @@ class FeatureCache:
             "hits": self.hits,
             "misses": self.misses,
             "memory_items": len(self._memory),
+            "file_items": 0 if self._slots is None else len(self._slots.slots),
             "memory_bytes": self._memory_bytes,
             "storage": self.storage,
         }
 
     def clear(self) -> None:
-        """Forget the in-memory entries and hand their pages back to the OS (disk files stay: delete
-        ``directory`` to drop them)."""
+        """Forget the in-memory entries and hand their pages back to the OS; the "file" storage's file is
+        closed (it was never linked in a directory, so it is gone); "disk" files stay: delete ``directory``
+        to drop them."""
+        if self._slots is not None:
+            self._slots.close()
+            self._slots = None
+        self._fingerprints.clear()
         self._memory.clear()
         self._memory_bytes = 0
-        gc.collect()
-        try:  # glibc keeps freed small blocks in its arenas; malloc_trim returns them (RSS drops)
-            ctypes.CDLL("libc.so.6").malloc_trim(0)
-        except (OSError, AttributeError):
-            pass
+        return_freed_memory()

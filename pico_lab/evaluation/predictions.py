@@ -158,13 +158,24 @@ class PredictionWriter:
 
 @dataclass
 class Predictions:
-    """A loaded predictions directory: the table plus memory-mapped maps and packed masks."""
+    """A loaded predictions directory: the table plus maps and packed masks read from their files.
+
+    ``maps`` and ``packed_masks`` open a fresh memory map on each access, so whatever an evaluation
+    reads (one class's rows at a time) is mapped only while it is copied out: the pages of a map that
+    stays open count in the process's resident memory (4,320 maps of 256² in float16 are 0.57 GB).
+    """
 
     directory: Path
     table: pd.DataFrame
-    maps: np.ndarray
-    packed_masks: np.ndarray
     meta: dict
+
+    @property
+    def maps(self) -> np.ndarray:
+        return np.load(self.directory / MAPS, mmap_mode="r")
+
+    @property
+    def packed_masks(self) -> np.ndarray:
+        return np.load(self.directory / MASKS, mmap_mode="r")
 
     @property
     def map_shape(self) -> tuple[int, int]:
@@ -187,7 +198,7 @@ class Predictions:
             object_label=part["object_label"].to_numpy(np.int64),
             object_key=stable_keys(category, obj),
             view_key=stable_keys(category, obj, view),
-            anomaly_map=np.asarray(self.maps[rows]),
+            anomaly_map=np.array(self.maps[rows]),
             mask=self.masks(rows),
         )
 
@@ -239,7 +250,7 @@ def load_predictions(directory: str | Path) -> Predictions:
         raise MetricInputError(
             f"{directory}: {len(table)} table rows, {len(maps)} maps and {len(masks)} masks; they must agree"
         )
-    return Predictions(directory, table, maps, masks, meta)
+    return Predictions(directory, table, meta)
 
 
 def merge_shards(shards: Sequence[str | Path], directory: str | Path, dedupe: bool = True, chunk: int = 512) -> int:

@@ -125,7 +125,7 @@ class CanonicalizationPipeline(AnomalyModel):
         score_fraction: float = 0.01,
         blur_sigma: float = 4.0,
         feature_cache: bool = True,
-        cache_storage: str = "memory",
+        cache_storage: str = "file",
         input_size: int | None = 224,
     ) -> None:
         super().__init__(losses)

@@ -10,6 +10,7 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from pico_lab.memory import release_training_state
 from pico_lab.models.loading import read_checkpoint
 from pico_lab.registry import register
 from pico_lab.tasks.common import ConfigError, build_module, build_trainer, find_evaluator, output_dir
@@ -76,6 +77,7 @@ def train(cfg: DictConfig) -> dict:
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
     results = trainer.validate(module, datamodule=datamodule, verbose=False)
     trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt", weights_only=False)  # full: resumable
+    release_training_state(trainer, module)
     trainer.test(module, datamodule=datamodule)
     return _finish(cfg, trainer, validation_summary(results, module))
 
