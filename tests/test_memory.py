@@ -5,12 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from types import SimpleNamespace
 
+import pytest
 import torch
 from torch import nn
 
 from pico_lab.evaluation.evaluate import evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions
 from pico_lab.memory import release_training_state
+from pico_lab.models.attention import Mlp
 from tests.test_evaluator import _outputs
 
 
@@ -37,3 +39,46 @@ def test_release_training_state_drops_moments_and_gradients() -> None:
     assert len(optimizer.state) == 4 and all(p.grad is not None for p in module.parameters())
     release_training_state(SimpleNamespace(optimizers=[optimizer]), module)
     assert len(optimizer.state) == 0 and all(p.grad is None for p in module.parameters())
+
+
+def _saved_activation_bytes(fn, module: nn.Module) -> int:
+    """Bytes of the distinct storages autograd keeps for backward while ``fn()`` runs, weights (and
+    autocast's copies of them) left out: what grows with the batch."""
+    storages: dict[int, int] = {}
+    weight_shapes = {tuple(p.shape) for p in module.parameters()}
+
+    def pack(t: torch.Tensor) -> torch.Tensor:
+        if tuple(t.shape) not in weight_shapes:
+            storages[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        fn()
+    return sum(storages.values())
+
+
+@pytest.mark.parametrize("autocast", [False, True])
+def test_mlp_recomputes_gelu_with_the_plain_modules_values_and_gradients(autocast: bool) -> None:
+    torch.manual_seed(0)
+    mlp = Mlp(32, 128)
+    x = torch.randn(2, 24, 32, requires_grad=True)  # 48 tokens: no activation shares a weight's shape
+    x_plain = x.detach().clone().requires_grad_(True)
+    grads = {}
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        fused = mlp(x)
+        plain = mlp.fc2(mlp.act(mlp.fc1(x_plain)))
+    assert fused.dtype == plain.dtype == (torch.bfloat16 if autocast else torch.float32)
+    assert torch.equal(fused, plain)
+    weight = torch.randn(fused.shape)
+    for name, out, inp in (("fused", fused, x), ("plain", plain, x_plain)):
+        mlp.zero_grad()
+        (out.float() * weight).sum().backward()
+        grads[name] = [inp.grad] + [p.grad.clone() for p in mlp.parameters()]
+    for a, b in zip(grads["fused"], grads["plain"]):
+        assert a.dtype == b.dtype and torch.allclose(a, b, rtol=1e-5, atol=1e-6)
+    x_plain.grad = None
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        kept_fused = _saved_activation_bytes(lambda: mlp(x), mlp)
+        kept_plain = _saved_activation_bytes(lambda: mlp.fc2(mlp.act(mlp.fc1(x_plain))), mlp)
+    gelu_output = fused.shape[0] * fused.shape[1] * 128 * fused.element_size()  # what the recompute leaves out
+    assert kept_fused == kept_plain - gelu_output

@@ -291,7 +291,7 @@ def test_fit_end_frees_the_feature_cache():
     )
     seen = []
     module = AnomalyModule(model, functools.partial(torch.optim.AdamW, lr=1e-3))
-    module.on_train_epoch_end = lambda: seen.append(model._cache.stats()["memory_items"])
+    module.on_train_epoch_end = lambda: seen.append(model._cache.stats()["file_items"])  # the default storage
     data = SyntheticDataModule(image_size=64, categories=("stripes",), train_objects=2, views=2, illuminations=2,
                                batch_size=4)  # fmt: skip
     trainer = L.Trainer(

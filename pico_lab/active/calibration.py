@@ -91,6 +91,13 @@ def start_calibration(
     )
 
 
+def normal_threshold(normal_scores, false_positive_rate: float) -> float:
+    """The ``1 - false_positive_rate`` quantile of normal scores (the next value up: at most that share of
+    the normal calibration cases lie above it); non-finite scores are left out."""
+    scores = np.asarray(normal_scores, float)
+    return float(np.quantile(scores[np.isfinite(scores)], 1.0 - false_positive_rate, method="higher"))
+
+
 def decision_thresholds(results: Sequence, max_moves: int, false_positive_rate: float) -> list[float]:
     """Per budget k = 0..max_moves: the ``1 - false_positive_rate`` quantile of the decision statistic of a
     policy's normal calibration trajectories (run with thresholds at +inf)."""
@@ -100,7 +107,7 @@ def decision_thresholds(results: Sequence, max_moves: int, false_positive_rate: 
     if any(r.label for r in done):
         raise ValueError("decision thresholds must come from normal trajectories only")
     stats = np.array([r.statistics[: max_moves + 1] for r in done], float)
-    out = [float(np.quantile(stats[:, k], 1.0 - false_positive_rate, method="higher")) for k in range(max_moves + 1)]
+    out = [normal_threshold(stats[:, k], false_positive_rate) for k in range(max_moves + 1)]
     if any(math.isnan(t) for t in out):
         raise ValueError("a calibration statistic is NaN")
     return out

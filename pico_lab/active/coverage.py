@@ -22,9 +22,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from pico_lab.active.hard_cases import LUMA
 from pico_lab.active.poses import Pose
-
-LUMA = np.array([0.299, 0.587, 0.114], np.float32)  # ITU-R BT.601
 
 
 def reliable_pixels(image: np.ndarray, glare_level: int = 245, shadow_level: int = 35) -> np.ndarray:

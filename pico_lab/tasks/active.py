@@ -219,9 +219,14 @@ def _validation_records(data: dict) -> list:
 
 def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, settings, cfg, results_file):
     """Calibration (passive pass, then every policy's own normal trajectories) and the hard cases."""
-    import numpy as np
 
-    from pico_lab.active.calibration import choose_reduction, decision_thresholds, start_calibration, use_reduction
+    from pico_lab.active.calibration import (
+        choose_reduction,
+        decision_thresholds,
+        normal_threshold,
+        start_calibration,
+        use_reduction,
+    )
     from pico_lab.active.loop import LoopSettings
     from plugins.policies.passive import PassivePolicy
 
@@ -246,10 +251,7 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
     use_reduction(starts, reduction["chosen"])
     calibration = start_calibration(starts, float(settings.tau_quantile), fpr, rigs)
     calibration.reduction = reduction
-    baseline_thresholds = {
-        name: float(np.quantile(np.asarray(scores)[np.isfinite(scores)], 1.0 - fpr, method="higher"))
-        for name, scores in passive_scores.items()
-    }
+    baseline_thresholds = {name: normal_threshold(scores, fpr) for name, scores in passive_scores.items()}
     results, extra = {}, {}
     for name, policy in policies.items():
         policy.setup(calibration)
