@@ -10,15 +10,15 @@ defaults:
 experiment_name: ablation
 trainer:
   max_epochs: -1
-  max_steps: 200          # the main job's budget
+  max_steps: 800          # the reference budget (README "Amendment (2026-12-15)")
   precision: bf16-mixed
 
 hydra:
   mode: MULTIRUN
   sweeper:
     params:
+      seed: 0,1,2             # outermost: a stopped sweep leaves whole seeds
       +ablation: a_bmlp,b_dir01,c_dir02,d_full,e_cib,f_no_stage1
-      seed: 0,1,2
   callbacks:
     table:
       _target_: pico_lab.reports.sweep_table.SweepTable

@@ -18,15 +18,15 @@ data:
                            # can resize internally with model.input_size=256 (their M2AD setting)
 trainer:
   max_epochs: -1
-  max_steps: 200
-  precision: bf16-mixed
+  max_steps: 800           # the reference budget (README "Amendment (2026-12-15)": Dinomaly's learning curve,
+  precision: bf16-mixed    # capped at a 25-min job on 2 CPU cores)
 
 hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      model: patchcore,pico,dinomaly,rdpp,msflow,inpformer   # PatchCore: training-free reference
-      seed: 0,1,2
+      seed: 0,1,2            # outermost: a stopped sweep leaves whole seeds (resumable into a fixed hydra.sweep.dir)
+      model: patchcore,dinomaly,pico,rdpp,msflow,inpformer   # PatchCore: training-free reference
   callbacks:
     table:
       _target_: pico_lab.reports.comparison_table.ComparisonTable
