@@ -12,7 +12,7 @@ from torch import nn
 from pico_lab.evaluation.evaluate import evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions
 from pico_lab.memory import release_training_state
-from pico_lab.models.attention import Mlp
+from pico_lab.models.attention import Mlp, _linear_attention, linear_attention
 from tests.test_evaluator import _outputs
 
 
@@ -82,3 +82,22 @@ def test_mlp_recomputes_gelu_with_the_plain_modules_values_and_gradients(autocas
         kept_plain = _saved_activation_bytes(lambda: mlp.fc2(mlp.act(mlp.fc1(x_plain))), mlp)
     gelu_output = fused.shape[0] * fused.shape[1] * 128 * fused.element_size()  # what the recompute leaves out
     assert kept_fused == kept_plain - gelu_output
+
+
+def test_linear_attention_keeps_only_its_inputs_for_backward() -> None:
+    torch.manual_seed(0)
+    qkv = [torch.randn(2, 4, 48, 8, requires_grad=True) for _ in range(3)]
+    plain_qkv = [t.detach().clone().requires_grad_(True) for t in qkv]
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        recomputed = linear_attention(*qkv, eps=1e-6)
+        plain = _linear_attention(*plain_qkv, eps=1e-6)
+    assert torch.equal(recomputed, plain)
+    weight = torch.randn(recomputed.shape)
+    (recomputed.float() * weight).sum().backward()
+    (plain.float() * weight).sum().backward()
+    for a, b in zip(qkv, plain_qkv):
+        assert torch.equal(a.grad, b.grad)
+    fresh = [t.detach().clone().requires_grad_(True) for t in qkv]
+    kept = _saved_activation_bytes(lambda: linear_attention(*fresh, eps=1e-6), nn.Module())
+    kept_plain = _saved_activation_bytes(lambda: _linear_attention(*fresh, eps=1e-6), nn.Module())
+    assert kept == 3 * qkv[0].numel() * 4 < kept_plain  # q, k, v (fp32 here) and nothing else

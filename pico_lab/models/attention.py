@@ -12,6 +12,7 @@ from functools import partial
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
 
 
 class GeluLinear(torch.autograd.Function):
@@ -145,7 +146,19 @@ def elu_feature_map(x: Tensor) -> Tensor:
 
 
 def linear_attention(q: Tensor, k: Tensor, v: Tensor, eps: float = 0.0) -> Tensor:
-    """phi(Q) (phi(K)^T V) / (phi(Q) (phi(K)^T 1) + eps) in O(N d^2); q, k, v are (B, H, N, d)."""
+    """phi(Q) (phi(K)^T V) / (phi(Q) (phi(K)^T 1) + eps) in O(N d^2); q, k, v are (B, H, N, d).
+
+    When it is part of a graph to differentiate, only q, k and v are kept for backward and the rest is
+    recomputed there (``torch.utils.checkpoint``): the feature maps, their contiguous copies and the
+    products are ~3x the size of q, k, v, while recomputing them costs O(N d^2) — ~2 % of a decoder
+    block's FLOPs at 256 tokens. Values and gradients are those of the plain computation.
+    """
+    if torch.is_grad_enabled() and (q.requires_grad or k.requires_grad or v.requires_grad):
+        return checkpoint(_linear_attention, q, k, v, eps, use_reentrant=False)
+    return _linear_attention(q, k, v, eps)
+
+
+def _linear_attention(q: Tensor, k: Tensor, v: Tensor, eps: float) -> Tensor:
     q, k = elu_feature_map(q), elu_feature_map(k)
     kv = torch.einsum("bhnd,bhne->bhde", k, v)
     normaliser = torch.einsum("bhnd,bhd->bhn", q, k.sum(dim=2)) + eps
