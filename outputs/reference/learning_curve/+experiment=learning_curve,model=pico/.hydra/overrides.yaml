@@ -1,0 +1,2 @@
+- model=pico
+- +experiment=learning_curve
