@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import ctypes
 import gc
+from typing import TYPE_CHECKING
 
-import lightning as L
+if TYPE_CHECKING:  # the cache imports this module; it needs no Lightning
+    import lightning as L
 
 
 def return_freed_memory() -> None:

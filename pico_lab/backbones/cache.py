@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 import os
 import re
 import tempfile
@@ -82,6 +81,7 @@ class SlotFile:
         self._file = tempfile.TemporaryFile(dir=directory, prefix="pico-lab-features-")
         self._fd = self._file.fileno()
         self.layout: list[tuple[tuple[int, ...], torch.dtype]] | None = None
+        self._sizes: list[int] = []  # bytes of each tensor of a slot
         self.slot_bytes = 0
         self.slots: dict[str, int] = {}
 
@@ -91,7 +91,8 @@ class SlotFile:
     def put(self, item: str, tensors: list[Tensor]) -> None:
         if self.layout is None:
             self.layout = [(tuple(t.shape), t.dtype) for t in tensors]
-            self.slot_bytes = sum(t.numel() * t.element_size() for t in tensors)
+            self._sizes = [t.numel() * t.element_size() for t in tensors]
+            self.slot_bytes = sum(self._sizes)
         elif not self.fits(tensors):
             raise ValueError(f"SlotFile: {item!r} has another layout than the file's {self.layout}")
         slot = self.slots.get(item, len(self.slots))
@@ -110,8 +111,7 @@ class SlotFile:
             raise OSError(f"feature cache file: short read of slot {slot} ({item!r})")
         flat = torch.frombuffer(buffer, dtype=torch.uint8)
         tensors, start = [], 0
-        for shape, dtype in self.layout:
-            size = math.prod(shape) * torch.empty(0, dtype=dtype).element_size()
+        for (shape, dtype), size in zip(self.layout, self._sizes):
             tensors.append(flat[start : start + size].view(dtype).reshape(shape))
             start += size
         return tensors
