@@ -37,14 +37,13 @@ class GeluLinear(torch.autograd.Function):
         dtype = ctx.compute_dtype
         grad_out = grad_out.to(dtype)
         flat = grad_out.flatten(0, -2)
-        a = F.gelu(h).to(dtype).flatten(0, -2) if ctx.needs_input_grad[1] else None
         need_h, need_w, need_b = ctx.needs_input_grad
         grad_h = grad_w = grad_b = None
         if need_h:
             grad_a = (flat @ weight.to(dtype)).reshape(h.shape)
             grad_h = torch.ops.aten.gelu_backward(grad_a.to(h.dtype), h)
         if need_w:
-            grad_w = (flat.t() @ a).to(weight.dtype)
+            grad_w = (flat.t() @ F.gelu(h).to(dtype).flatten(0, -2)).to(weight.dtype)
         if need_b and bias is not None:
             grad_b = flat.sum(0).to(bias.dtype)
         return grad_h, grad_w, grad_b
