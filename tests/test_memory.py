@@ -9,8 +9,8 @@ import pytest
 import torch
 from torch import nn
 
-from pico_lab.evaluation.evaluate import evaluate_predictions
-from pico_lab.evaluation.predictions import PredictionWriter, load_predictions
+from pico_lab.evaluation.evaluate import evaluate_defect_types, evaluate_predictions
+from pico_lab.evaluation.predictions import Predictions, PredictionWriter, load_predictions
 from pico_lab.memory import release_training_state
 from pico_lab.models.attention import Mlp, _linear_attention, linear_attention
 from tests.test_evaluator import _outputs
@@ -29,6 +29,28 @@ def test_evaluation_leaves_no_predictions_file_mapped(tmp_path) -> None:
     assert metrics["mean"]["O-AUROC"] is not None
     assert predictions.maps.shape == (6, 8, 8)  # readable on demand ...
     assert not _mapped(tmp_path / "maps.npy") and not _mapped(tmp_path / "masks.npy")  # ... mapped only meanwhile
+
+
+def test_image_level_metrics_read_no_maps(tmp_path, monkeypatch) -> None:
+    """The per-type pooled O-AUROC ranks scores only: it must not read (and hold) every class's maps."""
+    writer = PredictionWriter(tmp_path)
+    writer.append(_outputs([f"p{i}" for i in range(6)], ["007"] * 3 + ["NG_1"] * 3, [0, 0, 0, 1, 1, 1]))
+    writer.close()
+    predictions = load_predictions(tmp_path)
+    read_pixels = []
+    arrays = Predictions.arrays
+
+    def recording(self, *args, **kwargs):
+        result = arrays(self, *args, **kwargs)
+        read_pixels.append(result.has("anomaly_map") or result.has("mask"))
+        return result
+
+    monkeypatch.setattr(Predictions, "arrays", recording)
+    scores_only = predictions.arrays(fields=("pred_score", "label"))
+    assert read_pixels == [False] and not scores_only.has("anomaly_map")
+    result = evaluate_defect_types(predictions, {("Ring", "NG_1"): "bump"})
+    assert result["bump"]["O-AUROC-pooled"] is not None and result["bump"]["AUPRO"] is not None
+    assert read_pixels == [False, True, False]  # per class (pixel metrics) reads them; the pooled block never
 
 
 def test_release_training_state_drops_moments_and_gradients() -> None:

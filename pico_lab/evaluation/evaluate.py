@@ -73,10 +73,10 @@ def evaluate_predictions(
     per_class, counts, replicates = {}, {}, {}
     for category in sorted(set(categories.tolist())):
         rows = np.flatnonzero(categories == category)
-        arrays = predictions.arrays(rows, settings.object_reduction)
         options = asdict(settings)
         options["seed"] = class_seed(settings.seed, category)
         suite = m2ad_suite(**options, threshold=threshold)
+        arrays = predictions.arrays(rows, settings.object_reduction, suite.fields)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UndefinedMetricWarning)
             per_class[category] = suite.compute_from(arrays)
@@ -84,6 +84,7 @@ def evaluate_predictions(
             log.warning("class %s: %s", category, w.message)
         counts[category] = _counts(arrays)
         replicates[category] = suite.replicates
+        del arrays  # this class's maps go before the next class's are read
     mean, undefined = mean_over_classes(per_class, replicates, settings.confidence)
     extra = {}
     types = (getattr(predictions, "meta", None) or {}).get("defect_types")
@@ -162,7 +163,7 @@ def evaluate_defect_types(
         metrics = suite(label, pixel)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UndefinedMetricWarning)
-            values = metrics.compute_from(predictions.arrays(rows, settings.object_reduction))
+            values = metrics.compute_from(predictions.arrays(rows, settings.object_reduction, metrics.fields))
         for w in caught:
             log.warning("%s: %s", label, w.message)
         return values, metrics.replicates

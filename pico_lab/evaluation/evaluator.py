@@ -34,6 +34,7 @@ from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_prediction
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions, merge_shards
 from pico_lab.evaluation.smoothing import gaussian_smooth
 from pico_lab.evaluation.tables import write_tables
+from pico_lab.memory import return_freed_memory
 
 log = logging.getLogger(__name__)
 PREDICTIONS_DIR = "predictions"
@@ -123,6 +124,7 @@ class Evaluator(L.Callback):
             meta["defect_types"] = [[c, o, t] for (c, o), t in sorted(types.items())]
         self._writer.close(meta)
         self._writer = None
+        return_freed_memory()  # the test loop's freed activations go back before the metrics read the maps
         if trainer.world_size == 1:
             self.metrics = self._evaluate(1, threshold)
         else:

@@ -186,9 +186,16 @@ class Predictions:
         h, w = self.map_shape
         return np.unpackbits(self.packed_masks[rows], axis=1, count=h * w).reshape(len(rows), h, w).astype(bool)
 
-    def arrays(self, rows: np.ndarray | None = None, object_reduction: str = "mean") -> PredictionArrays:
-        """:class:`PredictionArrays` of the given rows (all rows by default), maps read into memory."""
+    def arrays(
+        self, rows: np.ndarray | None = None, object_reduction: str = "mean", fields: Sequence[str] | None = None
+    ) -> PredictionArrays:
+        """:class:`PredictionArrays` of the given rows (all rows by default), maps read into memory.
+
+        ``fields`` (a metric's or suite's ``fields``) leaves maps and masks unread unless it names
+        ``anomaly_map`` / ``mask``: image- and object-level metrics never pay for the pixels.
+        """
         rows = np.arange(len(self.table)) if rows is None else np.asarray(rows)
+        wanted = None if fields is None else set(fields)
         part = self.table.iloc[rows]
         category, obj, view = (part[c].tolist() for c in ("category", "object", "view"))
         return PredictionArrays(
@@ -198,8 +205,8 @@ class Predictions:
             object_label=part["object_label"].to_numpy(np.int64),
             object_key=stable_keys(category, obj),
             view_key=stable_keys(category, obj, view),
-            anomaly_map=np.array(self.maps[rows]),
-            mask=self.masks(rows),
+            anomaly_map=np.array(self.maps[rows]) if wanted is None or "anomaly_map" in wanted else None,
+            mask=self.masks(rows) if wanted is None or "mask" in wanted else None,
         )
 
 
