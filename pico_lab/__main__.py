@@ -29,7 +29,7 @@ from pico_lab.data.errors import DataError
 from pico_lab.errors import instantiation_message, override_hints
 from pico_lab.models.loading import CheckpointError
 from pico_lab.progress import quiet_third_party
-from pico_lab.tasks.common import ConfigError
+from pico_lab.tasks.common import ConfigError, check_top_level_types
 
 #: Errors a user can cause (a config value, a data file, a checkpoint): one ``error:`` line, exit code 1,
 #: no traceback unless HYDRA_FULL_ERROR=1.
@@ -92,6 +92,7 @@ def main(cfg: DictConfig):
         return _optimized_value(previous, cfg.optimized_metric) if cfg.get("optimized_metric") else previous
     (out / "error.txt").unlink(missing_ok=True)
     try:
+        check_top_level_types(cfg)
         result = task(cfg)
     except (InstantiationException, *USER_ERRORS) as err:  # errors the user can cause: one line
         cause = err.__cause__ if isinstance(err, InstantiationException) else err
@@ -132,8 +133,39 @@ def _optimized_value(metrics: dict | None, name: str) -> float:
     return float("nan") if value is None else float(value)
 
 
+_SWEEP_SYNTAX = (",", "range(", "choice(", "glob(", "interval(", "shuffle(", "sort(")
+
+
+def _refused_command_line(args: list[str]) -> str | None:
+    """Compose the command line once before Hydra does: what Hydra would refuse (an unknown group option
+    or key) as one ``error:`` line with a did-you-mean, ``None`` if it composes. Hydra's own flags and
+    sweep syntax (values Hydra expands, not composes) are left to Hydra."""
+    if any(a.startswith("-") for a in args) or any(
+        token in a.split("=", 1)[-1] for a in args for token in _SWEEP_SYNTAX
+    ):
+        return None
+    from hydra.core.global_hydra import GlobalHydra
+
+    from pico_lab.configs import compose_config
+
+    try:
+        compose_config(args)
+        return None
+    except Exception as err:  # noqa: BLE001 - any refusal of the command line becomes one line
+        hints = override_hints(args)
+        first = next((line for line in str(err).splitlines() if line.strip()), type(err).__name__)
+        return "error: " + (hints[0].removeprefix("hint: ") if hints else first)
+    finally:
+        GlobalHydra.instance().clear()  # hydra.main initialises its own
+
+
 def cli() -> None:
-    """The console entry point: Hydra's ``main``, plus did-you-mean hints when Hydra refuses the command line."""
+    """The console entry point: Hydra's ``main``; a command line Hydra would refuse ends as one ``error:`` line
+    with a did-you-mean (``HYDRA_FULL_ERROR=1``: Hydra's own report)."""
+    if os.environ.get("HYDRA_FULL_ERROR") != "1":
+        refused = _refused_command_line(sys.argv[1:])
+        if refused:
+            sys.exit(refused)
     try:
         main()
     except SystemExit as stop:

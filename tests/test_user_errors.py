@@ -17,15 +17,32 @@ def test_missing_data_root_is_one_line_before_any_model_is_built(cli, tmp_path):
     assert _runs(tmp_path) == [], "a run that never started leaves no folder"
 
 
-def test_group_option_typo_gets_a_suggestion(cli, tmp_path):
+def test_group_option_typo_is_one_line_with_a_suggestion(cli, tmp_path):
     result = cli("model=pcio", f"paths.root_dir={tmp_path}")
-    assert result.returncode != 0 and "hint: model=pcio: no such option (did you mean 'pico'?)" in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode != 0 and len(lines) == 1, result.stderr  # not Hydra's multi-line report as well
+    assert lines[0].startswith("error: model=pcio: no such option (did you mean 'pico'?); options: ")
 
 
-def test_config_key_typo_gets_a_suggestion_not_only_plus(cli, tmp_path):
+def test_config_key_typo_is_one_line_with_a_suggestion_not_only_plus(cli, tmp_path):
     result = cli("trainer.max_stepz=3", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0
-    assert "hint: trainer.max_stepz is not a key of trainer (did you mean 'max_steps'?)" in result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "error: trainer.max_stepz is not a key of trainer (did you mean 'max_steps'?)"
+    ]
+
+
+def test_unparsable_override_is_one_line(cli, tmp_path):
+    result = cli("data.image_size=[1", f"paths.root_dir={tmp_path}")
+    assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
+    assert result.stderr.startswith("error: ")
+
+
+def test_mistyped_top_level_key_is_one_line_before_anything_runs(cli, tmp_path):
+    result = cli("+experiment=smoke", "seed=abc", f"paths.root_dir={tmp_path}")
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1] == "error: seed='abc' is a str; expected int"
+    assert _runs(tmp_path) == []
 
 
 def test_unknown_constructor_keyword_names_the_key_and_suggests(cli, tmp_path):

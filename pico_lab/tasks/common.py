@@ -18,6 +18,19 @@ class ConfigError(ValueError):
     """A config value that cannot work; raised before a run writes anything."""
 
 
+#: Top-level keys every task reads, with the type they must have (constructor arguments are checked where
+#: they are instantiated: pico_lab.errors.mistyped_argument).
+TOP_LEVEL_TYPES = {"seed": int}
+
+
+def check_top_level_types(cfg: DictConfig) -> None:
+    """Raise a :class:`ConfigError` naming the key when a top-level value has the wrong type."""
+    for key, kind in TOP_LEVEL_TYPES.items():
+        value = cfg.get(key)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} is a {type(value).__name__}; expected {kind.__name__}")
+
+
 def output_dir(cfg: DictConfig) -> Path:
     return Path(cfg.paths.output_dir)
 
