@@ -2,9 +2,10 @@
 # `experiment` is deliberately absent from this list so that `+experiment=NAME` works.
 defaults:
   - data: pico_sim        # the embedded MuJoCo data set (rendered on first use)
-  # uniform (paper §4.1) | official (each method's published schedule). Listed before `model`:
-  # Hydra resolves the defaults-list interpolation in protocol/official.yaml against later entries.
-  - protocol: uniform
+  # main (the main job's lr and schedule, chosen by validation loss) | uniform (paper §4.1, the tables) |
+  # official (each method's published schedule). Listed before `model`: Hydra resolves the defaults-list
+  # interpolation in protocol/official.yaml against later entries.
+  - protocol: main
   - model: pico
   - trainer: cpu
   - logger: csv

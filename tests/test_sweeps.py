@@ -53,5 +53,7 @@ def test_main_defaults_grid_tables_the_validation_loss_per_grid_point(cli, tmp_p
     assert result.returncode == 0, result.stderr[-3000:]
     table = (sweep / "main_defaults.md").read_text()
     assert "validation.loss" in table and "+schedule=cosine" in table and "+schedule=wsd" in table
-    for job in sweep.glob("*schedule*"):
-        assert json.loads((job / "metrics.json").read_text())["validation"]["loss"] is not None
+    losses = [json.loads((job / "metrics.json").read_text())["validation"]["loss"] for job in sweep.glob("*schedule*")]
+    assert len(losses) == 6 and None not in losses
+    tabled = pd.read_csv(sweep / "main_defaults.csv", dtype={"validation.loss": str})["validation.loss"]
+    assert sorted(tabled) == sorted(f"{v:.4f}" for v in losses)  # the loss as it is, not scaled like a % metric

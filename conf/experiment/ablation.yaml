@@ -4,6 +4,7 @@
 #   python -m pico_lab +experiment=ablation
 defaults:
   - override /data: pico_sim
+  - override /protocol: uniform   # the paper's protocol (the main job's own is protocol=main)
   - override /model: pico
   - _self_
 

@@ -9,6 +9,7 @@
 #        # class-separated: one model per class (list every class of the set), merged into one table
 defaults:
   - override /data: pico_sim
+  - override /protocol: uniform   # the paper's protocol (the main job's own is protocol=main)
   - override /model: pico
   - _self_
 

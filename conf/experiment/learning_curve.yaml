@@ -8,6 +8,7 @@
 #   python -m pico_lab +experiment=learning_curve 'hydra.sweeper.params.model=dinomaly'   # one method
 defaults:
   - override /data: pico_sim
+  - override /protocol: uniform   # the paper's protocol (the main job's own is protocol=main)
   - override /model: dinomaly
   - _self_
 

@@ -5,6 +5,7 @@
 #   python -m pico_lab +experiment=main_defaults hydra.sweep.dir=outputs/reference/main_defaults
 defaults:
   - override /data: pico_sim
+  - override /protocol: uniform   # the paper's protocol (the main job's own is protocol=main)
   - override /model: pico
   - _self_
 

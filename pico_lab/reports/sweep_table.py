@@ -58,7 +58,10 @@ def summary_frame(
         for metric in metrics:
             values = [metric_value(j.metrics, metric) for j in done]
             values = [v for v in values if v is not None]
-            row[metric] = mean_std(values) if values else "failed" if not done else "n/a"
+            # class-mean test metrics in %; other values of metrics.json (validation.loss) as they are
+            percent = any(metric in j.metrics.get("mean", {}) for j in done)
+            formatted = mean_std(values) if percent else mean_std(values, scale=1.0, digits=4)
+            row[metric] = formatted if values else "failed" if not done else "n/a"
         row["runs"] = f"{len(done)}/{len(jobs)}" + (" (failed: see sweep_summary.md)" if len(done) < len(jobs) else "")
         rows.append(row)
     return pd.DataFrame(rows)

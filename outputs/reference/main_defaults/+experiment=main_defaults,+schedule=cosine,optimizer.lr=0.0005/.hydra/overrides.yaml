@@ -1,0 +1,3 @@
+- optimizer.lr=0.0005
+- +schedule=cosine
+- +experiment=main_defaults

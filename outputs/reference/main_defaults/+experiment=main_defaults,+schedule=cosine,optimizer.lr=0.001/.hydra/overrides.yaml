@@ -1,0 +1,3 @@
+- optimizer.lr=0.001
+- +schedule=cosine
+- +experiment=main_defaults

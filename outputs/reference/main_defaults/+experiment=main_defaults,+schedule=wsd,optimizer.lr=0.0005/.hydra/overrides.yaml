@@ -1,0 +1,3 @@
+- optimizer.lr=0.0005
+- +schedule=wsd
+- +experiment=main_defaults

@@ -1,0 +1,3 @@
+- optimizer.lr=0.001
+- +schedule=wsd
+- +experiment=main_defaults

@@ -1,0 +1,3 @@
+- optimizer.lr=0.002
+- +schedule=wsd
+- +experiment=main_defaults
