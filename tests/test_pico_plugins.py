@@ -301,3 +301,19 @@ def test_fit_end_frees_the_feature_cache():
     trainer.fit(module, datamodule=data)
     assert seen == [8]  # every training image was cached during the epoch ...
     assert model._cache is None  # ... and dropped when fit ended
+
+
+def test_token_maps_reach_pixels_with_dinomalys_geometry():
+    """cal_anomaly_maps: align_corners=True to the input size puts the corner tokens on the corner pixels, so a
+    column ramp 0..15 over 16 tokens reads x * 15 / 223 at pixel column x of a 224-px input (a half-token shift at
+    the borders against align_corners=False); then a plain bilinear resize to the mask size."""
+    from pico_lab.models.pipeline import tokens_to_pixels
+
+    ramp = torch.arange(16, dtype=torch.float32).expand(1, 1, 16, 16)
+    at_input = tokens_to_pixels(ramp, (224, 224), (224, 224))
+    columns = torch.arange(224, dtype=torch.float32)
+    assert torch.allclose(at_input[0, 0, 5], columns * 15 / 223, atol=1e-5)
+    assert at_input[0, 0, 0, 7].item() == pytest.approx(7 * 15 / 223, abs=1e-5)  # align_corners=False: 0.036
+    at_mask = tokens_to_pixels(ramp, (224, 224), (256, 256))
+    expected = F.interpolate(at_input, size=(256, 256), mode="bilinear", align_corners=False)
+    assert at_mask.shape == (1, 1, 256, 256) and torch.allclose(at_mask, expected)

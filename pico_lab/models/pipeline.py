@@ -4,8 +4,8 @@
           -> Stage III decoder (8 blocks) -> scorer
 
 Scorer (Dinomaly's ``cal_anomaly_maps``): per fused layer group g, the map 1 - cos(e_g, d_g) per token;
-maps are averaged over groups, upsampled bilinearly to the mask size, smoothed with a Gaussian
-(sigma 4, kernel 2*int(4 sigma + 0.5) + 1) and scored by the mean of their top 1 % pixels.
+maps are averaged over groups, upsampled as the official code does (:func:`tokens_to_pixels`), smoothed with a
+Gaussian (sigma 4, kernel 2*int(4 sigma + 0.5) + 1) and scored by the mean of their top 1 % pixels.
 Uncertainty U (paper §3.6: squared L2 reconstruction error) is the mean over tokens and groups of
 ||e_g - d_g||^2 / C: a global familiarity signal, kept apart from the local anomaly score.
 """
@@ -54,6 +54,18 @@ def gaussian_smooth(maps: Tensor, sigma: float) -> Tensor:
     cols = blur_matrix(maps.shape[-1], float(sigma)).to(maps.device)
     with torch.autocast(device_type=maps.device.type, enabled=False):
         return rows @ maps.float() @ cols.T
+
+
+def tokens_to_pixels(token_map: Tensor, input_size: Sequence[int], size: Sequence[int]) -> Tensor:
+    """(B, 1, h, w) token map -> (B, 1, *size) pixel map, Dinomaly's geometry (``cal_anomaly_maps``): bilinear with
+    ``align_corners=True`` to the encoder's input size (corner tokens on the corner pixels), then bilinear to
+    ``size`` (M2AD's resize to the mask). Bilinear resizing is linear, so averaging the groups' token maps first
+    gives the official mean of upsampled maps. On PiCo-Sim this geometry gave +2.1 AUPRO over one bilinear
+    ``align_corners=False`` resize straight to the mask size, on the same Dinomaly weights (README)."""
+    pixels = F.interpolate(token_map, size=tuple(input_size), mode="bilinear", align_corners=True)
+    if tuple(pixels.shape[-2:]) == tuple(size):
+        return pixels
+    return F.interpolate(pixels, size=tuple(size), mode="bilinear", align_corners=False)
 
 
 def fuse(features: Sequence[Tensor], groups: Sequence[Sequence[int]]) -> list[Tensor]:
@@ -240,9 +252,7 @@ class CanonicalizationPipeline(AnomalyModel):
             errors.append((enc - dec).pow(2).mean(dim=(1, 2)))
         token_map = torch.stack(distances).mean(dim=0).reshape(-1, 1, gh, gw)
         size = batch["mask"].shape[-2:] if "mask" in batch else batch["image"].shape[-2:]
-        anomaly_map = gaussian_smooth(
-            F.interpolate(token_map, size=size, mode="bilinear", align_corners=False), self.blur_sigma
-        )
+        anomaly_map = gaussian_smooth(tokens_to_pixels(token_map, outputs["image"].shape[-2:], size), self.blur_sigma)
         return {
             "anomaly_map": anomaly_map,
             "pred_score": top_k_mean(anomaly_map, self.score_fraction),
