@@ -1,0 +1,5 @@
+- seed=0
+- model=dinomaly
+- +experiment=dinomaly_vs_anomalib
+- model.losses.cosine.p_final=0.72
+- model.losses.cosine.ramp_fraction=1.0
