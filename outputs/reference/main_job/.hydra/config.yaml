@@ -68,7 +68,7 @@ data:
   illuminations: null
   image_size: 224
   mask_size: 256
-  batch_size: 8
+  batch_size: 16
   eval_batch_size: 32
   num_workers: 2
   pin_memory: false
@@ -81,21 +81,23 @@ data:
   verify: header
   require_masks: false
   on_error: raise
-protocol_name: uniform
+protocol_name: main
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
-  lr: 0.001
+  lr: 0.0005
   betas:
   - 0.9
   - 0.999
   weight_decay: 0.0001
 scheduler:
-  _target_: pico_lab.models.schedules.warm_cosine
+  _target_: pico_lab.models.schedules.warmup_stable_decay
   _partial_: true
   total_steps: null
-  warmup_steps: 0
+  warmup_fraction: 0.01
   final_ratio: 0.1
+  stop_step: null
+  decay_fraction: 0.1
 module:
   gradient_clip_norm: null
   threshold_quantile: 0.99
@@ -151,7 +153,7 @@ model:
       _target_: plugins.losses.global_cosine_hm.GlobalCosineHardMining
       weight: 1.0
       p_final: 0.9
-      ramp_iters: 1000
+      ramp_fraction: 0.1
       easy_factor: 0.1
     dir:
       _target_: plugins.losses.dir.DisentangledInvarianceRegulariser
@@ -180,7 +182,7 @@ model:
   score_fraction: 0.01
   blur_sigma: 4.0
   feature_cache: true
-  cache_storage: memory
+  cache_storage: file
   input_size: 224
 trainer:
   _target_: lightning.Trainer
@@ -191,7 +193,8 @@ trainer:
   limit_train_batches: null
   limit_val_batches: null
   limit_test_batches: null
-  val_check_interval: null
+  check_val_every_n_epoch: null
+  val_check_interval: 1000000000
   gradient_clip_val: null
   precision: bf16-mixed
   deterministic: true
@@ -217,7 +220,11 @@ callbacks:
     save_top_k: 0
     every_n_train_steps: 50
   progress_bar:
-    _target_: lightning.pytorch.callbacks.RichProgressBar
+    _target_: pico_lab.progress.TerminalProgressBar
+  progress_log:
+    _target_: pico_lab.progress.ProgressLog
+    every_n_steps: 25
+    every_n_batches: 20
   evaluator:
     _target_: pico_lab.evaluation.evaluator.Evaluator
     output_dir: ${paths.output_dir}
@@ -235,7 +242,7 @@ callbacks:
     seed: ${seed}
     figures: true
 paths:
-  root_dir: ${oc.env:PICO_LAB_ROOT,.}
+  root_dir: ${pico_lab_home:}
   outputs_dir: ${paths.root_dir}/outputs
   data_dir: ${paths.root_dir}/data
   cache_dir: ${oc.env:PICO_LAB_CACHE,${oc.env:HOME}/.cache/pico_lab}
@@ -247,10 +254,16 @@ ckpt: null
 optimized_metric: null
 resume: false
 input: null
+category: null
+predict_batch_size: 16
 run: null
 bench:
   suites: []
   repeats: 5
+  rounds: 3
+  patchcore:
+    train_images: 32
+    test_images: 16
   training_scale:
     base_batches: 4
     batch_size: 8
