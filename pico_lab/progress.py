@@ -5,7 +5,8 @@
 - :class:`ProgressLog`: plain log lines every ``every_n_steps`` training steps (step / max, loss, it/s, ETA),
   at the end of validation, and every ``every_n_batches`` test batches (images done / total).
 - :func:`quiet_third_party`: drops messages that say nothing about the run (Lightning's logger tip, its
-  eval-mode module count, deprecation notices of dependencies); warnings about the run itself stay.
+  eval-mode module count, deprecation notices of dependencies, PyOpenGL's INFO lines); warnings about the run
+  itself stay.
 """
 
 from __future__ import annotations
@@ -31,6 +32,11 @@ NOISE_WARNINGS = (
 )
 
 
+#: Loggers of dependencies whose INFO lines say nothing about a run (PyOpenGL, through MuJoCo's EGL renderer:
+#: "No OpenGL_accelerate module loaded"); their warnings still show.
+QUIET_LOGGERS = ("OpenGL", "OpenGL.acceleratesupport")
+
+
 class _DropTips(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         return "💡 Tip:" not in record.getMessage()
@@ -39,6 +45,8 @@ class _DropTips(logging.Filter):
 def quiet_third_party() -> None:
     for message, category in NOISE_WARNINGS:
         warnings.filterwarnings("ignore", message=message, category=category)
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(logging.WARNING)
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
         logger = logging.getLogger(name)
         if not any(isinstance(f, _DropTips) for f in logger.filters):

@@ -13,3 +13,4 @@ def test_log_file_follows_training_and_testing_without_noise(cli, tmp_path):
     everything = text + result.stdout + result.stderr
     assert "💡 Tip" not in everything and "module(s) in eval mode" not in everything
     assert "weights_only` was not set" not in everything
+    assert "OpenGL_accelerate" not in everything  # PyOpenGL's INFO line at start-up (MuJoCo's EGL renderer)

@@ -1,12 +1,16 @@
 """task=test of a checkpoint with anomalib's map geometry swapped into our pipeline's predict (a check, not code):
 each token map upsampled to the input size with align_corners=True (anomalib's calculate_anomaly_maps), then to
 the mask size (bilinear, as anomalib's adapter does), then our sigma-4 smoothing and top-1 % score.
-Usage: python map_geometry.py <overrides of python -m pico_lab task=test ...>"""
-import sys
+Usage: python map_geometry.py <overrides of python -m pico_lab task=test ...> (run at 3dc2b23, before the
+pipeline adopted this geometry in 4b9ff97)."""
+
 import torch
 import torch.nn.functional as F
+
+from pico_lab.__main__ import cli
 from pico_lab.models import pipeline
 from pico_lab.models.base import top_k_mean
+
 
 def predict(self, batch):
     outputs = self(batch)
@@ -21,6 +25,7 @@ def predict(self, batch):
     return {"anomaly_map": anomaly_map, "pred_score": top_k_mean(anomaly_map, self.score_fraction),
             "uncertainty": anomaly_map.flatten(1).mean(dim=1)}
 
-pipeline.CanonicalizationPipeline.predict = predict
-from pico_lab.__main__ import cli
-cli()
+
+if __name__ == "__main__":
+    pipeline.CanonicalizationPipeline.predict = predict
+    cli()
