@@ -1,0 +1,3 @@
+- seed=0
+- model=dinomaly
+- +experiment=dinomaly_vs_anomalib
