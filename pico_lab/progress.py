@@ -33,8 +33,8 @@ NOISE_WARNINGS = (
 
 
 #: Loggers of dependencies whose INFO lines say nothing about a run (PyOpenGL, through MuJoCo's EGL renderer:
-#: "No OpenGL_accelerate module loaded"); their warnings still show.
-QUIET_LOGGERS = ("OpenGL", "OpenGL.acceleratesupport")
+#: "No OpenGL_accelerate module loaded"; its child loggers inherit the level); their warnings still show.
+QUIET_LOGGERS = ("OpenGL",)
 
 
 class _DropTips(logging.Filter):
