@@ -153,8 +153,10 @@ def _refused_command_line(args: list[str]) -> str | None:
         return None
     except Exception as err:  # noqa: BLE001 - any refusal of the command line becomes one line
         hints = override_hints(args)
-        first = next((line for line in str(err).splitlines() if line.strip()), type(err).__name__)
-        return "error: " + (hints[0].removeprefix("hint: ") if hints else first)
+        if hints:
+            return "error: " + hints[0].removeprefix("hint: ")
+        lines = [str(e).strip().splitlines()[0] for e in (err, err.__cause__) if e is not None and str(e).strip()]
+        return "error: " + (" ".join(lines) or type(err).__name__)
     finally:
         GlobalHydra.instance().clear()  # hydra.main initialises its own
 

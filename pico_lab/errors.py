@@ -96,10 +96,15 @@ def override_hints(overrides: list[str]) -> list[str]:
             return hints
         from omegaconf import OmegaConf
 
-        for key, _ in plain:
-            parent, _, leaf = key.rpartition(".")
-            node = OmegaConf.select(cfg, parent) if parent else cfg
-            if node is not None and OmegaConf.is_dict(node) and leaf not in node:
-                hints.append(f"hint: {key} is not a key of {parent or 'the config'}"
-                             f"{did_you_mean(leaf, [str(k) for k in node.keys()])}")
+        for key, _ in plain:  # the first segment that is not a key of its parent (trainr.max_epochs: trainr)
+            parts, node = key.split("."), cfg
+            for depth, part in enumerate(parts):
+                if not OmegaConf.is_dict(node):
+                    break
+                if part not in node:
+                    missing, parent = ".".join(parts[: depth + 1]), ".".join(parts[:depth])
+                    hints.append(f"hint: {missing} is not a key of {parent or 'the config'}"
+                                 f"{did_you_mean(part, [str(k) for k in node.keys()])}")
+                    break
+                node = node[part]
     return hints

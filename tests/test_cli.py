@@ -88,8 +88,8 @@ def test_bench_writes_json_and_markdown(cli, tmp_path):
 
 def test_bad_input_exits_nonzero_with_clear_message_and_writes_nothing(cli, tmp_path):
     cases = {
-        ("model=nope",): "Could not find 'model/nope'",
-        ("trainr.max_epochs=1",): "Key 'trainr' is not in struct",
+        ("model=nope",): "error: model=nope: no such option; options: ",
+        ("trainr.max_epochs=1",): "error: trainr is not a key of the config (did you mean 'trainer'?)",
         ("task=trian",): "unknown task plugin 'trian'; known task plugins:",
         ("task=bench", "bench.suites=[nope]"): "unknown suite(s) ['nope']",
         ("task=test",): "task=test needs ckpt=PATH",

@@ -7,6 +7,7 @@ stored as plain Python containers so checkpoints load with ``torch.load(weights_
 
 from __future__ import annotations
 
+import inspect
 import random
 from collections.abc import Callable
 from typing import Any
@@ -197,10 +198,11 @@ class AnomalyModule(L.LightningModule):
         if self.scheduler_factory is None:
             return optimizer
         keywords = getattr(self.scheduler_factory, "keywords", {})
+        accepts = inspect.signature(getattr(self.scheduler_factory, "func", self.scheduler_factory)).parameters
         filled = {}
         if "total_steps" in keywords and keywords["total_steps"] is None:
             filled["total_steps"] = horizon
-        if "stop_step" in keywords and keywords["stop_step"] is None:
+        if "stop_step" in accepts and keywords.get("stop_step") is None:  # WSD decays where this run stops
             filled["stop_step"] = budget
         scheduler = self.scheduler_factory(optimizer, **filled)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
