@@ -139,9 +139,27 @@ def merge_heads(x: Tensor) -> Tensor:
     return x.transpose(1, 2).reshape(b, n, h * d)
 
 
+class _EluPlusOne(torch.autograd.Function):
+    """ELU(x) + 1 that keeps only its output for backward: d phi / dx = min(phi(x), 1) (1 for x > 0, exp(x) = phi(x)
+    below). Input and incoming gradient are made contiguous: q and k are head-split views of the qkv projection,
+    and ``aten::elu_backward`` on mixed memory layouts ran ~10x slower than on contiguous ones (3-6 ms instead of
+    0.5 ms per call, 12 % of a Dinomaly training step on this CPU)."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        phi = torch.nn.functional.elu(x.contiguous()).add_(1.0)
+        ctx.save_for_backward(phi)
+        return phi
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (phi,) = ctx.saved_tensors
+        return grad.contiguous() * phi.clamp(max=1.0)
+
+
 def elu_feature_map(x: Tensor) -> Tensor:
     """phi(x) = ELU(x) + 1 (Katharopoulos et al. 2020; Dinomaly's LinearAttention2; PiCo eq. LA3)."""
-    return torch.nn.functional.elu(x) + 1.0
+    return _EluPlusOne.apply(x)
 
 
 def linear_attention(q: Tensor, k: Tensor, v: Tensor, eps: float = 0.0) -> Tensor:
@@ -161,7 +179,8 @@ def _linear_attention(q: Tensor, k: Tensor, v: Tensor, eps: float) -> Tensor:
     q, k = elu_feature_map(q), elu_feature_map(k)
     kv = torch.einsum("bhnd,bhne->bhde", k, v)
     normaliser = torch.einsum("bhnd,bhd->bhn", q, k.sum(dim=2)) + eps
-    return torch.einsum("bhnd,bhde->bhne", q, kv) / normaliser.unsqueeze(-1)
+    # times the reciprocal of the (B, H, N) normaliser: its backward is cheaper than a broadcast division's
+    return torch.einsum("bhnd,bhde->bhne", q, kv) * normaliser.reciprocal().unsqueeze(-1)
 
 
 class MultiHeadAttention(nn.Module):
