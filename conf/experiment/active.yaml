@@ -2,7 +2,9 @@
 # Closed-loop active canonicalization (paper §3.6 Algorithm 1, §4.4 Fig. 6; issue #8):
 # every policy on every environment's hard cases with one trained model.
 #   python -m pico_lab +experiment=active ckpt=PATH          # a checkpoint of task=train (PiCo-Sim)
-#   python -m pico_lab +experiment=active                    # trains the default (PiCo) first
+#   python -m pico_lab +experiment=active                    # trains the default (PiCo, 800 steps, ~17 min) first
+#   python -m pico_lab +experiment=active 'ckpt="outputs/reference/baselines/+experiment=baselines,model=pico,seed=0/checkpoints/last.ckpt"'
+#       # the comparison sweep's PiCo job (README "Method comparison"; checkpoints are not committed)
 #   python -m pico_lab +experiment=active active.num_cases=8 # a quick look
 #   python -m pico_lab +experiment=active '~active.envs.replay'   # sim arm only
 #   python -m pico_lab +experiment=active model=patchcore   # PatchCore (training-free) as the loop's detector;
@@ -26,7 +28,8 @@ defaults:
   - /policy@active.policies.coverage: coverage
   - /policy@active.policies.oracle: oracle
   - override /data: pico_sim
-  - override /model: pico
+  - override /protocol: uniform   # as the comparison's jobs: with no ckpt, the detector trained first is the
+  - override /model: pico         # comparison's PiCo job of the same seed (+experiment=baselines model=pico)
   - _self_
 
 task: active
@@ -35,7 +38,7 @@ data:
   image_size: 224          # the ViT input size (PiCo's M2AD setting)
 trainer:                   # only used when no ckpt is given (the default model is trained first)
   max_epochs: -1
-  max_steps: 200
+  max_steps: 800           # the reference budget (README "Amendment (2026-12-15)"), as +experiment=baselines
   precision: bf16-mixed
 
 active:
