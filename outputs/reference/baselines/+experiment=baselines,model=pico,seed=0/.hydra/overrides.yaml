@@ -1,0 +1,3 @@
+- seed=0
+- model=pico
+- +experiment=baselines
