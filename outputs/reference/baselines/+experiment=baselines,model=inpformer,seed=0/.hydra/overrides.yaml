@@ -1,0 +1,3 @@
+- seed=0
+- model=inpformer
+- +experiment=baselines
