@@ -31,6 +31,9 @@ seed: 0
 ckpt: null             # checkpoint path (task=test | predict | export | active; resume for task=train)
 optimized_metric: null # a metric name: sweeps (Optuna) optimise its class mean from metrics.json
 resume: false          # task=train: continue the newest unfinished run of this experiment
+reuse:                 # sweep jobs: copy a finished job of these sweep dirs whose config equals this job's
+  from: []             # e.g. [outputs/reference/baselines] (ablation (d) = the comparison's PiCo job); see pico_lab/reuse.py
+  ignore: [experiment_name, ablation_variant]   # label keys, compared neither way
 input: null            # task=predict: an image file or a folder of images
 category: null         # task=predict | export: the class of the images (models with per-class memory banks: PatchCore)
 predict_batch_size: 16 # task=predict: images per forward pass

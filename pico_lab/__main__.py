@@ -5,7 +5,8 @@ In a sweep (``-m``) each job is fault-isolated: an exception is written to the j
 re-running a sweep into the same ``hydra.sweep.dir`` finishes only what is missing. Hydra rewrites a
 job's ``.hydra/*.yaml`` before the job starts, so a finished job keeps a copy in ``.hydra/as_run/``
 and a skipped one gets its own files back: the record says what the job ran with, not what the
-re-run composed.
+re-run composed. A job whose config equals a finished job of the dirs in ``reuse.from`` copies that
+job's results instead of running (:mod:`pico_lab.reuse`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from pico_lab.data.errors import DataError
 from pico_lab.errors import instantiation_message, override_hints
 from pico_lab.models.loading import CheckpointError
 from pico_lab.progress import quiet_third_party
+from pico_lab.reuse import copy_results, find_reusable
 from pico_lab.tasks.common import ConfigError, check_top_level_types
 
 #: Errors a user can cause (a config value, a data file, a checkpoint): one ``error:`` line, exit code 1,
@@ -90,6 +92,15 @@ def main(cfg: DictConfig):
         _restore_hydra_files(out)
         previous = json.loads((out / "metrics.json").read_text())
         return _optimized_value(previous, cfg.optimized_metric) if cfg.get("optimized_metric") else previous
+    reuse = cfg.get("reuse") or {}
+    if sweep and reuse.get("from"):
+        source = find_reusable(cfg, list(reuse["from"]), list(reuse.get("ignore") or []))
+        if source is not None:
+            log.info("reusing finished job %s for %s (same config; reuse.from)", source, out.name)
+            copy_results(source, out)
+            _keep_hydra_files(out)
+            reused = json.loads((out / "metrics.json").read_text())
+            return _optimized_value(reused, cfg.optimized_metric) if cfg.get("optimized_metric") else reused
     (out / "error.txt").unlink(missing_ok=True)
     try:
         check_top_level_types(cfg)

@@ -44,6 +44,18 @@ def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
     assert "elsewhere" in (bad_job / ".hydra" / "config.yaml").read_text()  # the job that ran again: its new config
     assert (bad_job / "error.txt").is_file(), "the failing job ran again and failed again"
 
+    # the same job in another grid (a label changed): copied from the finished one, not run
+    other = tmp_path / "other"
+    third = cli("-m", "+experiment=smoke", "model.width=8", "experiment_name=relabelled", f"hydra.sweep.dir={other}",
+                f"paths.root_dir={tmp_path}", f"reuse.from=[{sweep}]")
+    assert third.returncode == 0, third.stderr[-2000:]
+    reused = other / "+experiment=smoke,experiment_name=relabelled,model.width=8"
+    assert "reusing finished job" in third.stdout + third.stderr
+    assert json.loads((reused / "metrics.json").read_text()) == json.loads((ok_job / "metrics.json").read_text())
+    assert str(ok_job) in (reused / "reused_from.txt").read_text()
+    assert "relabelled" in (reused / ".hydra" / "config.yaml").read_text()
+    assert not (reused / "checkpoints").exists()
+
 
 def test_main_defaults_grid_tables_the_validation_loss_per_grid_point(cli, tmp_path):
     sweep = tmp_path / "grid"

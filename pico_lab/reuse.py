@@ -1,0 +1,59 @@
+"""Reuse a finished sweep job whose config equals this one's instead of running it again.
+
+Two grids can hold the same job: the ablation's (d) is the comparison's PiCo job (Table 2 (d) = Table 1's
+PiCo, same seed and budget). ``reuse.from`` lists sweep dirs to look in; a finished job there (one with
+``metrics.json``) whose stored config (``.hydra/config.yaml``, unresolved) equals this job's — after dropping
+``hydra``, ``paths`` (where files go, not what is computed), ``reuse`` itself and the label keys of
+``reuse.ignore`` — has its results copied into this job's dir, which also gets ``reused_from.txt`` naming the
+source. Its own ``.hydra/`` stays, so the tables read this grid's labels. Only the config is compared, not the
+code's commit: reuse across code versions is the caller's choice, made by listing the dir.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+#: Always dropped before comparing: Hydra's own node, file locations, this feature's settings.
+NOT_COMPARED = ("hydra", "paths", "reuse")
+#: Never copied from the source job: the source's own Hydra files and its bulky outputs.
+NOT_COPIED = (".hydra", "checkpoints", "predictions", "error.txt", "reused_from.txt")
+RECORD = "reused_from.txt"
+
+
+def comparable(config: dict, ignore: list[str] | tuple[str, ...] = ()) -> dict:
+    """``config`` without the keys that do not change what a job computes."""
+    return {k: v for k, v in config.items() if k not in NOT_COMPARED and k not in ignore}
+
+
+def find_reusable(cfg: DictConfig, sources: list[str], ignore: list[str]) -> Path | None:
+    """The first finished job under ``sources`` whose config equals ``cfg`` (see the module docstring)."""
+    wanted = comparable(OmegaConf.to_container(cfg, resolve=False), ignore)
+    for source in sources:
+        root = Path(source)
+        if not root.is_dir():
+            continue
+        for job in sorted(p for p in root.iterdir() if (p / "metrics.json").is_file()):
+            stored = job / ".hydra" / "config.yaml"
+            if stored.is_file() and comparable(OmegaConf.to_container(OmegaConf.load(stored), resolve=False),
+                                               ignore) == wanted:
+                return job
+    return None
+
+
+def copy_results(source: Path, out: Path) -> None:
+    """Copy ``source``'s results (not its ``.hydra/``, checkpoints or predictions) into ``out``; record it."""
+    out.mkdir(parents=True, exist_ok=True)
+    for path in source.iterdir():
+        if path.name in NOT_COPIED or path.suffix == ".log":
+            continue
+        if path.is_dir():
+            shutil.copytree(path, out / path.name, dirs_exist_ok=True)
+        else:
+            shutil.copy2(path, out / path.name)
+    (out / RECORD).write_text(
+        f"{source}\nThis job was not run: the finished job above has the same config (reuse.from; "
+        "labels ignored: see .hydra/config.yaml reuse.ignore), and its results were copied here.\n"
+    )
