@@ -11,4 +11,4 @@ job:
     override_dirname:
       kv_sep: "="
       item_sep: ","
-      exclude_keys: [hydra.sweep.dir, hydra.run.dir, paths.root_dir, paths.outputs_dir]
+      exclude_keys: [hydra.sweep.dir, hydra.run.dir, paths.root_dir, paths.outputs_dir, reuse.from, reuse.ignore]
