@@ -111,6 +111,8 @@ def test_cases_come_first_and_thresholds_from_normal_calibration_trajectories(ru
         cal = calibration[env]
         assert set(cal["tau"]) == {"eq7", "map"} and cal["cases"] > 0 and cal["false_positive_rate"] == 0.05
         assert set(cal["thresholds"]) == set(POLICIES) and all(len(t) == 4 for t in cal["thresholds"].values())
+        reference = cal["score_reference"]  # scores on one scale per class and light (4 starts: all pooled)
+        assert reference["by"] == ["category", "rig"] and reference["cells"]["all"][""][2] == cal["cases"]
         cases = json.loads((out / f"calibration_cases_{env}.json").read_text())["cases"]
         test = {(c["category"], c["object"], c["recipe"].get("seed")) for c in
                 json.loads((out / f"cases_{env}.json").read_text())["cases"]}

@@ -25,6 +25,7 @@ from pico_lab.active.policy import Policy, PolicyContext, Seen
 from pico_lab.active.poses import Pose
 from pico_lab.active.replay import ReplayEnv
 from pico_lab.active.runner import run_policy
+from pico_lab.active.score_reference import ScoreReference
 from pico_lab.active.scorer import ModelScorer
 from pico_lab.configs import compose_config
 from pico_lab.data.m2ad import official_split
@@ -223,6 +224,24 @@ def test_a_policy_stops_once_a_view_scores_above_the_decision_threshold(trained)
     assert result.stop == "evidence" and result.moves == best  # the same views, up to the first above
     assert [s.pose for s in result.steps] == [s.pose for s in probe.steps[: best + 1]]
     assert result.decisions[-1] == 1
+
+
+def test_a_score_reference_standardises_what_the_loop_and_the_policy_see(trained):
+    env, scorer, cases = trained["env"], trained["scorer"], trained["calibration_cases"]
+    starts, _ = run_policy(env, PassivePolicy(), "passive", scorer, cases, LoopSettings({}, (math.inf,) * 4), seed=0)
+    reference = ScoreReference.fit([r.steps[0].score for r in starts], [r.category for r in starts],
+                                   [r.rig for r in starts], ["category", "rig"], 2)
+    case = _case("NG/101", 120, "I02", 1)
+    raw = run_case(env, RandomPolicy(), "random", scorer, case, _settings(trained))
+    spy = _Spy(RandomPolicy())
+    result = run_case(env, spy, "random", scorer, case, _settings(trained, reference=reference))
+    assert [s.pose for s in result.steps] == [s.pose for s in raw.steps]  # the same views ...
+    for step, before in zip(result.steps, raw.steps):  # ... whose scores are standardised by Plate / I02's normals
+        assert step.raw_score == pytest.approx(before.score, rel=1e-6)
+        assert step.score == pytest.approx(reference.standardise(before.score, "Plate", "I02"), rel=1e-6)
+    shown = spy.shown[-1]
+    assert shown and [seen.score for seen in shown] == [s.score for s in result.steps[: len(shown)]]
+    assert result.statistics[-1] == max(s.score for s in result.steps)
 
 
 @pytest.mark.parametrize("protocol", ["paper", "evidence"])

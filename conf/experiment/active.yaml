@@ -57,6 +57,9 @@ active:
     reduction: auto        # mean | top (mean of the top_fraction largest values) | auto: the one whose U best
                            # flags glare/shadow among the calibration starts (their own ground truth; non-test)
     top_fraction: 0.1
+  score_reference:         # every score standardised by the normal calibration starts of the same class and
+    by: [category, rig]    # light (pico_lab/active/score_reference.py); a cell with < min_cases starts falls back
+    min_cases: 5           # to fewer keys (class, then all); by: [] keeps the raw scores' decisions
   max_failed_moves: 3      # a case stops after this many failed (unreachable / unsettled) moves
   autocast: auto           # auto (as the model was trained) | bf16 | fp32
   batch_size: 16           # images per forward pass

@@ -5,7 +5,9 @@ namespace; replay: the validation split), each at a starting pose under a light 
 
 1. The **passive** pass scores their starting views: tau (per uncertainty kind, ``eq7`` and ``map``) is the
    ``tau_quantile`` of U over them, and the prior E[U(view, light)] of ``uncertainty_greedy`` the mean U per
-   (pose, light).
+   (pose, light). Their scores also fix the score reference
+   (:class:`~pico_lab.active.score_reference.ScoreReference`): from here on every score is standardised by
+   the normal starts of the same class and light, so one threshold serves every light of the cell.
 2. Every policy then runs its own loop on the same cases with the thresholds at +inf (so the evidence stop
    never fires and each normal trajectory runs its course); the threshold for a budget of k moves is the
    ``1 - false_positive_rate`` quantile (``higher`` order statistic) of the policy's decision statistic with k
@@ -40,6 +42,7 @@ class Calibration:
     thresholds: dict[str, list[float]] = field(default_factory=dict)  # policy -> threshold per budget k
     uncertainty_quantiles: dict[str, dict[str, float]] = field(default_factory=dict)
     reduction: dict = field(default_factory=dict)  # the map U's reduction and how it was chosen
+    score_reference: dict = field(default_factory=dict)  # ScoreReference.to_dict(): scores per class and light
 
     def to_dict(self) -> dict:
         return asdict(self)

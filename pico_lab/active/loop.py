@@ -1,7 +1,8 @@
 """The closed loop of Algorithm 1 (paper §3.6) and the evidence-seeking loop, each with its open points explicit.
 
 At step t (t = 0 is the starting view) the model gives the observation's U_t (the policy's ``uncertainty``:
-Eq. 7 or the scale-free map U) and s_t (top-1 % local error: defect evidence). The policy's ``protocol``
+Eq. 7 or the scale-free map U) and s_t (top-1 % local error: defect evidence; standardised per class and
+light when the settings carry a :class:`~pico_lab.active.score_reference.ScoreReference`). The policy's ``protocol``
 fixes when the loop stops and how it decides; a decision with a budget of k moves compares a statistic of
 the views visited within k moves with the policy's threshold for k (fixed on normal trajectories,
 :mod:`pico_lab.active.calibration`):
@@ -32,19 +33,22 @@ from pico_lab.active.cases import Case
 from pico_lab.active.coverage import CoverageTracker
 from pico_lab.active.env import ActiveEnv, EnvError
 from pico_lab.active.policy import PROTOCOLS, Policy, PolicyContext, PolicyError, Seen
+from pico_lab.active.score_reference import ScoreReference
 from pico_lab.active.scorer import ModelScorer, Scored
 
 
 @dataclass(frozen=True)
 class LoopSettings:
     """``thresholds[k]``: the decision threshold with a budget of k moves (+inf while calibrating: the
-    evidence stop never fires, so a normal trajectory runs its full course); ``tau``: per uncertainty kind."""
+    evidence stop never fires, so a normal trajectory runs its full course); ``tau``: per uncertainty kind;
+    ``reference``: standardises every score by the case's class and light (None: the model's raw score)."""
 
     tau: dict[str, float]
     thresholds: tuple[float, ...]
     max_moves: int = 3
     max_failed_moves: int = 3
     coverage_target: float = 0.9
+    reference: ScoreReference | None = None
 
     def __post_init__(self) -> None:
         if self.max_moves < 0:
@@ -67,6 +71,7 @@ class StepRecord:
     defect_pixels: int | None = None  # ground truth at this view (reports only; never shown to the policy)
     move: dict | None = None  # the MoveReport that brought the arm here (None at step 0)
     seconds: float = 0.0  # wall time of this step: move + observation + inference
+    raw_score: float = math.nan  # the model's score before the score reference (= score without one)
 
 
 @dataclass
@@ -167,6 +172,9 @@ def run_case(
 
     def observe(observation, move: dict | None, began: float) -> Seen:
         scored: Scored = scorer(observation.image, case.category, observation.foreground)
+        score = scored.score
+        if settings.reference is not None:
+            score = settings.reference.standardise(score, case.category, case.rig)
         if coverage is not None:
             coverage.update(observation.pose, observation.image, observation.foreground)
         pixels = int(observation.mask.sum()) if observation.mask is not None else None
@@ -174,17 +182,18 @@ def run_case(
             StepRecord(
                 observation.pose.to_dict(),
                 scored.uncertainties[kind],
-                scored.score,
+                score,
                 dict(scored.uncertainties),
                 coverage.fraction() if coverage is not None else math.nan,
                 pixels,
                 move,
                 time.perf_counter() - began,
+                scored.score,
             )
         )
         if keep_images:
             result.images.append((observation.image, scored.anomaly_map))
-        return Seen(observation.pose, scored.uncertainties[kind], scored.score)
+        return Seen(observation.pose, scored.uncertainties[kind], score)
 
     try:
         began = time.perf_counter()

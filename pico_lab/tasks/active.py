@@ -12,7 +12,8 @@ Order of work, so that nothing about the cases can depend on the model:
 3. the model: ``ckpt=PATH`` (checked against ``model=`` when given on the command line), or the
    default trained first by ``task=train`` into ``<run>/train/``;
 4. calibration on the normal calibration cases only (:mod:`pico_lab.active.calibration`): a passive pass
-   gives tau and the U prior (and the passive baselines' thresholds), then every policy runs its own loop
+   gives tau, the U prior and the score reference per class and light (and the passive baselines'
+   thresholds, each on its own reference), then every policy runs its own loop
    on them and gets a threshold per budget at ``active.false_positive_rate`` -> ``calibration.json``;
 5. every policy of ``active.policies`` on every environment's hard cases, the passive baselines of
    ``active.passive_models`` at the starting views;
@@ -195,11 +196,21 @@ def _env_lines(env_status: dict) -> list[str]:
     return lines
 
 
+def _reference_line(reference: dict) -> str:
+    """How the scores were standardised, e.g. ``, scores standardised per category/rig (12 cells)``."""
+    if not reference:
+        return ""
+    by = "/".join(reference["by"]) or "all"
+    cells = len((reference.get("cells") or {}).get(by, {}))
+    return f", scores standardised per {by} ({cells} cell(s) with >= {reference['min_cases']} starts)"
+
+
 def calibrations_line(calibrations: dict) -> str:
     return "; ".join(
         f"{env}: {c['cases']} normal calibration cases (rigs {', '.join(c['rigs'])}), tau "
         + ", ".join(f"{k} {v:.4g}" for k, v in c["tau"].items())
         + f", FPR {c['false_positive_rate']}"
+        + _reference_line(c.get("score_reference") or {})
         for env, c in calibrations.items()
     )
 
@@ -217,6 +228,21 @@ def _validation_records(data: dict) -> list:
     return list(datamodule.val_records)
 
 
+def _reference_settings(settings) -> tuple[list[str], int]:
+    """``active.score_reference``: the keys (``by``) and ``min_cases`` of the per-class-and-light standardisation."""
+    from pico_lab.active.score_reference import KEYS
+
+    node = settings.get("score_reference") or {}
+    by, min_cases = node.get("by", list(KEYS)), node.get("min_cases", 5)
+    if isinstance(by, str) or by is None or any(k not in KEYS for k in by) or len(set(by)) != len(by):
+        raise ConfigError(
+            f"active.score_reference.by must list distinct keys among {list(KEYS)} (or be []), got {by!r}"
+        )
+    if not isinstance(min_cases, int) or min_cases < 2:
+        raise ConfigError(f"active.score_reference.min_cases must be an integer >= 2, got {min_cases!r}")
+    return [str(k) for k in by], min_cases
+
+
 def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, settings, cfg, results_file):
     """Calibration (passive pass, then every policy's own normal trajectories) and the hard cases."""
 
@@ -228,6 +254,7 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
         use_reduction,
     )
     from pico_lab.active.loop import LoopSettings
+    from pico_lab.active.score_reference import ScoreReference
     from plugins.policies.passive import PassivePolicy
 
     max_moves, fpr = int(settings.max_moves), float(settings.false_positive_rate)
@@ -242,6 +269,14 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
         LoopSettings({}, unbounded, **common), int(cfg.seed), 0, passive or None,
     )
     rigs = sorted({c.rig for c in calibration_cases})
+    by, min_cases = _reference_settings(settings)
+    done = [r for r in starts if r.failure is None and r.steps]
+    reference = ScoreReference.fit([r.steps[0].score for r in done], [r.category for r in done],
+                                   [r.rig for r in done], by, min_cases)
+    for r in done:  # the passive pass ran on raw scores; its record shows them standardised like the rest
+        step = r.steps[0]
+        step.raw_score, step.score = step.score, reference.standardise(step.score, r.category, r.rig)
+    common["reference"] = reference
     configured = str((settings.get("uncertainty") or {}).get("reduction", "top"))
     if configured == "auto":
         reduction = choose_reduction(starts, calibration_cases)
@@ -251,7 +286,15 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
     use_reduction(starts, reduction["chosen"])
     calibration = start_calibration(starts, float(settings.tau_quantile), fpr, rigs)
     calibration.reduction = reduction
-    baseline_thresholds = {name: normal_threshold(scores, fpr) for name, scores in passive_scores.items()}
+    calibration.score_reference = reference.to_dict()
+    categories, lights = [c.category for c in calibration_cases], [c.rig for c in calibration_cases]
+    baseline_references = {name: ScoreReference.fit(scores, categories, lights, by, min_cases)
+                           for name, scores in passive_scores.items()}
+    baseline_thresholds = {
+        name: normal_threshold([baseline_references[name].standardise(v, c, r) if math.isfinite(v) else math.nan
+                                for v, c, r in zip(scores, categories, lights)], fpr)
+        for name, scores in passive_scores.items()
+    }
     results, extra = {}, {}
     for name, policy in policies.items():
         policy.setup(calibration)
@@ -269,8 +312,9 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
         results[name] = res
         for other, values in scores.items():
             calibration.thresholds[f"passive ({other})"] = [baseline_thresholds[other]] * (max_moves + 1)
+            standardise = baseline_references[other].standardise
             extra[other] = [
-                int(int(v > baseline_thresholds[other]) == case.label)
+                int(int(standardise(v, case.category, case.rig) > baseline_thresholds[other]) == case.label)
                 for v, case in zip(values, cases) if math.isfinite(v)
             ]
     return calibration, (results, extra)
@@ -302,6 +346,7 @@ def active(cfg: DictConfig) -> dict:
     cases, calibration_cases, env_status, notes = {}, {}, {}, []
     requested = int(settings.num_cases)
     calibration_settings = settings.calibration
+    _reference_settings(settings)  # a bad active.score_reference fails before cases or the model are made
     if int(calibration_settings.seed) == int(settings.case_seed):
         raise ConfigError(
             f"active.calibration.seed={calibration_settings.seed} equals active.case_seed: the calibration objects "
