@@ -91,7 +91,7 @@ def main(cfg: DictConfig):
         log.info("skipping finished job %s (metrics.json exists)", out.name)
         _restore_hydra_files(out)
         previous = json.loads((out / "metrics.json").read_text())
-        return _optimized_value(previous, cfg.optimized_metric) if cfg.get("optimized_metric") else previous
+        return _job_value(previous, cfg)
     reuse = cfg.get("reuse") or {}
     if sweep and reuse.get("from"):
         source = find_reusable(cfg, list(reuse["from"]), list(reuse.get("ignore") or []))
@@ -100,7 +100,7 @@ def main(cfg: DictConfig):
             copy_results(source, out)
             _keep_hydra_files(out)
             reused = json.loads((out / "metrics.json").read_text())
-            return _optimized_value(reused, cfg.optimized_metric) if cfg.get("optimized_metric") else reused
+            return _job_value(reused, cfg)
     (out / "error.txt").unlink(missing_ok=True)
     try:
         check_top_level_types(cfg)
@@ -129,9 +129,12 @@ def main(cfg: DictConfig):
         _remove_unstarted_run(cfg)
     elif sweep and (out / "metrics.json").is_file():
         _keep_hydra_files(out)
-    if cfg.get("optimized_metric"):
-        return _optimized_value(result, cfg.optimized_metric)
-    return result
+    return _job_value(result, cfg)
+
+
+def _job_value(metrics: dict | None, cfg: DictConfig):
+    """What a job returns: the metrics, or the value of ``optimized_metric`` when a sweeper optimises one."""
+    return _optimized_value(metrics, cfg.optimized_metric) if cfg.get("optimized_metric") else metrics
 
 
 def _optimized_value(metrics: dict | None, name: str) -> float:
