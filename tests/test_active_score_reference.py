@@ -66,3 +66,14 @@ def test_bad_settings_are_refused(by, min_cases, match):
 def test_too_few_scored_starts_are_refused():
     with pytest.raises(ValueError, match="at least 2"):
         ScoreReference.fit([0.1, math.nan], ["A", "A"], ["I01", "I01"], ["rig"], 2)
+
+
+def test_a_bad_active_score_reference_is_a_config_error_that_names_the_key():
+    from omegaconf import OmegaConf
+
+    from pico_lab.tasks.active import _reference_settings
+    from pico_lab.tasks.common import ConfigError
+
+    assert _reference_settings(OmegaConf.create({})) == (["category", "rig"], 5)
+    with pytest.raises(ConfigError, match="active.score_reference.by"):
+        _reference_settings(OmegaConf.create({"score_reference": {"by": "rig"}}))

@@ -35,6 +35,15 @@ def _cell(values: dict[str, str], by: Sequence[str]) -> str:
     return "/".join(values[k] for k in by)
 
 
+def check_settings(by, min_cases) -> tuple[list[str], int]:
+    """``active.score_reference``'s ``by`` (distinct keys among :data:`KEYS`, or none) and ``min_cases`` (>= 2)."""
+    if isinstance(by, str) or by is None or any(k not in KEYS for k in by) or len(set(by)) != len(by):
+        raise ValueError(f"active.score_reference.by must list distinct keys among {list(KEYS)} (or be []), got {by!r}")
+    if isinstance(min_cases, bool) or not isinstance(min_cases, int) or min_cases < 2:
+        raise ValueError(f"active.score_reference.min_cases must be an integer >= 2 (a std needs 2), got {min_cases!r}")
+    return [str(k) for k in by], min_cases
+
+
 @dataclass
 class ScoreReference:
     """Mean and std of normal calibration scores per cell (``cells[level][cell] = [mean, std, n]``)."""
@@ -54,12 +63,7 @@ class ScoreReference:
     ) -> ScoreReference:
         """From the normal calibration starts: their scores with each case's class and light (NaN scores of
         failed cases are left out)."""
-        by = list(by)
-        unknown = [k for k in by if k not in KEYS]
-        if unknown or len(set(by)) != len(by):
-            raise ValueError(f"active.score_reference.by={by}: expected distinct keys among {list(KEYS)}")
-        if int(min_cases) < 2:
-            raise ValueError(f"active.score_reference.min_cases must be >= 2 (a std needs two scores), got {min_cases}")
+        by, min_cases = check_settings(by, min_cases)
         if not len(scores) == len(categories) == len(rigs):
             raise ValueError(f"{len(scores)} scores for {len(categories)} categories and {len(rigs)} rigs")
         rows = [({"category": c, "rig": r}, float(s)) for s, c, r in zip(scores, categories, rigs)
@@ -74,9 +78,9 @@ class ScoreReference:
                 grouped[_cell(values, by[:depth])].append(s)
             cells[level] = {
                 name: [float(np.mean(v)), float(np.std(v, ddof=1)), len(v)]
-                for name, v in sorted(grouped.items()) if len(v) >= int(min_cases) or depth == 0
+                for name, v in sorted(grouped.items()) if len(v) >= min_cases or depth == 0
             }
-        return cls(by, int(min_cases), cells)
+        return cls(by, min_cases, cells)
 
     def _lookup(self, category: str, rig: str) -> tuple[str, list[float]]:
         values = {"category": category, "rig": rig}

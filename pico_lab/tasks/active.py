@@ -197,7 +197,7 @@ def _env_lines(env_status: dict) -> list[str]:
 
 
 def _reference_line(reference: dict) -> str:
-    """How the scores were standardised, e.g. ``, scores standardised per category/rig (12 cells)``."""
+    """How the scores were standardised (``, scores standardised per category/rig (12 cell(s) with >= 5 starts)``)."""
     if not reference:
         return ""
     by = "/".join(reference["by"]) or "all"
@@ -230,17 +230,13 @@ def _validation_records(data: dict) -> list:
 
 def _reference_settings(settings) -> tuple[list[str], int]:
     """``active.score_reference``: the keys (``by``) and ``min_cases`` of the per-class-and-light standardisation."""
-    from pico_lab.active.score_reference import KEYS
+    from pico_lab.active.score_reference import KEYS, check_settings
 
     node = settings.get("score_reference") or {}
-    by, min_cases = node.get("by", list(KEYS)), node.get("min_cases", 5)
-    if isinstance(by, str) or by is None or any(k not in KEYS for k in by) or len(set(by)) != len(by):
-        raise ConfigError(
-            f"active.score_reference.by must list distinct keys among {list(KEYS)} (or be []), got {by!r}"
-        )
-    if not isinstance(min_cases, int) or min_cases < 2:
-        raise ConfigError(f"active.score_reference.min_cases must be an integer >= 2, got {min_cases!r}")
-    return [str(k) for k in by], min_cases
+    try:
+        return check_settings(node.get("by", list(KEYS)), node.get("min_cases", 5))
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
 
 
 def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, settings, cfg, results_file):
@@ -291,7 +287,7 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
     baseline_references = {name: ScoreReference.fit(scores, categories, lights, by, min_cases)
                            for name, scores in passive_scores.items()}
     baseline_thresholds = {
-        name: normal_threshold([baseline_references[name].standardise(v, c, r) if math.isfinite(v) else math.nan
+        name: normal_threshold([baseline_references[name].standardise(v, c, r)  # NaN (a failed case) stays NaN
                                 for v, c, r in zip(scores, categories, lights)], fpr)
         for name, scores in passive_scores.items()
     }
