@@ -35,6 +35,11 @@ def _cell(values: dict[str, str], by: Sequence[str]) -> str:
     return "/".join(values[k] for k in by)
 
 
+def _levels(by: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """(level name, its keys) from the full key down to none (``all``): the fallback order."""
+    return [("/".join(by[:depth]) or "all", list(by[:depth])) for depth in range(len(by), -1, -1)]
+
+
 def check_settings(by, min_cases) -> tuple[list[str], int]:
     """``active.score_reference``'s ``by`` (distinct keys among :data:`KEYS`, or none) and ``min_cases`` (>= 2)."""
     if isinstance(by, str) or by is None or any(k not in KEYS for k in by) or len(set(by)) != len(by):
@@ -71,22 +76,20 @@ class ScoreReference:
         if len(rows) < 2:
             raise ValueError(f"the score reference needs at least 2 scored normal calibration starts, got {len(rows)}")
         cells: dict[str, dict[str, list[float]]] = {}
-        for depth in range(len(by), -1, -1):  # the full key, then fewer keys, down to all starts
-            level = "/".join(by[:depth]) or "all"
+        for level, keys in _levels(by):  # the full key, then fewer keys, down to all starts
             grouped: dict[str, list[float]] = defaultdict(list)
             for values, s in rows:
-                grouped[_cell(values, by[:depth])].append(s)
+                grouped[_cell(values, keys)].append(s)
             cells[level] = {
                 name: [float(np.mean(v)), float(np.std(v, ddof=1)), len(v)]
-                for name, v in sorted(grouped.items()) if len(v) >= min_cases or depth == 0
+                for name, v in sorted(grouped.items()) if len(v) >= min_cases or not keys
             }
         return cls(by, min_cases, cells)
 
     def _lookup(self, category: str, rig: str) -> tuple[str, list[float]]:
         values = {"category": category, "rig": rig}
-        for depth in range(len(self.by), -1, -1):
-            level = "/".join(self.by[:depth]) or "all"
-            found = self.cells.get(level, {}).get(_cell(values, self.by[:depth]))
+        for level, keys in _levels(self.by):
+            found = self.cells.get(level, {}).get(_cell(values, keys))
             if found is not None:
                 return level, found
         raise KeyError("the score reference has no 'all' cell (was it fitted?)")
