@@ -26,12 +26,18 @@ def test_ablation_grid_writes_tables(cli, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     for suffix in ("md", "csv", "tex"):
         assert (sweep / f"ablation.{suffix}").is_file(), suffix
-    table = pd.read_csv(sweep / "ablation.csv")
-    assert len(table) == 6 and table["variant"].iloc[3].startswith("(d)")
-    assert (table["runs"] == "1/1").all(), table["runs"].tolist()
-    values = pd.to_numeric(table["O-AUROC"])  # one seed per variant: the mean alone, no "± std"
-    assert values.between(0, 100).all()
+    table = pd.read_csv(sweep / "ablation.csv", keep_default_na=False).set_index("Category")
+    variants = [c.split(" (O-AUROC")[0] for c in table.columns]
+    assert variants[:6] == ["(a) Stage I + bMLP", "(b) + DIR α=0.1", "(c) + DIR α=0.2", "(d) + DIR α=0.1 + LA3 (full)",
+                            "(e) = (d) + CIB", "(f) = (d) − Stage I"]
+    assert variants[6].startswith("Improvement ((d)")
+    assert (table.loc["runs"].iloc[:6] == "1/1").all(), table.loc["runs"].tolist()
+    for cell in table.loc["Average"].iloc[:6]:  # one seed per variant: the class means, each in [0, 100]
+        assert all(0 <= float(v) <= 100 for v in cell.split("/")), cell
     assert r"\toprule" in (sweep / "ablation.tex").read_text()
+    claims = pd.read_csv(sweep / "ablation_claims.csv", keep_default_na=False)
+    assert claims["claim"].str.startswith("(d) + DIR α=0.1 + LA3 (full) − ").sum() == 3
+    assert (claims["verdict"] == "not resolved").all()  # one seed decides nothing
     jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
     assert len(jobs) == 6 and all("+ablation=" in j and "seed=" in j for j in jobs)
 

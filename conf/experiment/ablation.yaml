@@ -1,6 +1,7 @@
 # @package _global_
 # Paper Table 2 as one command: every `ablation` variant x 3 seeds at one fixed per-run budget,
-# then ablation.{md,csv,tex} (mean ± std over seeds) in the sweep dir.
+# then ablation.{md,csv,tex} (per class and defect type, mean and 95 % t-interval over seeds, per-seed class
+# means), ablation_long.csv and ablation_claims.{md,csv,tex} (Table 2's claims, paired by seed) in the sweep dir.
 #   python -m pico_lab +experiment=ablation
 defaults:
   - override /data: pico_sim
@@ -22,11 +23,11 @@ hydra:
       +ablation: a_bmlp,b_dir01,c_dir02,d_full,e_cib,f_no_stage1
   callbacks:
     table:
-      _target_: pico_lab.reports.sweep_table.SweepTable
+      _target_: pico_lab.reports.comparison_table.ComparisonTable
       name: ablation
-      row_key: ablation_variant
       metrics: [O-AUROC, I-AUROC, AUPRO]
-      row_order: [a_bmlp, b_dir01, c_dir02, d_full, e_cib, f_no_stage1]
+      method_group: ablation     # the job's +ablation choice
+      method_order: [a_bmlp, b_dir01, c_dir02, d_full, e_cib, f_no_stage1]
       labels:
         a_bmlp: (a) Stage I + bMLP
         b_dir01: (b) + DIR α=0.1
@@ -34,4 +35,13 @@ hydra:
         d_full: (d) + DIR α=0.1 + LA3 (full)
         e_cib: (e) = (d) + CIB
         f_no_stage1: (f) = (d) − Stage I
-      caption: "PiCo ablation (paper Table 2 layout); mean ± std over seeds"
+      reference: a_bmlp
+      target: d_full
+      interval: t95
+      digits: 1
+      caption: "PiCo ablation (paper Table 2): O-AUROC/I-AUROC/AUPRO in %, mean over seeds"
+      claims:   # ablation_claims.{md,csv,tex}
+        - {target: d_full, reference: a_bmlp, metric: O-AUROC, source: "Table 2: (d) above (a)"}
+        - {target: d_full, reference: b_dir01, metric: O-AUROC, source: "Table 2: (d) above (b)"}
+        - {target: d_full, reference: c_dir02, metric: O-AUROC, source: "Table 2: (d) above (c)"}
+        - {target: b_dir01, reference: c_dir02, metric: O-AUROC, source: "Table 2 / §4.3: α=0.1 above α=0.2"}

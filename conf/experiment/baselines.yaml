@@ -2,7 +2,8 @@
 # Paper Table 1 as one command: {PatchCore, PiCo, Dinomaly, RD++, MSFlow, INP-Former} x 3 seeds on PiCo-Sim under
 # the uniform protocol (paper §4.1), unified (one model for all classes), one fixed per-run budget;
 # then baselines.{md,csv,tex} (per class O-AUROC/I-AUROC/AUPRO, class mean with its interval over
-# seeds, improvement of PiCo vs Dinomaly, a per-defect-type block) and baselines_long.csv in the sweep dir.
+# seeds, improvement of PiCo vs Dinomaly, per-seed class means, a per-defect-type block), baselines_long.csv and
+# baselines_claims.{md,csv,tex} (the paper's claims, paired by seed) in the sweep dir.
 #   python -m pico_lab +experiment=baselines
 #   python -m pico_lab +experiment=baselines protocol=official            # each method's own schedule
 #   python -m pico_lab +experiment=baselines 'data.categories=[Cube],[Dice],[Ring],[Tube],[Holder],[Car]'
@@ -40,3 +41,8 @@ hydra:
       interval: t95
       digits: 1
       caption: "Method comparison (paper Table 1 layout): O-AUROC/I-AUROC/AUPRO in %, mean over seeds"
+      claims:   # baselines_claims.{md,csv,tex}: paired per-seed differences, verdict (pico_lab/reports/claims.py)
+        - {target: pico, reference: dinomaly, metric: O-AUROC, margin: 0.0, source: "Table 1: PiCo above Dinomaly"}
+        - {target: pico, reference: dinomaly, metric: O-AUROC, margin: 3.7, source: "Table 1 / abstract: +3.7 O-AUROC"}
+        - {target: pico, reference: dinomaly, metric: I-AUROC, margin: 2.7, source: "Table 1: +2.7 I-AUROC"}
+        - {target: pico, reference: dinomaly, metric: AUPRO, margin: 6.5, source: "Table 1: +6.5 AUPRO"}

@@ -1,11 +1,13 @@
 """The method-comparison table in the paper's Table 1 layout (a Hydra ``on_multirun_end`` callback).
 
-Rows: one per class, then "Average" (the class mean) and its interval over seeds, then one per defect
-type where the jobs report ``per_defect_type`` ("defect: crack", mean over seeds); columns: one per
+Rows: one per class, then "Average" (the class mean), its interval over seeds, the runs, each seed's
+class mean ("seed 0 (class mean)"), then one per defect type where the jobs report ``per_defect_type``
+("defect: crack", mean over seeds); columns: one per
 method with "O-AUROC/I-AUROC/AUPRO" in percent (mean over seeds), then "Improvement (vs Dinomaly)":
 target method minus reference method, in points, per metric. Written as ``<name>.md``, ``.csv``
 and ``.tex`` (booktabs) in the sweep dir, plus ``<name>_long.csv`` with every job's per-class
-value (method, seed, class, metric, value) for re-analysis.
+value (method, seed, class, metric, value) for re-analysis. ``claims`` (``reports/claims.py``) adds
+``<name>_claims.{md,csv,tex}``: each paper claim's paired per-seed differences, interval and verdict.
 
 Jobs are grouped by method (the job's Hydra choice of ``method_group``, default the ``model``
 config group) and seed. A unified run has every class in one job; class-separated runs (one job
@@ -19,7 +21,6 @@ standard deviation (``interval="std"``); with one seed it is "n/a". A failed job
 from __future__ import annotations
 
 import logging
-import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -28,10 +29,10 @@ import numpy as np
 import pandas as pd
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
-from scipy import stats
 
+from pico_lab.reports.claims import Claim, check_claim, claims_frame
 from pico_lab.reports.sweep import JobRecord, read_sweep
-from pico_lab.reports.tables import write_table
+from pico_lab.reports.tables import interval_half_width, write_table
 
 log = logging.getLogger(__name__)
 
@@ -54,16 +55,6 @@ def job_method(record: JobRecord, group: str = "model") -> str:
         if key.lstrip("+~") == group:
             return value
     return "?"
-
-
-def interval_half_width(values: list[float], kind: str = "t95") -> float | None:
-    """95 % Student-t half-width (``t95``) or sample std (``std``) of ``values``; None for fewer than 2."""
-    if len(values) < 2:
-        return None
-    std = float(np.std(values, ddof=1))
-    if kind == "std":
-        return std
-    return float(stats.t.ppf(0.975, len(values) - 1) * std / math.sqrt(len(values)))
 
 
 class Comparison:
@@ -109,14 +100,21 @@ class Comparison:
         ]
         return float(np.mean(values)) if values else None
 
-    def seed_means(self, method: str, metric: str) -> list[float]:
-        """Each seed's class mean of ``metric`` (classes where it is defined)."""
-        means = []
-        for classes in self.values.get(method, {}).values():
+    def seed_class_means(self, method: str, metric: str) -> dict[Any, float]:
+        """Seed -> that seed's class mean of ``metric`` (classes where it is defined), in seed order."""
+        means = {}
+        for seed, classes in sorted(self.values.get(method, {}).items(), key=lambda item: str(item[0])):
             defined = [v[metric] for v in classes.values() if v.get(metric) is not None]
             if defined:
-                means.append(float(np.mean(defined)))
+                means[seed] = float(np.mean(defined))
         return means
+
+    def seed_means(self, method: str, metric: str) -> list[float]:
+        """Each seed's class mean of ``metric`` (classes where it is defined)."""
+        return list(self.seed_class_means(method, metric).values())
+
+    def seeds(self) -> list:
+        return sorted({seed for seeds in self.values.values() for seed in seeds}, key=str)
 
     def long_frame(self) -> pd.DataFrame:
         rows = [
@@ -199,6 +197,17 @@ def comparison_frame(
         spread.append("")
         runs.append("")
     rows += [average, spread, runs]
+    # Each seed's class mean (the values behind the interval and the paired differences of the claims).
+    for seed in comparison.seeds():
+        row = [f"seed {seed} (class mean)"]
+        for method in order:
+            per_seed = [comparison.seed_class_means(method, m).get(seed) for m in metrics]
+            row.append(_cell(per_seed, digits) if any(v is not None for v in per_seed) else "—")
+        if improve:
+            a = [comparison.seed_class_means(target, m).get(seed) for m in metrics]
+            b = [comparison.seed_class_means(reference, m).get(seed) for m in metrics]
+            row.append(_cell([None if x is None or y is None else x - y for x, y in zip(a, b)], digits, signed=True))
+        rows.append(row)
     # Per defect type (where the data set records types): NG objects of the type vs the Good objects of
     # the classes it occurs in, pooled over those classes; mean over seeds.
     rows += value_rows(comparison.defect_types(), by_type=True)
@@ -206,7 +215,8 @@ def comparison_frame(
 
 
 class ComparisonTable(Callback):
-    """Writes ``<name>.{md,csv,tex}``, ``<name>_long.csv`` and ``sweep_summary.md`` after a multirun."""
+    """Writes ``<name>.{md,csv,tex}``, ``<name>_long.csv``, ``sweep_summary.md`` and, with ``claims``,
+    ``<name>_claims.{md,csv,tex}`` (each claim's paired per-seed differences and verdict, ``claims.py``)."""
 
     def __init__(
         self,
@@ -220,10 +230,20 @@ class ComparisonTable(Callback):
         interval: str = "t95",
         digits: int = 1,
         caption: str = "",
+        claims: list[dict] | None = None,
     ) -> None:
         if interval not in INTERVALS:
             raise ValueError(f"ComparisonTable interval={interval!r}; expected one of {list(INTERVALS)}")
         self.name, self.method_group, self.caption = name, method_group, caption
+        self.claims = []
+        for i, spec in enumerate(claims or []):
+            try:
+                self.claims.append(Claim(**dict(spec)))
+            except TypeError as error:
+                raise ValueError(
+                    f"ComparisonTable claims[{i}]={dict(spec)}: expected keys target, reference and optionally "
+                    f"metric, margin, source ({error})"
+                ) from None
         self.metrics = list(metrics or ["O-AUROC", "I-AUROC", "AUPRO"])
         self.method_order = list(method_order or ["dinomaly", "rdpp", "msflow", "inpformer", "pico"])
         self.labels = dict(labels or {})
@@ -240,6 +260,16 @@ class ComparisonTable(Callback):
         paths = write_table(frame, Path(sweep_dir), self.name, self.caption)
         long_path = Path(sweep_dir) / f"{self.name}_long.csv"
         comparison.long_frame().to_csv(long_path, index=False)
+        if self.claims:
+            checks = [
+                check_claim(c, comparison.seed_class_means(c.target, c.metric),
+                            comparison.seed_class_means(c.reference, c.metric))
+                for c in self.claims
+            ]
+            labels = {**DEFAULT_LABELS, **self.labels}
+            paths += write_table(claims_frame(checks, labels, self.digits), Path(sweep_dir), f"{self.name}_claims",
+                                 "The paper's claims on this sweep: paired per-seed differences of class means, "
+                                 "their 95 % t-interval, the verdict (pico_lab/reports/claims.py)")
         lines = ["| job | method | status |", "|---|---|---|"]
         lines += [
             f"| {r.directory.name} | {job_method(r, self.method_group)} | "
@@ -247,7 +277,7 @@ class ComparisonTable(Callback):
             for r in records
         ]
         (Path(sweep_dir) / "sweep_summary.md").write_text("\n".join(lines) + "\n")
-        return [*paths, long_path]
+        return [*paths[:3], long_path, *paths[3:]]
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)

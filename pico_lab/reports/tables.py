@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+from scipy import stats
 
 
 def write_table(frame: pd.DataFrame, directory: Path, name: str, caption: str = "") -> list[Path]:
@@ -27,3 +30,13 @@ def mean_std(values: list[float], scale: float = 100.0, digits: int = 1) -> str:
     if len(series) == 1:
         return f"{series.mean():.{digits}f}"
     return f"{series.mean():.{digits}f} ± {series.std(ddof=1):.{digits}f}"
+
+
+def interval_half_width(values: list[float], kind: str = "t95") -> float | None:
+    """95 % Student-t half-width (``t95``) or sample std (``std``) of ``values``; None for fewer than 2."""
+    if len(values) < 2:
+        return None
+    std = float(np.std(values, ddof=1))
+    if kind == "std":
+        return std
+    return float(stats.t.ppf(0.975, len(values) - 1) * std / math.sqrt(len(values)))

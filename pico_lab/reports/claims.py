@@ -1,0 +1,85 @@
+"""A paper claim checked on a sweep: paired per-seed differences of two methods' class means.
+
+A claim reads "``target`` − ``reference`` ≥ ``margin`` points of ``metric``" (paper Table 1: PiCo − Dinomaly
+= +3.7 O-AUROC; Table 2: (d) above (a)–(c)). Each seed that both methods finished gives one difference of
+class means (the same seed, so the same data order and initialisation draw); their mean and the two-sided
+95 % Student-t interval decide the verdict:
+
+- ``holds``: the whole interval is at or above the margin;
+- ``does not hold``: the whole interval is below it;
+- ``not resolved``: the interval contains the margin (the difference is within the seed spread), or fewer
+  than two seeds are paired.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pandas as pd
+
+from pico_lab.reports.tables import interval_half_width
+
+HOLDS, FAILS, OPEN = "holds", "does not hold", "not resolved"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """``target`` − ``reference`` ≥ ``margin`` points (percent) of ``metric``; ``source``: where it is stated."""
+
+    target: str
+    reference: str
+    metric: str = "O-AUROC"
+    margin: float = 0.0
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class ClaimCheck:
+    claim: Claim
+    differences: dict  # seed -> target − reference, in points
+    mean: float | None
+    half_width: float | None  # of the 95 % t-interval; None for fewer than two seeds
+
+    @property
+    def verdict(self) -> str:
+        if self.mean is None or self.half_width is None:
+            return OPEN
+        if self.mean - self.half_width >= self.claim.margin:
+            return HOLDS
+        if self.mean + self.half_width < self.claim.margin:
+            return FAILS
+        return OPEN
+
+
+def check_claim(claim: Claim, target_means: dict, reference_means: dict) -> ClaimCheck:
+    """Pair the two methods' per-seed class means (fractions, seed -> value) on the seeds both have."""
+    seeds = sorted(set(target_means) & set(reference_means), key=str)
+    differences = {seed: 100.0 * (target_means[seed] - reference_means[seed]) for seed in seeds}
+    values = list(differences.values())
+    mean = sum(values) / len(values) if values else None
+    return ClaimCheck(claim, differences, mean, interval_half_width(values))
+
+
+def claims_frame(checks: list[ClaimCheck], labels: dict[str, str], digits: int = 1) -> pd.DataFrame:
+    """One row per claim: its statement, the per-seed differences, their mean ± 95 % t-interval, the verdict."""
+    rows = []
+    for check in checks:
+        claim = check.claim
+        target, reference = labels.get(claim.target, claim.target), labels.get(claim.reference, claim.reference)
+        per_seed = ", ".join(f"seed {seed}: {value:+.{digits}f}" for seed, value in check.differences.items())
+        if check.mean is None:
+            mean = "n/a"
+        elif check.half_width is None:
+            mean = f"{check.mean:+.{digits}f} (one seed)"
+        else:
+            interval = (check.mean - check.half_width, check.mean + check.half_width)
+            mean = f"{check.mean:+.{digits}f} [{interval[0]:+.{digits}f}, {interval[1]:+.{digits}f}]"
+        rows.append({
+            "claim": f"{target} − {reference} ≥ {claim.margin:+.{digits}f} {claim.metric}",
+            "source": claim.source,
+            "paired differences (points)": per_seed or "no seed in common",
+            "mean [95 % t-interval]": mean,
+            "verdict": check.verdict,
+        })
+    return pd.DataFrame(rows, columns=["claim", "source", "paired differences (points)", "mean [95 % t-interval]",
+                                       "verdict"])
