@@ -53,7 +53,7 @@ class ClaimCheck:
 
 def check_claim(claim: Claim, target_means: dict, reference_means: dict) -> ClaimCheck:
     """Pair the two methods' per-seed class means (fractions, seed -> value) on the seeds both have."""
-    seeds = sorted(set(target_means) & set(reference_means), key=str)
+    seeds = sorted(set(target_means) & set(reference_means))
     differences = {seed: 100.0 * (target_means[seed] - reference_means[seed]) for seed in seeds}
     values = list(differences.values())
     mean = sum(values) / len(values) if values else None

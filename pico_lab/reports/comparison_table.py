@@ -103,7 +103,7 @@ class Comparison:
     def seed_class_means(self, method: str, metric: str) -> dict[Any, float]:
         """Seed -> that seed's class mean of ``metric`` (classes where it is defined), in seed order."""
         means = {}
-        for seed, classes in sorted(self.values.get(method, {}).items(), key=lambda item: str(item[0])):
+        for seed, classes in sorted(self.values.get(method, {}).items()):
             defined = [v[metric] for v in classes.values() if v.get(metric) is not None]
             if defined:
                 means[seed] = float(np.mean(defined))
@@ -114,7 +114,7 @@ class Comparison:
         return list(self.seed_class_means(method, metric).values())
 
     def seeds(self) -> list:
-        return sorted({seed for seeds in self.values.values() for seed in seeds}, key=str)
+        return sorted({seed for seeds in self.values.values() for seed in seeds})
 
     def long_frame(self) -> pd.DataFrame:
         rows = [
