@@ -7,6 +7,10 @@ PiCo, same seed and budget). ``reuse.from`` lists sweep dirs to look in; a finis
 ``reuse.ignore`` — has its results copied into this job's dir, which also gets ``reused_from.txt`` naming the
 source. Its own ``.hydra/`` stays, so the tables read this grid's labels. Only the config is compared, not the
 code's commit: reuse across code versions is the caller's choice, made by listing the dir.
+
+The active evaluation reuses checkpoints the same way (``active.detectors_from``): its loop's detector is the
+finished job whose config equals the run's training config (:func:`find_reusable`, then :func:`job_checkpoint`),
+its passive rows the jobs of other models with the same seed (:func:`find_model_checkpoint`).
 """
 
 from __future__ import annotations
@@ -57,3 +61,26 @@ def copy_results(source: Path, out: Path) -> None:
         f"{source}\nThis job was not run: the finished job above has the same config (reuse.from; "
         "labels ignored: see .hydra/config.yaml reuse.ignore), and its results were copied here.\n"
     )
+
+
+def job_checkpoint(job: Path | None) -> Path | None:
+    """``job``'s ``checkpoints/last.ckpt`` when the job finished (``metrics.json``) and kept its checkpoint."""
+    if job is None:
+        return None
+    ckpt = job / "checkpoints" / "last.ckpt"
+    return ckpt if ckpt.is_file() and (job / "metrics.json").is_file() else None
+
+
+def find_model_checkpoint(sources: list[str], model: str, seed: int) -> Path | None:
+    """The checkpoint of the first finished job under ``sources`` that chose ``model=<model>`` with ``seed``."""
+    from pico_lab.reports.sweep import read_sweep
+
+    for source in sources:
+        if not Path(source).is_dir():
+            continue
+        for record in read_sweep(Path(source)):
+            if record.ok and record.choice("model") == model and record.value("seed") == seed:
+                ckpt = job_checkpoint(record.directory)
+                if ckpt is not None:
+                    return ckpt
+    return None

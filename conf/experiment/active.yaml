@@ -2,9 +2,9 @@
 # Closed-loop active canonicalization (paper §3.6 Algorithm 1, §4.4 Fig. 6; issue #8):
 # every policy on every environment's hard cases with one trained model.
 #   python -m pico_lab +experiment=active ckpt=PATH          # a checkpoint of task=train (PiCo-Sim)
-#   python -m pico_lab +experiment=active                    # trains the default (PiCo, 800 steps, ~17 min) first
-#   python -m pico_lab +experiment=active 'ckpt="outputs/reference/baselines/+experiment=baselines,model=pico,seed=0/checkpoints/last.ckpt"'
-#       # the comparison sweep's PiCo job (README "Method comparison"; checkpoints are not committed)
+#   python -m pico_lab +experiment=active                    # the detector and the passive rows are the
+#       comparison sweep's jobs of this seed (active.detectors_from: outputs/reference/baselines, checkpoints are
+#       not committed); with no such PiCo job it trains the default (PiCo, 800 steps) first, as that job would
 #   python -m pico_lab +experiment=active active.num_cases=8 # a quick look
 #   python -m pico_lab +experiment=active '~active.envs.replay'   # sim arm only
 #   python -m pico_lab +experiment=active model=patchcore   # PatchCore (training-free) as the loop's detector;
@@ -65,6 +65,12 @@ active:
   batch_size: 16           # images per forward pass
   strip_cases: 4           # per-case strip images for the first cases of every policy
   passive_models: {}       # name: ckpt of other models deciding at the starting view (baselines; add with +)
+  detectors_from: ["${paths.outputs_dir}/reference/baselines"]   # sweeps whose finished jobs give the default
+                           # checkpoints: with no ckpt, the loop's detector is the job trained with this run's
+                           # config (the comparison's job of this model and seed), else it is trained first;
+  passive_defaults: [patchcore, dinomaly, rdpp, msflow, inpformer, pico]   # passive rows from those sweeps'
+                           # jobs of this seed (a model not named in passive_models; the loop's own model skipped;
+                           # one without a finished job with a checkpoint is noted in active.md and not run)
   caption: "Active canonicalization: accuracy (%) after k re-orientations with 95% Wilson intervals"
   policies:
     paper_map:

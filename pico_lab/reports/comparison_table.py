@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from pico_lab.reports.claims import Claim, check_claim, claims_frame
 from pico_lab.reports.sweep import JobRecord, read_sweep
@@ -43,20 +43,6 @@ DEFAULT_LABELS = {
 }
 
 
-def job_method(record: JobRecord, group: str = "model") -> str:
-    """The job's choice of config ``group`` (``.hydra/hydra.yaml`` runtime choices, else its overrides)."""
-    hydra_file = record.directory / ".hydra" / "hydra.yaml"
-    if hydra_file.is_file():
-        choice = OmegaConf.select(OmegaConf.load(hydra_file), f"hydra.runtime.choices.{group}")
-        if choice:
-            return str(choice)
-    for override in record.overrides:
-        key, _, value = str(override).partition("=")
-        if key.lstrip("+~") == group:
-            return value
-    return "?"
-
-
 class Comparison:
     """Per (method, seed) per-class metrics of a sweep, merged over class-separated jobs."""
 
@@ -68,7 +54,7 @@ class Comparison:
         )  # method -> seed -> defect type -> metric -> value (data sets that record defect types)
         self.runs: dict[str, list[int]] = defaultdict(lambda: [0, 0])  # method -> [ok, total]
         for record in records:
-            method = job_method(record, method_group)
+            method = record.choice(method_group)
             self.runs[method][1] += 1
             if not record.ok:
                 continue
@@ -272,7 +258,7 @@ class ComparisonTable(Callback):
                                  "their 95 % t-interval, the verdict (pico_lab/reports/claims.py)")
         lines = ["| job | method | status |", "|---|---|---|"]
         lines += [
-            f"| {r.directory.name} | {job_method(r, self.method_group)} | "
+            f"| {r.directory.name} | {r.choice(self.method_group)} | "
             f"{'ok' if r.ok else 'FAILED: ' + ((r.error or '').strip().splitlines() or [''])[-1][:200]} |"
             for r in records
         ]

@@ -21,6 +21,19 @@ class JobRecord:
     def ok(self) -> bool:
         return self.metrics is not None
 
+    def choice(self, group: str) -> str:
+        """The job's choice of config ``group`` (``.hydra/hydra.yaml`` runtime choices, else its overrides)."""
+        hydra_file = self.directory / ".hydra" / "hydra.yaml"
+        if hydra_file.is_file():
+            chosen = OmegaConf.select(OmegaConf.load(hydra_file), f"hydra.runtime.choices.{group}")
+            if chosen:
+                return str(chosen)
+        for override in self.overrides:
+            key, _, value = str(override).partition("=")
+            if key.lstrip("+~") == group:
+                return value
+        return "?"
+
     def value(self, dotted: str, default=None):
         node = self.config
         for part in dotted.split("."):

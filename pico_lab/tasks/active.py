@@ -99,6 +99,60 @@ def _instantiate_plugins(node, kind: str) -> dict:
     return out
 
 
+def _sweep_detector(cfg: DictConfig) -> Path | None:
+    """The checkpoint of a finished job of ``active.detectors_from`` trained with this run's config, if any."""
+    from pico_lab.reuse import find_reusable, job_checkpoint
+
+    sources = [str(s) for s in cfg.active.get("detectors_from") or []]
+    if not sources:
+        return None
+    train_config = OmegaConf.to_container(cfg, resolve=False)
+    train_config.pop("active")
+    train_config["task"] = "train"  # the job that trained it ran task=train with everything else equal
+    ignore = list((cfg.get("reuse") or {}).get("ignore") or [])
+    ckpt = job_checkpoint(find_reusable(OmegaConf.create(train_config), sources, ignore))
+    if ckpt is not None:
+        print(f"active: no ckpt given; using {_shown(ckpt, cfg)} (a finished job of active.detectors_from, same "
+              "config)", flush=True)
+    return ckpt
+
+
+def _shown(path, cfg: DictConfig) -> str:
+    """``path`` as written in reports: relative to ``paths.root_dir`` when inside it (no machine paths)."""
+    path, root = Path(str(path)), Path(str(cfg.paths.root_dir))
+    return path.relative_to(root).as_posix() if path.is_absolute() and path.is_relative_to(root) else str(path)
+
+
+def _passive_checkpoints(cfg: DictConfig) -> tuple[dict[str, str], list[str]]:
+    """Passive rows: ``active.passive_models`` as given, then each ``active.passive_defaults`` model not named
+    there from its finished job of this run's seed in ``active.detectors_from``; notes for those not found."""
+    from pico_lab.reuse import find_model_checkpoint
+
+    settings = cfg.active
+    paths = {name: str(path) for name, path in (settings.passive_models or {}).items() if path}
+    sources = [str(s) for s in settings.get("detectors_from") or []]
+    own = _model_choice()  # the loop's own model has its passive row already (the passive policy)
+    notes = []
+    for model in settings.get("passive_defaults") or []:
+        if model in paths or model == own:
+            continue
+        ckpt = find_model_checkpoint(sources, str(model), int(cfg.seed)) if sources else None
+        if ckpt is None:
+            shown = ", ".join(_shown(source, cfg) for source in sources) or "(none)"
+            notes.append(f"passive row {model}: no finished job of model={model}, seed={cfg.seed} with a "
+                         f"checkpoint in active.detectors_from ({shown}); not run")
+        else:
+            paths[str(model)] = str(ckpt)
+    return paths, notes
+
+
+def _model_choice() -> str | None:
+    """This run's ``model=`` choice (Hydra's runtime choices), None outside a Hydra run."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return HydraConfig.get().runtime.choices.get("model") if HydraConfig.initialized() else None
+
+
 def _train_default(cfg: DictConfig, directory: Path) -> Path:
     """Fit the configured model with ``task=train`` into ``directory``; returns its last.ckpt."""
     from pico_lab.tasks.train import train
@@ -386,14 +440,13 @@ def active(cfg: DictConfig) -> dict:
     if not envs:
         raise ConfigError("no environment of active.envs could make any case: " + "; ".join(notes))
 
-    # 3. the model
-    ckpt = cfg.get("ckpt") or _train_default(cfg, out / "train")
+    # 3. the model: ckpt=, else the finished sweep job of the same config, else trained here
+    ckpt = cfg.get("ckpt") or _sweep_detector(cfg) or _train_default(cfg, out / "train")
     module = _load(str(ckpt), cfg)
     scorer = _scorer(module, settings)
-    passive = {}
-    for name, path in (settings.passive_models or {}).items():
-        if path:  # baselines are other models by design
-            passive[name] = _scorer(_load(str(path), None), settings)
+    passive_paths, missing = _passive_checkpoints(cfg)
+    notes += missing
+    passive = {name: _scorer(_load(str(path), None), settings) for name, path in passive_paths.items()}
 
     # 4 + 5. per environment: calibration on normal trajectories, then the hard cases
     results: dict = {}
@@ -433,7 +486,8 @@ def active(cfg: DictConfig) -> dict:
     )
     metrics["envs"] = env_status
     metrics["run"] = {
-        "ckpt": str(ckpt),
+        "ckpt": _shown(ckpt, cfg),
+        "passive_models": {name: _shown(path, cfg) for name, path in passive_paths.items()},
         "commit": commit,
         "dirty": dirty,
         "started": started,
@@ -450,8 +504,9 @@ def active(cfg: DictConfig) -> dict:
         f"# Active evaluation run\n\n- command: `{metrics['run']['command']}`\n"
         f"- commit (at the start): {commit}{changed}\n- started: {started}\n"
         f"- machine: {metrics['run']['machine']} ({metrics['run']['processor']}, {torch_threads()} torch threads)\n"
-        f"- wall time: {metrics['run']['wall_seconds']} s (per policy: {timings})\n- checkpoint: {ckpt}\n"
-        f"- calibration: {calibrations_line(calibrations)}\n"
+        f"- wall time: {metrics['run']['wall_seconds']} s (per policy: {timings})\n- checkpoint: {_shown(ckpt, cfg)}\n"
+        + "".join(f"- passive row {name}: {_shown(path, cfg)}\n" for name, path in passive_paths.items())
+        + f"- calibration: {calibrations_line(calibrations)}\n"
         + "".join(f"- {line}\n" for line in _env_lines(env_status))
     )
     failures = sum(r.failure is not None for by in results.values() for rs in by.values() for r in rs)
