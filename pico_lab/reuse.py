@@ -10,7 +10,7 @@ code's commit: reuse across code versions is the caller's choice, made by listin
 
 The active evaluation reuses checkpoints the same way (``active.detectors_from``): its loop's detector is the
 finished job whose config equals the run's training config (:func:`find_reusable`, then :func:`job_checkpoint`),
-its passive rows the jobs of other models with the same seed (:func:`find_model_checkpoint`).
+its passive rows the jobs of other models with the same seed (:func:`sweep_checkpoints`).
 """
 
 from __future__ import annotations
@@ -71,16 +71,15 @@ def job_checkpoint(job: Path | None) -> Path | None:
     return ckpt if ckpt.is_file() and (job / "metrics.json").is_file() else None
 
 
-def find_model_checkpoint(sources: list[str], model: str, seed: int) -> Path | None:
-    """The checkpoint of the first finished job under ``sources`` that chose ``model=<model>`` with ``seed``."""
+def sweep_checkpoints(sources: list[str]) -> dict[tuple, Path]:
+    """(``model`` choice, seed) -> the checkpoint of the first finished job under ``sources`` that kept one."""
     from pico_lab.reports.sweep import read_sweep
 
+    found: dict[tuple, Path] = {}
     for source in sources:
-        if not Path(source).is_dir():
-            continue
-        for record in read_sweep(Path(source)):
-            if record.ok and record.choice("model") == model and record.value("seed") == seed:
+        if Path(source).is_dir():
+            for record in read_sweep(Path(source)):
                 ckpt = job_checkpoint(record.directory)
                 if ckpt is not None:
-                    return ckpt
-    return None
+                    found.setdefault((record.choice("model"), record.value("seed")), ckpt)
+    return found

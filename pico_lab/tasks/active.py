@@ -126,23 +126,23 @@ def _shown(path, cfg: DictConfig) -> str:
 def _passive_checkpoints(cfg: DictConfig) -> tuple[dict[str, str], list[str]]:
     """Passive rows: ``active.passive_models`` as given, then each ``active.passive_defaults`` model not named
     there from its finished job of this run's seed in ``active.detectors_from``; notes for those not found."""
-    from pico_lab.reuse import find_model_checkpoint
+    from pico_lab.reuse import sweep_checkpoints
 
     settings = cfg.active
     paths = {name: str(path) for name, path in (settings.passive_models or {}).items() if path}
     sources = [str(s) for s in settings.get("detectors_from") or []]
     own = _model_choice()  # the loop's own model has its passive row already (the passive policy)
+    wanted = [str(m) for m in settings.get("passive_defaults") or [] if m not in paths and m != own]
+    found = sweep_checkpoints(sources) if wanted else {}
     notes = []
-    for model in settings.get("passive_defaults") or []:
-        if model in paths or model == own:
-            continue
-        ckpt = find_model_checkpoint(sources, str(model), int(cfg.seed)) if sources else None
+    for model in wanted:
+        ckpt = found.get((model, int(cfg.seed)))
         if ckpt is None:
             shown = ", ".join(_shown(source, cfg) for source in sources) or "(none)"
             notes.append(f"passive row {model}: no finished job of model={model}, seed={cfg.seed} with a "
                          f"checkpoint in active.detectors_from ({shown}); not run")
         else:
-            paths[str(model)] = str(ckpt)
+            paths[model] = str(ckpt)
     return paths, notes
 
 
