@@ -1,0 +1,3 @@
+- seed=2
+- model=msflow
+- +experiment=baselines
