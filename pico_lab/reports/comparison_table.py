@@ -95,10 +95,6 @@ class Comparison:
                 means[seed] = float(np.mean(defined))
         return means
 
-    def seed_means(self, method: str, metric: str) -> list[float]:
-        """Each seed's class mean of ``metric`` (classes where it is defined)."""
-        return list(self.seed_class_means(method, metric).values())
-
     def seeds(self) -> list:
         return sorted({seed for seeds in self.values.values() for seed in seeds})
 
@@ -111,6 +107,11 @@ class Comparison:
             for metric, value in values.items()
         ]
         return pd.DataFrame(rows, columns=["method", "seed", "class", "metric", "value"])
+
+
+def _diff(a: list[float | None], b: list[float | None]) -> list[float | None]:
+    """Element-wise a - b; None where either is undefined."""
+    return [None if x is None or y is None else x - y for x, y in zip(a, b)]
 
 
 def _cell(values: list[float | None], digits: int, signed: bool = False) -> str:
@@ -143,17 +144,11 @@ def comparison_frame(
         rows = []
         for name in names:
             row = [f"defect: {name}" if by_type else name]
+            values = {method: [comparison.class_value(method, name, m, by_type) for m in metrics] for method in order}
             for method in order:
-                ok = comparison.runs[method][0] > 0
-                values = [comparison.class_value(method, name, m, by_type) for m in metrics]
-                row.append(_cell(values, digits) if ok else "failed")
+                row.append(_cell(values[method], digits) if comparison.runs[method][0] > 0 else "failed")
             if improve:
-                diffs = []
-                for m in metrics:
-                    a = comparison.class_value(target, name, m, by_type)
-                    b = comparison.class_value(reference, name, m, by_type)
-                    diffs.append(None if a is None or b is None else a - b)
-                row.append(_cell(diffs, digits, signed=True))
+                row.append(_cell(_diff(values[target], values[reference]), digits, signed=True))
             rows.append(row)
         return rows
 
@@ -163,36 +158,31 @@ def comparison_frame(
         [f"± ({'95 % t-interval' if interval == 't95' else 'std'} over seeds)"],
         ["runs"],
     )
+    # Seed -> class mean, per method and metric: behind the Average, the interval, the per-seed rows.
+    per_seed = {method: [comparison.seed_class_means(method, m) for m in metrics] for method in order}
     means: dict[str, list[float | None]] = {}
     for method in order:
-        seed_means = [comparison.seed_means(method, m) for m in metrics]
-        means[method] = [float(np.mean(s)) if s else None for s in seed_means]
+        seed_values = [list(s.values()) for s in per_seed[method]]
+        means[method] = [float(np.mean(v)) if v else None for v in seed_values]
         ok, total = comparison.runs[method]
         average.append(_cell(means[method], digits) if ok else "failed")
-        widths = [interval_half_width(s, interval) for s in seed_means]
+        widths = [interval_half_width(v, interval) for v in seed_values]
         spread.append("/".join("n/a" if w is None else f"±{100 * w:.{digits}f}" for w in widths))
         runs.append(f"{ok}/{total}")
     if improve:
-        average.append(
-            _cell(
-                [None if a is None or b is None else a - b for a, b in zip(means[target], means[reference])],
-                digits,
-                signed=True,
-            )
-        )
+        average.append(_cell(_diff(means[target], means[reference]), digits, signed=True))
         spread.append("")
         runs.append("")
     rows += [average, spread, runs]
     # Each seed's class mean (the values behind the interval and the paired differences of the claims).
     for seed in comparison.seeds():
         row = [f"seed {seed} (class mean)"]
+        at_seed = {method: [s.get(seed) for s in per_seed[method]] for method in order}
         for method in order:
-            per_seed = [comparison.seed_class_means(method, m).get(seed) for m in metrics]
-            row.append(_cell(per_seed, digits) if any(v is not None for v in per_seed) else "—")
+            values = at_seed[method]
+            row.append(_cell(values, digits) if any(v is not None for v in values) else "—")
         if improve:
-            a = [comparison.seed_class_means(target, m).get(seed) for m in metrics]
-            b = [comparison.seed_class_means(reference, m).get(seed) for m in metrics]
-            row.append(_cell([None if x is None or y is None else x - y for x, y in zip(a, b)], digits, signed=True))
+            row.append(_cell(_diff(at_seed[target], at_seed[reference]), digits, signed=True))
         rows.append(row)
     # Per defect type (where the data set records types): NG objects of the type vs the Good objects of
     # the classes it occurs in, pooled over those classes; mean over seeds.
