@@ -83,6 +83,9 @@ def test_bench_writes_json_and_markdown(cli, tmp_path):
     (bench_json,) = (tmp_path / "outputs").rglob("bench.json")
     rows = json.loads(bench_json.read_text())["rows"]
     assert rows[0]["suite"] == "config" and rows[0]["value"] > 0
+    timings = {r["name"]: r["value"] for r in rows if r["suite"] == "bench"}
+    assert timings["suite config: wall time"] > 0
+    assert timings["every suite above: wall time"] == timings["suite config: wall time"]
     assert (bench_json.parent / "bench.md").is_file()
 
 

@@ -41,10 +41,15 @@ def bench(cfg: DictConfig) -> list[dict]:
     if unknown:
         raise ConfigError(f"bench.suites: unknown suite(s) {unknown}; known suites: {', '.join(known)}")
     rows: list[dict] = []
+    seconds: dict[str, float] = {}  # each suite's wall time: what a whole run's time is made of
     for name in wanted:
         start = time.perf_counter()
         rows += registry.get("bench", name)(cfg)
-        print(f"suite {name}: {time.perf_counter() - start:.1f} s")
+        seconds[name] = round(time.perf_counter() - start, 1)
+        print(f"suite {name}: {seconds[name]:.1f} s")
+    rows += [{"suite": "bench", "name": f"suite {n}: wall time", "value": s, "unit": "s"} for n, s in seconds.items()]
+    rows.append({"suite": "bench", "name": "every suite above: wall time", "value": round(sum(seconds.values()), 1),
+                 "unit": "s"})
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     result = {"machine": machine_description(), "rows": rows}
