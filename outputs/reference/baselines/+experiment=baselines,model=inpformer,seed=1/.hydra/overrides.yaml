@@ -1,0 +1,3 @@
+- seed=1
+- model=inpformer
+- +experiment=baselines
