@@ -1,0 +1,3 @@
+- seed=2
+- model=inpformer
+- +experiment=baselines
