@@ -3,7 +3,10 @@
 Re-renders the oracle's views of ten cases of the whole run (four X02 defects, three X01 defects, three X02
 normals), scores them with the run's detector (the comparison's PiCo seed-2 job) and prints the map's values by
 region: the defect (ground truth), the object's reliably lit pixels (neither saturated nor luma <= 35), its dark
-pixels, and the background. Writes ``map_by_region.txt`` and ``maps.png`` beside this file.
+pixels, and the background. Writes ``map_by_region.txt`` and ``maps.png`` beside this file. Reads the run's
+committed ``cases_sim_arm.json`` and ``results.jsonl``; needs the PiCo seed-2 checkpoint (not committed: the
+comparison's job ``python -m pico_lab +experiment=baselines hydra.sweep.dir=outputs/reference/baselines
+hydra.sweeper.params.seed=2 hydra.sweeper.params.model=pico`` writes it).
 
     python outputs/reference/active/pico_seed2/map_by_region/map_by_region.py   # ~2 min on 2 cores
 """
