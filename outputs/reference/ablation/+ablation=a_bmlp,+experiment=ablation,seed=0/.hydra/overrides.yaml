@@ -1,0 +1,4 @@
+- seed=0
+- +ablation=a_bmlp
+- +experiment=ablation
+- reuse.from=[outputs/reference/baselines]

@@ -1,0 +1,4 @@
+- seed=0
+- +ablation=d_full
+- +experiment=ablation
+- reuse.from=[outputs/reference/baselines]
