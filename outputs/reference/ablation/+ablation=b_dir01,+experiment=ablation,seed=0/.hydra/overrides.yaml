@@ -1,0 +1,4 @@
+- seed=0
+- +ablation=b_dir01
+- +experiment=ablation
+- reuse.from=[outputs/reference/baselines]
