@@ -3,7 +3,7 @@
 Two grids can hold the same job: the ablation's (d) is the comparison's PiCo job (Table 2 (d) = Table 1's
 PiCo, same seed and budget). ``reuse.from`` lists sweep dirs to look in; a finished job there (one with
 ``metrics.json``) whose stored config (``.hydra/config.yaml``, unresolved) equals this job's — after dropping
-``hydra``, ``paths`` (where files go, not what is computed), ``reuse`` itself and the label keys of
+``hydra``, ``paths`` (where files go, not what is computed), ``reuse`` itself, ``resume`` and the label keys of
 ``reuse.ignore`` — has its results copied into this job's dir, which also gets ``reused_from.txt`` naming the
 source. Its own ``.hydra/`` stays, so the tables read this grid's labels. Only the config is compared, not the
 code's commit: reuse across code versions is the caller's choice, made by listing the dir.
@@ -20,8 +20,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-#: Always dropped before comparing: Hydra's own node, file locations, this feature's settings.
-NOT_COMPARED = ("hydra", "paths", "reuse")
+#: Always dropped before comparing: Hydra's own node, file locations, this feature's settings, and ``resume``
+#: (a resumed run ends with the same weights and metrics as an uninterrupted one).
+NOT_COMPARED = ("hydra", "paths", "reuse", "resume")
 #: Never copied from the source job: the source's own Hydra files and its bulky outputs.
 NOT_COPIED = (".hydra", "checkpoints", "predictions", "error.txt", "reused_from.txt")
 RECORD = "reused_from.txt"

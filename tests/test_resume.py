@@ -72,3 +72,24 @@ def test_same_seed_gives_identical_metrics(cli, tmp_path):
     assert (a / "metrics.json").read_bytes() == (b / "metrics.json").read_bytes()
     for name, value in _weights(a).items():
         assert torch.equal(value, _weights(b)[name]), name
+
+
+def test_killed_sweep_job_resumes_in_its_own_folder(cli, tmp_path):
+    """A sweep into a fixed ``hydra.sweep.dir`` killed mid-job: ``resume=true`` finds that job's folder (its name
+    ignores ``resume``), continues from its own ``last.ckpt`` and ends as the uninterrupted sweep job does."""
+    reference, crashed = tmp_path / "reference", tmp_path / "crash"
+    assert cli("-m", *RUN, f"hydra.sweep.dir={reference}").returncode == 0
+    (job,) = [p.name for p in reference.iterdir() if (p / "metrics.json").is_file()]
+    (tmp_path / "fault.py").write_text(KILLER)
+    killed = cli("-m", *RUN, f"hydra.sweep.dir={crashed}", f"hydra.sweep.subdir='{job}'",  # the fault's overrides
+                 "+callbacks.killer._target_=fault.KillAtStep", "+callbacks.killer.step=12",  # would rename it
+                 env={"PYTHONPATH": str(tmp_path)})
+    assert killed.returncode == -9, f"expected SIGKILL, got {killed.returncode}: {killed.stderr[-2000:]}"
+    partial = crashed / job / "checkpoints" / "last.ckpt"
+    assert torch.load(partial, weights_only=True)["global_step"] == 10
+
+    resumed = cli("-m", *RUN, f"hydra.sweep.dir={crashed}", "resume=true")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert f"continuing from {partial}" in resumed.stdout + resumed.stderr
+    assert json.loads((crashed / job / "metrics.json").read_text()) == json.loads(
+        (reference / job / "metrics.json").read_text())

@@ -35,6 +35,8 @@ def test_only_a_finished_job_with_an_equal_config_is_found(tmp_path):
     wanted = OmegaConf.create(_config(experiment_name="ablation", ablation_variant="d_full",
                                       paths={"output_dir": "/elsewhere/b"}))
     assert find_reusable(wanted, [str(tmp_path / "missing"), str(sweep)], IGNORE) == match
+    resuming = OmegaConf.create({**_config(), "resume": True})  # continuing a killed run computes the same
+    assert find_reusable(resuming, [str(sweep)], IGNORE) == match
     assert find_reusable(wanted, [str(sweep)], []) is None, "labels count unless ignored"
     changed = OmegaConf.create(_config(model={"width": 16, "lr": "${optimizer.lr}"}))
     assert find_reusable(changed, [str(sweep)], IGNORE) is None

@@ -11,4 +11,5 @@ job:
     override_dirname:
       kv_sep: "="
       item_sep: ","
-      exclude_keys: [hydra.sweep.dir, hydra.run.dir, paths.root_dir, paths.outputs_dir, reuse.from, reuse.ignore]
+      # not part of what a job computes, so not of its folder name (resume=true finds the same job folder)
+      exclude_keys: [hydra.sweep.dir, hydra.run.dir, paths.root_dir, paths.outputs_dir, reuse.from, reuse.ignore, resume]

@@ -38,8 +38,12 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, validation: dict | None = None)
 
 
 def unfinished_run_checkpoint(cfg: DictConfig) -> Path | None:
-    """``last.ckpt`` of the newest earlier run of this experiment that has no ``metrics.json``."""
+    """``last.ckpt`` of the run to continue: this run's own folder when it has one and no ``metrics.json`` (a
+    sweep job in a fixed ``hydra.sweep.dir``, killed part-way), else the newest earlier run of this experiment
+    that has no ``metrics.json`` (single runs get a new timestamped folder each time)."""
     here = output_dir(cfg).resolve()
+    if (here / "checkpoints" / "last.ckpt").is_file() and not (here / "metrics.json").exists():
+        return here / "checkpoints" / "last.ckpt"
     runs = Path(cfg.paths.outputs_dir) / "runs" / cfg.experiment_name
     candidates = [
         run
@@ -55,9 +59,9 @@ def unfinished_run_checkpoint(cfg: DictConfig) -> Path | None:
 def train(cfg: DictConfig) -> dict:
     """Fit the model on the datamodule's train split, then test it.
 
-    ``resume=true`` continues from the last checkpoint of the newest unfinished run of the same
-    experiment (a run killed mid-epoch): weights, optimiser, loop position, data-loader position
-    and RNG states are restored, so the result equals an uninterrupted run.
+    ``resume=true`` continues from the last checkpoint of a killed run (:func:`unfinished_run_checkpoint`:
+    a sweep job's own, else the newest unfinished run of the same experiment): weights, optimiser, loop
+    position, data-loader position and RNG states are restored, so the result equals an uninterrupted run.
     """
     ckpt = cfg.get("ckpt")
     if cfg.get("resume") and not ckpt:
