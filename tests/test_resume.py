@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -93,3 +94,12 @@ def test_killed_sweep_job_resumes_in_its_own_folder(cli, tmp_path):
     assert f"continuing from {partial}" in resumed.stdout + resumed.stderr
     assert json.loads((crashed / job / "metrics.json").read_text()) == json.loads(
         (reference / job / "metrics.json").read_text())
+    # one training curve from step 0: the rows logged before the kill are kept (CSVLogger deletes the file)
+    assert _logged(crashed / job) == _logged(reference / job)
+
+
+def _logged(job: Path) -> list[tuple[str, str]]:
+    """(step, train loss) of every training row of a job's CSV log."""
+    with (job / "logs" / "metrics.csv").open(newline="") as file:
+        rows = list(csv.DictReader(file))
+    return [(row["step"], row["train/loss"]) for row in rows if row.get("train/loss")]

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import logging
 from pathlib import Path
 
 import lightning as L
 from hydra.utils import instantiate
+from lightning.pytorch.loggers import CSVLogger
 from omegaconf import DictConfig
 
 from pico_lab.memory import release_training_state
@@ -70,12 +72,12 @@ def train(cfg: DictConfig) -> dict:
             log.info("resume=true: no unfinished run of %s found; starting fresh", cfg.experiment_name)
         else:
             log.info("resume=true: continuing from %s", ckpt)
-    if ckpt:
-        read_checkpoint(ckpt)  # a damaged file is one clear error before anything heavy is built
+    resumed_step = int(read_checkpoint(ckpt).get("global_step", 0)) if ckpt else 0  # a damaged file: one clear error
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
     trainer = build_trainer(cfg)
+    earlier_rows = logged_rows_before(trainer, resumed_step) if resumed_step else {}
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None, weights_only=True)
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
@@ -83,7 +85,36 @@ def train(cfg: DictConfig) -> dict:
     trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt", weights_only=False)  # full: resumable
     release_training_state(trainer, module)
     trainer.test(module, datamodule=datamodule)
+    put_back_logged_rows(earlier_rows)
     return _finish(cfg, trainer, validation_summary(results, module))
+
+
+def logged_rows_before(trainer: L.Trainer, step: int) -> dict[Path, list[dict]]:
+    """The rows (``step`` < the resumed step) of each CSV log this run writes to that already exists: a sweep job
+    resumed in its own folder. Lightning's ``CSVLogger`` deletes an existing ``metrics.csv`` when it starts."""
+    kept = {}
+    for logger in trainer.loggers:
+        if isinstance(logger, CSVLogger) and (path := Path(logger.log_dir) / "metrics.csv").is_file():
+            with path.open(newline="") as file:
+                kept[path] = [row for row in csv.DictReader(file) if row.get("step") and int(row["step"]) < step]
+    return kept
+
+
+def put_back_logged_rows(kept: dict[Path, list[dict]]) -> None:
+    """Prepend :func:`logged_rows_before`'s rows to the logs the resumed run wrote: one curve from step 0."""
+    for path, earlier in kept.items():
+        if not earlier:
+            continue
+        later, columns = [], list(earlier[0])
+        if path.is_file():
+            with path.open(newline="") as file:
+                reader = csv.DictReader(file)
+                later = list(reader)
+                columns = list(reader.fieldnames or []) + [c for c in columns if c not in (reader.fieldnames or [])]
+        with path.open("w", newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=columns, restval="")
+            writer.writeheader()
+            writer.writerows(earlier + later)
 
 
 def validation_summary(results: list[dict] | None, module) -> dict:

@@ -1,0 +1,5 @@
+- seed=0
+- +ablation=c_dir02
+- +experiment=ablation
+- reuse.from=[outputs/reference/baselines]
+- resume=True
