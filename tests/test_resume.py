@@ -76,8 +76,8 @@ def test_same_seed_gives_identical_metrics(cli, tmp_path):
 
 
 def test_killed_sweep_job_resumes_in_its_own_folder(cli, tmp_path):
-    """A sweep into a fixed ``hydra.sweep.dir`` killed mid-job: ``resume=true`` finds that job's folder (its name
-    ignores ``resume``), continues from its own ``last.ckpt`` and ends as the uninterrupted sweep job does."""
+    """A sweep into a fixed ``hydra.sweep.dir`` killed mid-job, twice: ``resume=true`` finds that job's folder (its
+    name ignores ``resume``), continues from its own ``last.ckpt`` and ends as the uninterrupted sweep job does."""
     reference, crashed = tmp_path / "reference", tmp_path / "crash"
     assert cli("-m", *RUN, f"hydra.sweep.dir={reference}").returncode == 0
     (job,) = [p.name for p in reference.iterdir() if (p / "metrics.json").is_file()]
@@ -88,13 +88,19 @@ def test_killed_sweep_job_resumes_in_its_own_folder(cli, tmp_path):
     assert killed.returncode == -9, f"expected SIGKILL, got {killed.returncode}: {killed.stderr[-2000:]}"
     partial = crashed / job / "checkpoints" / "last.ckpt"
     assert torch.load(partial, weights_only=True)["global_step"] == 10
+    # stopped a second time, after resuming: a job of the long sweeps is stopped for every session's end
+    killed = cli("-m", *RUN, f"hydra.sweep.dir={crashed}", f"hydra.sweep.subdir='{job}'", "resume=true",
+                 "+callbacks.killer._target_=fault.KillAtStep", "+callbacks.killer.step=17",
+                 env={"PYTHONPATH": str(tmp_path)})
+    assert killed.returncode == -9, f"expected SIGKILL, got {killed.returncode}: {killed.stderr[-2000:]}"
+    assert torch.load(partial, weights_only=True)["global_step"] == 15
 
     resumed = cli("-m", *RUN, f"hydra.sweep.dir={crashed}", "resume=true")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert f"continuing from {partial}" in resumed.stdout + resumed.stderr
     assert json.loads((crashed / job / "metrics.json").read_text()) == json.loads(
         (reference / job / "metrics.json").read_text())
-    # one training curve from step 0: the rows logged before the kill are kept (CSVLogger deletes the file)
+    # one training curve from step 0: the rows logged before each kill are kept (CSVLogger deletes the file)
     assert _logged(crashed / job) == _logged(reference / job)
 
 

@@ -77,7 +77,8 @@ def train(cfg: DictConfig) -> dict:
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
     trainer = build_trainer(cfg)
-    earlier_rows = logged_rows_before(trainer, resumed_step) if resumed_step else {}
+    if resumed_step:
+        keep_logged_rows_before(trainer, resumed_step)
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None, weights_only=True)
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
@@ -85,36 +86,30 @@ def train(cfg: DictConfig) -> dict:
     trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt", weights_only=False)  # full: resumable
     release_training_state(trainer, module)
     trainer.test(module, datamodule=datamodule)
-    put_back_logged_rows(earlier_rows)
     return _finish(cfg, trainer, validation_summary(results, module))
 
 
-def logged_rows_before(trainer: L.Trainer, step: int) -> dict[Path, list[dict]]:
-    """The rows (``step`` < the resumed step) of each CSV log this run writes to that already exists: a sweep job
-    resumed in its own folder. Lightning's ``CSVLogger`` deletes an existing ``metrics.csv`` when it starts."""
-    kept = {}
+def keep_logged_rows_before(trainer: L.Trainer, step: int) -> None:
+    """Keep the rows (``step`` < the resumed step) of each CSV log this run writes to that already exists: a
+    sweep job resumed in its own folder, so its curve runs from step 0 however often it was stopped.
+
+    Lightning's ``CSVLogger`` deletes an existing ``metrics.csv`` when its writer is created; this creates the
+    writer first, writes the kept rows back and tells the writer their header, so it appends after them.
+    """
     for logger in trainer.loggers:
-        if isinstance(logger, CSVLogger) and (path := Path(logger.log_dir) / "metrics.csv").is_file():
-            with path.open(newline="") as file:
-                kept[path] = [row for row in csv.DictReader(file) if row.get("step") and int(row["step"]) < step]
-    return kept
-
-
-def put_back_logged_rows(kept: dict[Path, list[dict]]) -> None:
-    """Prepend :func:`logged_rows_before`'s rows to the logs the resumed run wrote: one curve from step 0."""
-    for path, earlier in kept.items():
-        if not earlier:
+        if not isinstance(logger, CSVLogger) or not (path := Path(logger.log_dir) / "metrics.csv").is_file():
             continue
-        later, columns = [], list(earlier[0])
-        if path.is_file():
-            with path.open(newline="") as file:
-                reader = csv.DictReader(file)
-                later = list(reader)
-                columns = list(reader.fieldnames or []) + [c for c in columns if c not in (reader.fieldnames or [])]
+        with path.open(newline="") as file:
+            kept = [row for row in csv.DictReader(file) if row.get("step") and int(row["step"]) < step]
+        writer = logger.experiment  # deletes the file
+        if not kept:
+            continue
+        columns = sorted(set().union(*kept))
         with path.open("w", newline="") as file:
-            writer = csv.DictWriter(file, fieldnames=columns, restval="")
-            writer.writeheader()
-            writer.writerows(earlier + later)
+            out = csv.DictWriter(file, fieldnames=columns, restval="")
+            out.writeheader()
+            out.writerows(kept)
+        writer.metrics_keys = columns
 
 
 def validation_summary(results: list[dict] | None, module) -> dict:
