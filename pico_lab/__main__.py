@@ -28,6 +28,7 @@ from omegaconf import DictConfig
 from pico_lab import CONF_DIR, registry
 from pico_lab.data.errors import DataError
 from pico_lab.errors import instantiation_message, override_hints
+from pico_lab.hardware import warn_if_bf16_is_emulated
 from pico_lab.models.loading import CheckpointError
 from pico_lab.progress import quiet_third_party
 from pico_lab.reuse import copy_results, find_reusable
@@ -104,6 +105,8 @@ def main(cfg: DictConfig):
     (out / "error.txt").unlink(missing_ok=True)
     try:
         check_top_level_types(cfg)
+        if getattr(task, "writes_outputs", True):  # the tasks that run models (not list, report)
+            warn_if_bf16_is_emulated(cfg)
         result = task(cfg)
     except (InstantiationException, *USER_ERRORS) as err:  # errors the user can cause: one line
         cause = err.__cause__ if isinstance(err, InstantiationException) else err

@@ -10,6 +10,7 @@ import torch
 from omegaconf import DictConfig
 
 from pico_lab import registry
+from pico_lab.hardware import cpu_has_native_bf16
 from pico_lab.tasks.common import ConfigError, output_dir
 
 
@@ -18,6 +19,8 @@ def machine_description() -> dict:
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpu_threads": torch.get_num_threads(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),  # AVX2 | AVX512 | ...
+        "native_bf16": cpu_has_native_bf16(),  # False: every bf16 row of this run is emulated (slow)
         "torch": torch.__version__,
         "python": platform.python_version(),
     }
