@@ -22,6 +22,7 @@ from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus, imgfocus_state_dic
 from pico_lab.backbones.timm_file import TimmFile
 from pico_lab.backbones.vit import ViTTokens
 from pico_lab.backbones.weights import WeightsError, default_cache_dir, sha256_file
+from pico_lab.bench import rate
 from pico_lab.bench.backbone_suite import backbone_throughput
 
 
@@ -265,4 +266,15 @@ def test_bench_suite_reports_rows() -> None:
     )
     rows = backbone_throughput(cfg)
     assert [r["name"] for r in rows] == ["efficientnet_lite0 bf16", "efficientnet_lite0 fp32"]
-    assert all(r["unit"] == "img/s" and r["value"] > 0 and r["image_size"] == 64 for r in rows)
+    for row in rows:
+        assert row["unit"] == "img/s" and row["image_size"] == 64, row
+        assert row["value"] > 0 and row["best"] >= row["value"], row  # a slow row is not rounded to 0
+
+
+def test_bench_rates_keep_three_significant_digits_when_slow(monkeypatch) -> None:
+    assert [rate(v) for v in (1234.56, 42.34, 2.345, 0.04321, 0.0)] == [1234.6, 42.3, 2.35, 0.0432, 0.0]
+    # a 30-s batch of one image (bf16 emulated on an AVX2 CPU under load, as in one CI run) is 0.0333 img/s
+    monkeypatch.setattr("pico_lab.bench.backbone_suite.batch_seconds", lambda backbone, images, repeats: [30.0])
+    cfg = OmegaConf.create({"bench": {"repeats": 1, "backbone_batch": 1, "backbone_image_size": 64,
+                                      "backbone_names": ["efficientnet_lite0"]}, "paths": {}})
+    assert [row["value"] for row in backbone_throughput(cfg)] == [0.0333, 0.0333]

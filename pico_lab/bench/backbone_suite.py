@@ -26,6 +26,7 @@ from timm.models.vision_transformer import VisionTransformer
 from pico_lab.backbones.base import PRECISIONS, FrozenBackbone
 from pico_lab.backbones.cnn import CNNPyramid
 from pico_lab.backbones.vit import DINOMALY_LAYERS, ViTTokens
+from pico_lab.bench import rate
 from pico_lab.registry import register
 
 
@@ -98,9 +99,9 @@ def backbone_throughput(cfg: DictConfig) -> list[dict]:
                 {
                     "suite": "backbones",
                     "name": f"{name} {precision}",
-                    "value": round(batch / statistics.median(times), 1),
+                    "value": rate(batch / statistics.median(times)),
                     "unit": "img/s",
-                    "best": round(batch / min(times), 1),
+                    "best": rate(batch / min(times)),
                     "batch": batch,
                     "image_size": size,
                     "layers": str(backbone.layers),
