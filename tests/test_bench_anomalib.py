@@ -56,6 +56,13 @@ def test_anomalib_rows(anomalib_model: torch.nn.Module, monkeypatch: pytest.Monk
     assert rows[3]["value"] == pytest.approx(10.0 / rows[0]["value"], rel=0.05, abs=1e-3)
 
 
+def test_slow_inference_rows_are_not_rounded_to_zero() -> None:
+    # emulated bf16 on a busy AVX2 host: 0.03 img/s must stay 0.03, not 0.0
+    speeds = {"anomalib": 0.03, "anomalib_encoder": 0.06, "dinomaly": 0.045}
+    rows = inference_suite.anomalib_rows("anomalib", speeds, size=224)
+    assert [r["value"] for r in rows] == [0.03, 0.06, 0.5, 1.5]
+
+
 def test_best_throughputs_times_every_function_in_every_round() -> None:
     calls: list[str] = []
     fns = {name: (lambda x, n=name: calls.append(n)) for name in ("a", "b")}

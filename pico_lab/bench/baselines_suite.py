@@ -25,6 +25,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from pico_lab.bench import rate
 from pico_lab.registry import register
 
 MODELS = ("pico", "dinomaly", "rdpp", "msflow", "inpformer")
@@ -94,17 +95,17 @@ def baselines_throughput(cfg: DictConfig) -> list[dict]:
             inference = max(_inference(model, batches) for _ in range(repeats))
             context = {"suite": "baselines", "size": size, "batch": 8, "threads": torch.get_num_threads()}
             rows += [
-                {**context, "name": f"{name}: train, first pass", "value": round(first, 2), "unit": "samples/s"},
+                {**context, "name": f"{name}: train, first pass", "value": rate(first), "unit": "samples/s"},
                 {
                     **context,
                     "name": f"{name}: train, later passes (best of {repeats})",
-                    "value": round(later, 2),
+                    "value": rate(later),
                     "unit": "samples/s",
                 },
                 {
                     **context,
                     "name": f"{name}: inference (best of {repeats})",
-                    "value": round(inference, 2),
+                    "value": rate(inference),
                     "unit": "images/s",
                 },
             ]

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from pico_lab.bench import rate
 from pico_lab.registry import register
 
 
@@ -54,17 +55,17 @@ def data_suite(cfg: DictConfig) -> list[dict]:
             steady_seconds += times[-1] - times[0]
         common = {"suite": "data", "image_size": sim.image_size, "shadow_size": sim.shadow_size,
                   "illuminations": "+".join(sim.illuminations), "load_avg_1min": _load()}
-        rows.append({**common, "name": "render + PNG write (steady)", "value": round(steady_images / steady_seconds, 1),
+        rows.append({**common, "name": "render + PNG write (steady)", "value": rate(steady_images / steady_seconds),
                      "unit": "images/s", "images": steady_images})
-        rows.append({**common, "name": "render + PNG write incl. setup", "value": round(manifest["num_images"] / total,
-                     1), "unit": "images/s", "images": manifest["num_images"]})
+        rows.append({**common, "name": "render + PNG write incl. setup", "value": rate(manifest["num_images"] / total),
+                     "unit": "images/s", "images": manifest["num_images"]})
         with tempfile.TemporaryDirectory() as tmp2:
             start = time.perf_counter()
             parallel = generate(sim, Path(tmp2), processes=2)
             seconds = time.perf_counter() - start
         assert parallel["files"] == manifest["files"], "parallel rendering changed the bytes"
         rows.append({**common, "name": "render + PNG write incl. setup, 2 processes",
-                     "value": round(parallel["num_images"] / seconds, 1), "unit": "images/s",
+                     "value": rate(parallel["num_images"] / seconds), "unit": "images/s",
                      "images": parallel["num_images"], "load_avg_1min": _load()})
         train, test = scan_m2ad(tmp)
         records = train + test
@@ -81,6 +82,6 @@ def data_suite(cfg: DictConfig) -> list[dict]:
                     count += len(batch["image"])
             seconds = time.perf_counter() - start
             rows.append({"suite": "data", "name": f"read: decode + resize 256->224, {workers} workers",
-                         "value": round(count / seconds, 1), "unit": "images/s", "images": count,
+                         "value": rate(count / seconds), "unit": "images/s", "images": count,
                          "load_avg_1min": _load()})
     return rows

@@ -25,6 +25,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from timm.data import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 
+from pico_lab.bench import rate
 from pico_lab.registry import register
 
 
@@ -83,13 +84,13 @@ def anomalib_rows(label: str, speeds: dict[str, float], size: int) -> list[dict]
         {
             "suite": "inference",
             "name": f"{label} full forward (eval: map + score), {size} px",
-            "value": round(full, 1),
+            "value": rate(full),
             "unit": "img/s",
         },
         {
             "suite": "inference",
             "name": f"{label} encoder forward (all 12 blocks run; tokens of 2..9), {size} px",
-            "value": round(encoder, 1),
+            "value": rate(encoder),
             "unit": "img/s",
         },
         {
@@ -129,7 +130,7 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
         {
             "suite": "inference",
             "name": f"encoder full forward (12 blocks), 224 px, best of {rounds} interleaved rounds",
-            "value": round(speeds["encoder"], 1),
+            "value": rate(speeds["encoder"]),
             "unit": "img/s",
         }
     ]
@@ -138,7 +139,7 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
             {
                 "suite": "inference",
                 "name": f"{name} pipeline, 224 px",
-                "value": round(speeds[name], 1),
+                "value": rate(speeds[name]),
                 "unit": "img/s",
             },
             {

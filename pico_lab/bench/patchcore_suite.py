@@ -17,6 +17,7 @@ import time
 import torch
 from omegaconf import DictConfig
 
+from pico_lab.bench import rate
 from pico_lab.bench.anomalib_dinomaly import INSTALL_HINT, anomalib_available
 from pico_lab.registry import register
 
@@ -84,10 +85,10 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
     rows = []
     for name, values in timings.items():
         fit = statistics.median(v[0] for v in values)
-        rate = statistics.median(v[1] for v in values)
+        images_per_s = statistics.median(v[1] for v in values)
         common = {"suite": "patchcore", "images": images, "mmap_threshold_pinned": pinned}
         rows.append({**common, "name": f"{name}: fit (features + coreset)", "value": round(fit, 2), "unit": "s"})
-        rows.append({**common, "name": f"{name}: inference", "value": round(rate, 1), "unit": "img/s"})
+        rows.append({**common, "name": f"{name}: inference", "value": rate(images_per_s), "unit": "img/s"})
     if "anomalib 2.7" in timings:
         ours, theirs = timings["ours"], timings["anomalib 2.7"]
         fit_ratio = statistics.median(v[0] for v in theirs) / statistics.median(v[0] for v in ours)
