@@ -36,6 +36,13 @@ def per_class(job: Path) -> dict[str, dict[str, float]]:
     return rows
 
 
+def final_val_loss(job: Path) -> float:
+    """The last ``val/loss`` logged in a job's logs/metrics.csv (the end-of-training validation)."""
+    with (job / "logs" / "metrics.csv").open() as f:
+        losses = [float(row["val/loss"]) for row in csv.DictReader(f) if row.get("val/loss")]
+    return losses[-1]
+
+
 def seed_spread(long_csv: Path, method: str) -> tuple[list[int], dict[str, dict[str, float]]]:
     """The seeds of METHOD in a long table and the standard deviation over them, per class and of the class mean."""
     values: dict[tuple[str, str], dict[int, float]] = defaultdict(dict)
@@ -70,6 +77,8 @@ def main(bf16_job: str, fp32_job: str, long_csv: str, method: str, out_dir: str)
     mean = result[MEAN]
     within = all(abs(v["fp32_minus_bf16"]) <= v["seed_sd"] for v in mean.values())
     interchangeable = all(abs(v["fp32_minus_bf16"]) <= TWO_SEED_RANGE * v["seed_sd"] for v in mean.values())
+    losses = {"bf16": final_val_loss(Path(bf16_job)), "fp32": final_val_loss(Path(fp32_job))}
+    losses["relative_difference"] = losses["fp32"] / losses["bf16"] - 1
     ranges = ", ".join(f"{m} {TWO_SEED_RANGE * v['seed_sd']:.1f}" for m, v in mean.items())
     lines += [
         "",
@@ -79,12 +88,14 @@ def main(bf16_job: str, fp32_job: str, long_csv: str, method: str, out_dir: str)
         f"{ranges}) on every metric, "
         f"so fp32 interchangeable with bf16: **{'yes' if interchangeable else 'no'}**.",
         f"Class-mean |Δ| within one seed SD on every metric (stricter): **{'yes' if within else 'no'}**.",
+        f"Validation loss at the end of training: bf16 {losses['bf16']:.5f}, fp32 {losses['fp32']:.5f} "
+        f"({100 * losses['relative_difference']:+.2f} %).",
     ]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.md").write_text("\n".join(lines) + "\n")
     (out / "compare.json").write_text(json.dumps({"seeds": seeds, "interchangeable": interchangeable,
-                                                  "within_one_seed_sd": within,
+                                                  "within_one_seed_sd": within, "val_loss": losses,
                                                   "per_class": result}, indent=2) + "\n")
     print("\n".join(lines))
 
