@@ -1,0 +1,6 @@
+- seed=0
+- +ablation=d_full
+- +experiment=ablation
+- resume=True
+- model.backbone.precision=fp32
+- trainer.precision=32
