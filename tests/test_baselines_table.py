@@ -92,6 +92,21 @@ def test_table_values_improvement_interval_and_failures(tmp_path):
     assert r"\toprule" in tex and r"$\pm$" in tex
 
 
+def test_improvement_pairs_seeds_while_a_sweep_is_under_way(tmp_path):
+    # The reference has run seed 0 only, the target seeds 0 and 1: the improvement is seed 0's difference,
+    # not the target's two-seed mean against one reference seed; each method's own column keeps all its seeds.
+    sweep = tmp_path / "sweep"
+    make_job(sweep, "d0", "dinomaly", 0, {"Cube": scores(0.80, 0.70, 0.60)})
+    make_job(sweep, "p0", "pico", 0, {"Cube": scores(0.78, 0.72, 0.60)})
+    make_job(sweep, "p1", "pico", 1, {"Cube": scores(0.90, 0.80, 0.70)})
+    ComparisonTable(name="t").build(sweep)
+    table = pd.read_csv(sweep / "t.csv", keep_default_na=False).set_index("Category")
+    improvement = "Improvement (PiCo vs Dinomaly)"
+    assert table.loc["Average", "PiCo (O-AUROC/I-AUROC/AUPRO)"] == "84.0/76.0/65.0"
+    assert table.loc["Cube", improvement] == "-2.0 / +2.0 / +0.0"
+    assert table.loc["Average", improvement] == "-2.0 / +2.0 / +0.0"
+
+
 def test_interval_kinds_and_bad_settings():
     assert interval_half_width([0.5]) is None
     assert interval_half_width([1.0, 3.0], "std") == pytest.approx(math.sqrt(2))

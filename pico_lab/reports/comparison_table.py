@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 from collections import defaultdict
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -76,13 +77,16 @@ class Comparison:
     def defect_types(self) -> list[str]:
         return sorted({k for seeds in self.type_values.values() for kinds in seeds.values() for k in kinds})
 
-    def class_value(self, method: str, category: str, metric: str, by_type: bool = False) -> float | None:
-        """Mean over seeds of one class's (or, ``by_type``, defect type's) metric; None when no seed defines it."""
+    def class_value(
+        self, method: str, category: str, metric: str, by_type: bool = False, seeds: Collection | None = None
+    ) -> float | None:
+        """Mean over seeds (all, or those in ``seeds``) of one class's (or, ``by_type``, defect type's) metric;
+        None when no such seed defines it."""
         source = self.type_values if by_type else self.values
         values = [
             classes[category][metric]
-            for classes in source.get(method, {}).values()
-            if category in classes and classes[category].get(metric) is not None
+            for seed, classes in source.get(method, {}).items()
+            if (seeds is None or seed in seeds) and category in classes and classes[category].get(metric) is not None
         ]
         return float(np.mean(values)) if values else None
 
@@ -140,6 +144,10 @@ def comparison_frame(
     columns = ["Category"] + [f"{labels.get(m, m)} ({header})" for m in order]
     if improve:
         columns.append(f"Improvement ({labels.get(target, target)} vs {labels.get(reference, reference)})")
+    # The improvement pairs seeds: over the seeds both methods ran, so a sweep still under way (the
+    # reference at seed 0, the target at seeds 0-2) does not set one seed against the mean of three.
+    paired = set(comparison.values.get(target, {})) & set(comparison.values.get(reference, {})) if improve else set()
+
     def value_rows(names: list[str], by_type: bool) -> list[list[str]]:
         rows = []
         for name in names:
@@ -148,7 +156,9 @@ def comparison_frame(
             for method in order:
                 row.append(_cell(values[method], digits) if comparison.runs[method][0] > 0 else "failed")
             if improve:
-                row.append(_cell(_diff(values[target], values[reference]), digits, signed=True))
+                at = {method: [comparison.class_value(method, name, m, by_type, paired) for m in metrics]
+                      for method in (target, reference)}
+                row.append(_cell(_diff(at[target], at[reference]), digits, signed=True))
             rows.append(row)
         return rows
 
@@ -170,7 +180,11 @@ def comparison_frame(
         spread.append("/".join("n/a" if w is None else f"±{100 * w:.{digits}f}" for w in widths))
         runs.append(f"{ok}/{total}")
     if improve:
-        average.append(_cell(_diff(means[target], means[reference]), digits, signed=True))
+        differences = []
+        for t, r in zip(per_seed[target], per_seed[reference]):  # per metric: seed -> class mean
+            both = sorted(paired & set(t) & set(r))
+            differences.append(float(np.mean([t[seed] - r[seed] for seed in both])) if both else None)
+        average.append(_cell(differences, digits, signed=True))
         spread.append("")
         runs.append("")
     rows += [average, spread, runs]

@@ -1,0 +1,5 @@
+- seed=2
+- +ablation=d_full
+- +experiment=ablation
+- reuse.from=[outputs/reference/baselines]
+- resume=True
