@@ -150,6 +150,11 @@ def test_baselines_experiment_runs_the_grid_and_writes_table_1(cli, tmp_path):
     result = cli(
         "+experiment=baselines",
         *TINY,
+        # fp32: the grid's plumbing is under test, not its precision (bf16 is emulated, ≈ 8× slower, on an
+        # AVX2-only CPU, where this test took 569 s of its 900-s limit at bf16; the other end-to-end tests keep the
+        # default bf16)
+        "model.backbone.precision=fp32",
+        "trainer.precision=32",
         f"hydra.sweep.dir={sweep}",
         f"paths.root_dir={tmp_path}",
         env={"OMP_NUM_THREADS": "1"},
