@@ -1,5 +1,6 @@
 """PiCo-Lab: a plugin-based Lightning + Hydra framework for robust visual anomaly detection."""
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -36,5 +37,23 @@ def plugin_config_dirs() -> list[str]:
     return found
 
 
+#: The longest file name (bytes) Linux and macOS file systems take (NAME_MAX).
+NAME_MAX = 255
+
+
+def job_dirname(override_dirname: str, limit: int = NAME_MAX) -> str:
+    """A sweep job's folder name: its overrides (``hydra.job.override_dirname``) as they are when they fit in
+    ``limit`` bytes, else their first bytes + ``-`` + 10 hex digits of their SHA-1, so a grid with many overrides does
+    not stop on ``File name too long``. The name is still one per override set (``resume=true`` finds the folder
+    again); the job's ``.hydra/overrides.yaml`` keeps them all, and the sweep tables read that, not the name."""
+    encoded = override_dirname.encode()
+    if len(encoded) <= limit:
+        return override_dirname
+    digest = hashlib.sha1(encoded).hexdigest()[:10]
+    head = encoded[: limit - len(digest) - 1].decode(errors="ignore")  # never split a UTF-8 character
+    return f"{head}-{digest}"
+
+
+OmegaConf.register_new_resolver("pico_lab_job_dirname", job_dirname, replace=True)
 OmegaConf.register_new_resolver("pico_lab_home", lambda: str(home()), replace=True)
 OmegaConf.register_new_resolver("pico_lab_plugin_configs", plugin_config_dirs, replace=True)

@@ -15,6 +15,10 @@ TINY_PICO = [
     "trainer.limit_test_batches=2",
     "model.input_size=28",  # 2 x 2 ViT tokens: the grid logic, not the model, is under test
     "hydra.sweeper.params.seed=0",
+    # fp32: the grid, not its precision, is under test (bf16 is emulated, several times slower, on AVX2-only CPUs);
+    # with these overrides every job's override_dirname passes 255 bytes, so the folder names are shortened too
+    "model.backbone.precision=fp32",
+    "trainer.precision=32",
 ]
 
 
@@ -39,7 +43,10 @@ def test_ablation_grid_writes_tables(cli, tmp_path):
     assert claims["claim"].str.startswith("(d) + DIR α=0.1 + LA3 (full) − ").sum() == 3
     assert (claims["verdict"] == "not resolved").all()  # one seed decides nothing
     jobs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
-    assert len(jobs) == 6 and all("+ablation=" in j and "seed=" in j for j in jobs)
+    assert len(jobs) == 6 and all(j.startswith("+ablation=") for j in jobs)
+    assert all(len(j.encode()) == 255 for j in jobs), [len(j) for j in jobs]  # shortened: no "File name too long"
+    overrides = (sweep / jobs[0] / ".hydra" / "overrides.yaml").read_text()
+    assert "seed=0" in overrides and "trainer.precision=32" in overrides  # every override kept beside the job
 
 
 def test_mean_std_has_no_spread_for_one_value():

@@ -69,3 +69,19 @@ def test_main_defaults_grid_tables_the_validation_loss_per_grid_point(cli, tmp_p
     assert len(losses) == 6 and None not in losses
     tabled = pd.read_csv(sweep / "main_defaults.csv", dtype={"validation.loss": str})["validation.loss"]
     assert sorted(tabled) == sorted(f"{v:.4f}" for v in losses)  # the loss as it is, not scaled like a % metric
+
+
+def test_job_dirname_keeps_short_names_and_shortens_long_ones_uniquely():
+    from pico_lab import NAME_MAX, job_dirname
+
+    assert job_dirname("+ablation=d_full,+experiment=ablation,seed=0") == "+ablation=d_full,+experiment=ablation,seed=0"
+    assert job_dirname("") == ""
+    long_a = ",".join(f"key{i}=value" for i in range(40))
+    long_b = long_a.replace("key39=value", "key39=other")  # differs only past the kept head
+    short_a, short_b = job_dirname(long_a), job_dirname(long_b)
+    assert len(short_a.encode()) == NAME_MAX and len(short_b.encode()) == NAME_MAX
+    assert short_a != short_b and short_a == job_dirname(long_a)  # one folder per override set, found again on resume
+    assert short_a.startswith(long_a[:200])
+    accented = "data.name=" + "é" * 200  # 2 bytes per character: the cut must not split one
+    assert len(job_dirname(accented).encode()) <= NAME_MAX
+    job_dirname(accented).encode().decode()

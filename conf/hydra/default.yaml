@@ -4,7 +4,7 @@ run:
   dir: ${paths.outputs_dir}/runs/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}
 sweep:
   dir: ${paths.outputs_dir}/multirun/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}
-  subdir: ${hydra.job.override_dirname}
+  subdir: ${pico_lab_job_dirname:${hydra.job.override_dirname}}   # shortened with a hash past 255 bytes
 job:
   chdir: false
   config:
