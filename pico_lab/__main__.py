@@ -27,12 +27,11 @@ from omegaconf import DictConfig
 
 from pico_lab import CONF_DIR, registry
 from pico_lab.data.errors import DataError
-from pico_lab.errors import instantiation_message, override_hints
-from pico_lab.hardware import warn_if_bf16_is_emulated
-from pico_lab.models.loading import CheckpointError
-from pico_lab.progress import quiet_third_party
+from pico_lab.errors import CheckpointError, ConfigError, instantiation_message, override_hints
 from pico_lab.reuse import copy_results, find_reusable
-from pico_lab.tasks.common import ConfigError, check_top_level_types
+
+# torch and lightning (≈ 7 s of imports on 2 cores) are imported in ``main``, after the command line composes:
+# a refused command line (a typo, an unknown option) is answered in about a second.
 
 #: Errors a user can cause (a config value, a data file, a checkpoint): one ``error:`` line, exit code 1,
 #: no traceback unless HYDRA_FULL_ERROR=1.
@@ -78,6 +77,10 @@ def _in_sweep() -> bool:
 
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
+    from pico_lab.hardware import warn_if_bf16_is_emulated
+    from pico_lab.progress import quiet_third_party
+    from pico_lab.tasks.common import check_top_level_types
+
     quiet_third_party()
     log.info("data in %s, outputs in %s (PICO_LAB_HOME or the checkout; paths.root_dir overrides)",
              cfg.paths.data_dir, cfg.paths.outputs_dir)

@@ -9,6 +9,15 @@ import re
 from hydra.errors import InstantiationException
 from hydra.utils import get_object
 
+
+class ConfigError(ValueError):
+    """A config value that cannot work; raised before a run writes anything."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable or does not match what it is used for."""
+
+
 _UNEXPECTED = re.compile(r"unexpected keyword argument '([^']+)'")
 _TARGET = re.compile(r"Error in call to target '([^']+)'")
 _KEY = re.compile(r"full_key: (\S+)")

@@ -18,14 +18,11 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from pico_lab import registry
+from pico_lab.errors import CheckpointError
 from pico_lab.models.module import AnomalyModule
 
 #: Non-plugin targets a stored config may name (optimisers, schedules, torch building blocks).
 ALLOWED_TARGET_PREFIXES = ("torch.optim.", "pico_lab.models.schedules.", "torch.nn.")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, unreadable or does not match what it is used for."""
 
 
 def _targets(node: Any) -> list[str]:

@@ -9,13 +9,10 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from pico_lab.errors import ConfigError
 from pico_lab.models.module import AnomalyModule
 
 log = logging.getLogger(__name__)
-
-
-class ConfigError(ValueError):
-    """A config value that cannot work; raised before a run writes anything."""
 
 
 #: Top-level keys every task reads, with the type they must have (constructor arguments are checked where
