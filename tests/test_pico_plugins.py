@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -11,7 +13,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from baselines.dinomaly.stages import LinearAttentionDecoder, NoisyBottleneckMLP
 from pico_lab.models.attention import MultiHeadAttention, elu_feature_map, linear_attention
 from pico_lab.models.pipeline import CanonicalizationPipeline
-from plugins.losses.cib import ConditionalInformationBottleneck, _GradientReversal
+from plugins.losses.cib import ConditionalInformationBottleneck, kl_from_uniform
 from plugins.losses.dir import DisentangledInvarianceRegulariser
 from plugins.losses.global_cosine_hm import GlobalCosineHardMining
 from plugins.losses.retinex import quantize_8bit, render
@@ -157,18 +159,62 @@ def test_dir_penalises_condition_changes_only_within_an_object():
     assert loss({"latent": z[3:]}, lonely, 0).item() == 0.0
 
 
-def test_cib_reverses_gradient_into_the_latent_and_trains_the_classifier():
-    x = torch.randn(4, 3, requires_grad=True)
-    _GradientReversal.apply(x, 2.0).sum().backward()
-    assert torch.allclose(x.grad, torch.full_like(x, -2.0))
+def test_cib_trains_the_classifier_on_a_detached_latent_and_the_model_only_through_the_confusion_term():
     loss = ConditionalInformationBottleneck(dim=8, hidden=16, num_views=12, view_step=30, num_illuminations=10)
     z = torch.randn(4, 6, 8, requires_grad=True)
     value = loss({"latent": z}, _pair_batch(), 0)
     value.backward()
     assert value.item() > 0 and loss.classifier[0].weight.grad is not None and z.grad is not None
+    # the classifier's gradient is that of its own cross-entropy alone; z's that of the KL term alone
+    pooled = z.detach().mean(dim=1).requires_grad_()
+    logits = loss.classifier(pooled)
+    views, lights = torch.tensor([0, 0, 1, 0]), torch.tensor([0, 1, 0, 0])  # A000 A000 A030 A000; I01 I02 I01 I01
+    kl = kl_from_uniform(logits[:, :12]) + kl_from_uniform(logits[:, 12:])
+    (z_grad,) = torch.autograd.grad(kl, pooled, retain_graph=True)
+    assert torch.allclose(z.grad, z_grad.unsqueeze(1).expand(-1, 6, -1) / 6, atol=1e-6)
+    classifier_grad = loss.classifier[0].weight.grad.clone()
+    loss.classifier.zero_grad()
+    cross_entropy = torch.nn.functional.cross_entropy
+    ce = cross_entropy(logits[:, :12], views) + cross_entropy(logits[:, 12:], lights)
+    ce.backward()
+    assert torch.allclose(loss.classifier[0].weight.grad, classifier_grad, atol=1e-6)
+    assert kl_from_uniform(torch.zeros(3, 12)).item() == pytest.approx(0.0, abs=1e-6)
     bad = dict(_pair_batch(), view=["front"] * 4)
     with pytest.raises(ValueError, match="cannot parse view/illumination"):
         loss({"latent": z}, bad, 0)
+
+
+def test_cib_model_side_has_its_optimum_at_chance_not_at_a_confidently_wrong_classifier():
+    """Descending on the loss with the classifier fixed (the model's move in the game) must make the classifier's
+    prediction uniform. A gradient-reversal bound instead lets the model drive the cross-entropy up without limit
+    (z far out where the classifier is confidently wrong: condition information still readable), which is how
+    ablation (e) ran away."""
+    torch.manual_seed(0)
+    loss = ConditionalInformationBottleneck(dim=8, hidden=16, num_views=12, view_step=30, num_illuminations=10)
+    for p in loss.classifier.parameters():
+        p.requires_grad_(False)
+    with torch.no_grad():  # a classifier that reads the conditions confidently
+        loss.classifier[2].weight.mul_(20)
+    z = torch.randn(4, 6, 8, requires_grad=True)
+    views, lights = torch.tensor([0, 0, 1, 0]), torch.tensor([0, 1, 0, 0])
+
+    def read(z: torch.Tensor) -> tuple[float, float]:  # (KL from uniform, the classifier's cross-entropy)
+        logits = loss.classifier(z.detach().mean(dim=1))
+        kl = kl_from_uniform(logits[:, :12]) + kl_from_uniform(logits[:, 12:])
+        ce = F.cross_entropy(logits[:, :12], views) + F.cross_entropy(logits[:, 12:], lights)
+        return kl.item(), ce.item()
+
+    kl_before, _ = read(z)
+    optimizer = torch.optim.Adam([z], lr=0.05)
+    for _ in range(300):
+        optimizer.zero_grad()
+        loss({"latent": z}, _pair_batch(), 0).backward()
+        optimizer.step()
+    kl_after, ce_after = read(z)
+    assert kl_after < 0.25 * kl_before, (kl_before, kl_after)
+    chance = math.log(12) + math.log(10)
+    assert ce_after < 1.5 * chance, (ce_after, chance)  # a reversal layer: 495 here
+    assert z.detach().abs().max().item() < 20  # no run-away in |z|
 
 
 def test_retinex_forward_model_quantises_clips_and_division_is_finite():

@@ -5,4 +5,4 @@ hidden: 256
 num_views: 12
 view_step: 30
 num_illuminations: 10
-reversal_scale: 1.0
+confusion_weight: 1.0   # the model's term, KL(uniform || classifier), against the classifier's cross-entropy
