@@ -146,6 +146,10 @@ def _pair_batch():
     }
 
 
+#: _pair_batch's condition labels as the CIB loss indexes them: A000 A000 A030 A000; I01 I02 I01 I01
+PAIR_BATCH_VIEWS, PAIR_BATCH_LIGHTS = torch.tensor([0, 0, 1, 0]), torch.tensor([0, 1, 0, 0])
+
+
 def test_dir_penalises_condition_changes_only_within_an_object():
     loss = DisentangledInvarianceRegulariser(weight=0.1)
     batch = _pair_batch()
@@ -168,14 +172,13 @@ def test_cib_trains_the_classifier_on_a_detached_latent_and_the_model_only_throu
     # the classifier's gradient is that of its own cross-entropy alone; z's that of the KL term alone
     pooled = z.detach().mean(dim=1).requires_grad_()
     logits = loss.classifier(pooled)
-    views, lights = torch.tensor([0, 0, 1, 0]), torch.tensor([0, 1, 0, 0])  # A000 A000 A030 A000; I01 I02 I01 I01
+    views, lights = PAIR_BATCH_VIEWS, PAIR_BATCH_LIGHTS
     kl = kl_from_uniform(logits[:, :12]) + kl_from_uniform(logits[:, 12:])
     (z_grad,) = torch.autograd.grad(kl, pooled, retain_graph=True)
     assert torch.allclose(z.grad, z_grad.unsqueeze(1).expand(-1, 6, -1) / 6, atol=1e-6)
     classifier_grad = loss.classifier[0].weight.grad.clone()
     loss.classifier.zero_grad()
-    cross_entropy = torch.nn.functional.cross_entropy
-    ce = cross_entropy(logits[:, :12], views) + cross_entropy(logits[:, 12:], lights)
+    ce = F.cross_entropy(logits[:, :12], views) + F.cross_entropy(logits[:, 12:], lights)
     ce.backward()
     assert torch.allclose(loss.classifier[0].weight.grad, classifier_grad, atol=1e-6)
     assert kl_from_uniform(torch.zeros(3, 12)).item() == pytest.approx(0.0, abs=1e-6)
@@ -196,7 +199,7 @@ def test_cib_model_side_has_its_optimum_at_chance_not_at_a_confidently_wrong_cla
     with torch.no_grad():  # a classifier that reads the conditions confidently
         loss.classifier[2].weight.mul_(20)
     z = torch.randn(4, 6, 8, requires_grad=True)
-    views, lights = torch.tensor([0, 0, 1, 0]), torch.tensor([0, 1, 0, 0])
+    views, lights = PAIR_BATCH_VIEWS, PAIR_BATCH_LIGHTS
 
     def read(z: torch.Tensor) -> tuple[float, float]:  # (KL from uniform, the classifier's cross-entropy)
         logits = loss.classifier(z.detach().mean(dim=1))
