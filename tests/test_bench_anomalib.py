@@ -129,5 +129,7 @@ def test_training_rows_compare_ours_and_anomalib_in_one_run(tmp_path) -> None:
     names = [r["name"] for r in rows]
     assert len(rows) == 5 and all(r["suite"] == "training" and r["value"] > 0 for r in rows)
     assert any("anomalib (median of 3 rounds)" in n for n in names)
-    ratio = rows[3]["value"]
-    assert ratio == pytest.approx(rows[0]["value"] / rows[2]["value"], rel=0.02, abs=2e-3)
+    ratio, ours, theirs = rows[3]["value"], rows[0]["value"], rows[2]["value"]
+    # the ratio is of the unrounded medians; the samples/s rows are rounded to 0.1 (± 0.05 each), which at a
+    # few samples/s (two workers, one thread each) moves their quotient by several per cent
+    assert (ours - 0.05) / (theirs + 0.05) - 1e-3 <= ratio <= (ours + 0.05) / (theirs - 0.05) + 1e-3
