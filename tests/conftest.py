@@ -18,7 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # workers on two cores do not each start two compute threads; the CLI subprocesses inherit the share.
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _WORKERS > 1:
-    _THREADS = str(max(1, (os.cpu_count() or 1) // _WORKERS))
+    _THREADS = str(max(1, len(os.sched_getaffinity(0)) // _WORKERS))
     os.environ.setdefault("OMP_NUM_THREADS", _THREADS)
     import torch
 
