@@ -1,0 +1,7 @@
+- seed=2
+- +ablation=a_bmlp
+- +experiment=ablation
+- reuse.from=[outputs/reference/baselines]
+- resume=True
+- model.backbone.precision=fp32
+- trainer.precision=32
