@@ -1,0 +1,7 @@
+- seed=2
+- +ablation=f_no_stage1
+- +experiment=ablation
+- reuse.from=[outputs/reference/baselines]
+- resume=True
+- model.backbone.precision=fp32
+- trainer.precision=32
