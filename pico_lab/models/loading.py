@@ -1,9 +1,9 @@
 """Load a trained model from a checkpoint without trusting it (issue: untrusted files).
 
-Checkpoints are read with ``torch.load(weights_only=True)`` (no unpickling of code). The model is
-rebuilt from the resolved config stored in the checkpoint, but only after every ``_target_`` in it
-has been checked against the plugin registry and a short allow-list of framework classes — a
-checkpoint cannot make us instantiate an arbitrary callable.
+Checkpoints are read with ``torch.load(weights_only=True)`` (no unpickling of code). That is not
+enough: a checkpoint of plain containers can still name any callable for Hydra to build. So the model
+is rebuilt from the stored config only after :mod:`pico_lab.safe_config` passed it (no interpolation,
+every ``_target_`` a registered plugin or an allowed object), and what is built is that plain copy.
 """
 
 from __future__ import annotations
@@ -15,14 +15,10 @@ from typing import Any
 
 import torch
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
-from pico_lab import registry
 from pico_lab.errors import CheckpointError
 from pico_lab.models.module import AnomalyModule
-
-#: Non-plugin targets a stored config may name (optimisers, schedules, torch building blocks).
-ALLOWED_TARGET_PREFIXES = ("torch.optim.", "pico_lab.models.schedules.", "torch.nn.")
+from pico_lab.safe_config import refuse_interpolations, stored_config
 
 
 def _targets(node: Any) -> list[str]:
@@ -32,14 +28,6 @@ def _targets(node: Any) -> list[str]:
     if isinstance(node, list):
         return [t for v in node for t in _targets(v)]
     return []
-
-
-def check_targets(config: dict, where: str) -> None:
-    """Raise unless every ``_target_`` in ``config`` is a registered plugin or an allowed class."""
-    registry.discover()
-    for target in _targets(config):
-        if registry.find_target(target) is None and not target.startswith(ALLOWED_TARGET_PREFIXES):
-            raise CheckpointError(f"{where}: refuses to instantiate {target!r} (not a registered plugin)")
 
 
 def read_checkpoint(path: str | Path) -> dict:
@@ -73,6 +61,8 @@ def read_checkpoint(path: str | Path) -> dict:
         raise CheckpointError(
             f"checkpoint {path} was not written by PiCo-Lab task=train (no hyper_parameters.config for the model)"
         )
+    # every reader of the stored config (its model, its data config, its sizes) gets resolved data only
+    refuse_interpolations(checkpoint["hyper_parameters"], f"checkpoint {path}", "hyper_parameters")
     return checkpoint
 
 
@@ -90,8 +80,8 @@ def load_module(path: str | Path, expect_model: dict | None = None) -> AnomalyMo
             f"checkpoint {path} holds a model built from {_targets(model_cfg)[:4]}…, "
             f"but the config asks for {_targets(expect_model)[:4]}…"
         )
-    check_targets(model_cfg, f"checkpoint {path}")
-    model = instantiate(OmegaConf.create(model_cfg), _convert_="all")
+    model = instantiate(stored_config(model_cfg, f"checkpoint {path}", "hyper_parameters.config.model"),
+                        _convert_="all")
     module = AnomalyModule(
         model=model,
         optimizer=torch.optim.AdamW,

@@ -37,6 +37,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from pico_lab import registry
 from pico_lab.registry import register
+from pico_lab.safe_config import stored_config
 from pico_lab.tasks.common import ConfigError, output_dir
 
 log = logging.getLogger(__name__)
@@ -72,7 +73,8 @@ def _data_config(cfg: DictConfig) -> dict:
             )
         if "data" not in config:
             raise ConfigError(f"checkpoint {cfg.ckpt} stores no data config; expected one written by task=train")
-        return config["data"]
+        # the file's data config is data: it builds the datamodule and the environments read it
+        return stored_config(config["data"], f"checkpoint {cfg.ckpt}", "hyper_parameters.config.data", ConfigError)
     return OmegaConf.to_container(cfg.data, resolve=True)
 
 
@@ -271,13 +273,7 @@ def calibrations_line(calibrations: dict) -> str:
 
 def _validation_records(data: dict) -> list:
     """The validation split of the model's data (normal training objects held out of fitting)."""
-    from pico_lab.models.loading import CheckpointError, check_targets
-
-    try:
-        check_targets(data, "the model's data config")
-    except CheckpointError as err:
-        raise ConfigError(str(err)) from err
-    datamodule = instantiate(OmegaConf.create(data), _convert_="all")
+    datamodule = instantiate(stored_config(data, "the model's data config", "data", ConfigError), _convert_="all")
     datamodule.setup("validate")
     return list(datamodule.val_records)
 
