@@ -109,3 +109,84 @@ def _logged(job: Path) -> list[tuple[str, str]]:
     with (job / "logs" / "metrics.csv").open(newline="") as file:
         rows = list(csv.DictReader(file))
     return [(row["step"], row["train/loss"]) for row in rows if row.get("train/loss")]
+
+
+# PiCo-Sim runs are paired (data.pairs=mixed): one class, 3 train objects x 3 views x 2 lights = 18 images, 4 anchors
+# + 4 partners per step, so 4 steps an epoch; the toy model at 64 px keeps each run to its start-up time.
+PAIRED = [
+    "+experiment=smoke", "data=pico_sim", "data.sim.categories=[Cube]", "data.sim.good_objects=7",
+    "data.sim.ng_objects=3", "data.sim.views=[0,120,240]", "data.sim.illuminations=[I04,I07]",
+    "data.sim.shadow_size=256", "+data.sim.cell.offsamples=0", "data.render_processes=1", "data.image_size=64",
+    "data.mask_size=64", "data.batch_size=8", "trainer.max_epochs=3", "seed=3",
+    "callbacks.model_checkpoint.every_n_train_steps=2", "callbacks.evaluator.bootstrap_samples=0",
+    "callbacks.evaluator.figures=false",
+]
+
+
+def test_paired_run_killed_mid_epoch_twice_resumes_to_the_uninterrupted_run(cli, tmp_path):
+    """Killed in epoch 0 and again in epoch 1 (after resuming), a paired run ends as the uninterrupted one: every
+    resumed epoch draws the anchors and partners of its own epoch, also after the epoch it was resumed in."""
+    reference, crashed = tmp_path / "reference", tmp_path / "crash"
+    common = [*PAIRED, f"paths.root_dir={tmp_path}"]  # one data_dir: the reference run renders the set once
+    done = cli("-m", *common, f"hydra.sweep.dir={reference}", timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    (job,) = [p.name for p in reference.iterdir() if (p / "metrics.json").is_file()]
+    (tmp_path / "fault.py").write_text(KILLER)
+    partial = crashed / job / "checkpoints" / "last.ckpt"
+    for extra, step in (([], 3), (["resume=true"], 7)):  # checkpoints at step 2 (epoch 0) and 6 (epoch 1)
+        killed = cli("-m", *common, f"hydra.sweep.dir={crashed}", f"hydra.sweep.subdir='{job}'", *extra,
+                     "+callbacks.killer._target_=fault.KillAtStep", f"+callbacks.killer.step={step}",
+                     env={"PYTHONPATH": str(tmp_path)})
+        assert killed.returncode == -9, f"expected SIGKILL, got {killed.returncode}: {killed.stderr[-2000:]}"
+        assert torch.load(partial, weights_only=True)["global_step"] == step - 1
+    resumed = cli("-m", *common, f"hydra.sweep.dir={crashed}", "resume=true")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert f"continuing from {partial}" in resumed.stdout + resumed.stderr
+
+    assert len(_logged(reference / job)) == 12
+    assert _logged(crashed / job) == _logged(reference / job)
+    assert json.loads((crashed / job / "metrics.json").read_text()) == json.loads(
+        (reference / job / "metrics.json").read_text())
+    ref_w, res_w = _weights(reference / job), _weights(crashed / job)
+    for name, value in ref_w.items():
+        assert torch.allclose(value.float(), res_w[name].float(), atol=1e-6, rtol=0), name
+
+
+def _epoch_batches(loader, epoch: int) -> list[list[tuple[int, int]]]:
+    """(anchor, partner) of each batch of ``epoch``, set as Lightning's fit loop sets it."""
+    from lightning.fabric.utilities.data import _set_sampler_epoch
+
+    _set_sampler_epoch(loader, epoch)
+    return [[(anchor, partner) for anchor, partner, _ in batch] for batch in loader.batch_sampler]
+
+
+def test_paired_loader_follows_the_epoch_lightning_sets(tmp_path):
+    """Lightning calls set_epoch on ``loader.sampler`` and ``loader.batch_sampler.sampler``: the pair sampler must be
+    reached there, and both its anchor order and its partner draws must change with the epoch."""
+    from test_data_m2ad import make_m2ad
+    from torch.utils.data import DataLoader
+
+    from pico_lab.data.m2ad import M2ADDataModule
+    from pico_lab.data.pairs import PairBatchSampler, PairedDataset
+    from pico_lab.data.records import ImageDataset
+    from pico_lab.data.sampling import ShardSampler
+
+    dm = M2ADDataModule(str(make_m2ad(tmp_path / "M2AD", classes=("Cube",))), image_size=16, mask_size=16,
+                        batch_size=8, num_workers=0, pairs="mixed")
+    dm.setup("fit")
+    loader = dm.train_dataloader()
+    first, second = _epoch_batches(loader, 0), _epoch_batches(loader, 1)
+    assert [a for b in first for a, _ in b] != [a for b in second for a, _ in b], "anchor order of epoch 1 = epoch 0"
+    assert _epoch_batches(loader, 0) == first  # and epoch 0 again is epoch 0 (resume replays it)
+
+    class FixedOrder(ShardSampler):
+        """Anchors in file order every epoch, with an epoch: only the partner draws can change."""
+
+        epoch = 0
+
+        def set_epoch(self, epoch: int) -> None:
+            self.epoch = epoch
+
+    paired = PairedDataset(ImageDataset(dm.train_records, 16, 16), "mixed")
+    fixed = DataLoader(paired, batch_sampler=PairBatchSampler(paired, FixedOrder(len(paired)), 4, 0, True))
+    assert _epoch_batches(fixed, 0) != _epoch_batches(fixed, 1), "partners of epoch 1 = epoch 0"

@@ -120,8 +120,9 @@ class RecordDataModule(L.LightningDataModule):
         # As the synthetic datamodule: a stateful loader whose order depends only on (seed, epoch), so
         # a mid-epoch resume replays the batches of an uninterrupted run; DDP shards without padding.
         sampler = ShardSampler(len(dataset))
-        if shuffle:
+        if shuffle:  # on a resumed run the loader is built (and started) before Lightning's first set_epoch call
             sampler = EpochShuffleSampler(len(dataset), self.shuffle_seed)
+            sampler.set_epoch(self.trainer.current_epoch if self.trainer is not None else 0)
         loader_args = dict(num_workers=self.num_workers, pin_memory=self.pin_memory,
                            persistent_workers=self.num_workers > 0)
         if paired:
@@ -129,11 +130,8 @@ class RecordDataModule(L.LightningDataModule):
             batches = PairBatchSampler(dataset, sampler, max(1, batch_size // 2),
                                        seed=self.shuffle_seed if shuffle else self.val_seed, drop_last=shuffle,
                                        warn_repeats=shuffle)
-            # on a resumed run the loader is built before Lightning's first set_epoch call
-            batches.set_epoch(self.trainer.current_epoch if shuffle and self.trainer is not None else 0)
+            # Lightning sets each epoch on batches.sampler, the anchor shuffle, which the partner draws follow
             return StatefulDataLoader(dataset, batch_sampler=batches, **loader_args)
-        if shuffle:
-            sampler.set_epoch(self.trainer.current_epoch if self.trainer is not None else 0)
         return StatefulDataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=shuffle, **loader_args)
 
     def train_dataloader(self) -> StatefulDataLoader:

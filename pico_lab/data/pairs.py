@@ -88,6 +88,11 @@ class PairBatchSampler(Sampler[list[tuple[int, int, str]]]):
     them (exact mid-epoch resumption replays them). Only when every partner of an anchor is already in the
     batch does a partner repeat (counted in ``repeats``; logged once per epoch with ``warn_repeats``: the
     validation loader's anchors come in file order, objects together, so its repeats are expected).
+
+    The anchors sampler is ``.sampler``, as in torch's ``BatchSampler``, because that is where Lightning calls
+    ``set_epoch`` (``loader.batch_sampler.sampler``); the epoch of the partner draws is read from it, so
+    anchor order and partners follow the epoch Lightning sets. A sampler without an epoch (validation's fixed
+    order) keeps epoch 0: fixed partners.
     """
 
     def __init__(
@@ -96,17 +101,20 @@ class PairBatchSampler(Sampler[list[tuple[int, int, str]]]):
     ) -> None:
         if anchors_per_batch < 1:
             raise ValueError(f"PairBatchSampler needs at least one anchor per batch, got {anchors_per_batch}")
-        self.dataset, self.anchors, self.anchors_per_batch = dataset, anchors, int(anchors_per_batch)
-        self.seed, self.drop_last, self.epoch, self.repeats = int(seed), bool(drop_last), 0, 0
+        self.dataset, self.sampler, self.anchors_per_batch = dataset, anchors, int(anchors_per_batch)
+        self.seed, self.drop_last, self.repeats = int(seed), bool(drop_last), 0
         self.warn_repeats = warn_repeats
 
+    @property
+    def epoch(self) -> int:
+        return getattr(self.sampler, "epoch", 0)
+
     def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
-        if hasattr(self.anchors, "set_epoch"):
-            self.anchors.set_epoch(epoch)
+        if hasattr(self.sampler, "set_epoch"):
+            self.sampler.set_epoch(epoch)
 
     def __len__(self) -> int:
-        n, b = len(self.anchors), self.anchors_per_batch
+        n, b = len(self.sampler), self.anchors_per_batch
         return n // b if self.drop_last else -(-n // b)
 
     def _partner(self, anchor: int, used: set[int], generator: torch.Generator) -> tuple[int, str, bool]:
@@ -121,8 +129,9 @@ class PairBatchSampler(Sampler[list[tuple[int, int, str]]]):
         return options[int(torch.randint(len(options), (1,), generator=generator))], kind, True
 
     def __iter__(self) -> Iterator[list[tuple[int, int, str]]]:
-        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch + 7_919)
-        anchors = list(self.anchors)
+        epoch = self.epoch  # read once: a set_epoch during the pass must not relabel it
+        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch + 7_919)
+        anchors = list(self.sampler)
         repeats = 0
         for start in range(0, len(self) * self.anchors_per_batch, self.anchors_per_batch):
             chunk = anchors[start : start + self.anchors_per_batch]
@@ -137,4 +146,4 @@ class PairBatchSampler(Sampler[list[tuple[int, int, str]]]):
         self.repeats = repeats
         if repeats and self.warn_repeats:
             log.warning("pairs: %d partner(s) in epoch %d repeat an image of their batch (too few partners)",
-                        repeats, self.epoch)
+                        repeats, epoch)
