@@ -11,5 +11,5 @@ pin_memory: false
 val_fraction: 0.1
 val_seed: 0
 shuffle_seed: ${seed}   # train order = f(seed, epoch): exact mid-epoch resume
-verify: header
+verify: full            # none | header | full (decode every image at setup)
 on_error: raise

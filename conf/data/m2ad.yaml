@@ -16,6 +16,6 @@ shuffle_seed: ${seed}   # train order = f(seed, epoch): exact mid-epoch resume
 pairs: null             # null | illumination | view | mixed
 train_ratio: 0.6
 split_seed: 42
-verify: header          # none | header | full
+verify: full            # none | header | full (decode every image the split reads, at setup)
 require_masks: false    # true: an NG view without a mask file is an error (M2AD's rule: normal image)
 on_error: raise         # raise | skip

@@ -26,6 +26,6 @@ pairs: mixed            # null | illumination | view | mixed: each training imag
                         # the same object under another light or view (DIR, Retinex); pipelines train on both
 train_ratio: 0.6        # M2AD's official split
 split_seed: 42
-verify: header          # none | header | full
+verify: full            # none | header | full (decode every image the split reads, at setup)
 require_masks: false
 on_error: raise         # raise | skip (skip unusable files, log counts)

@@ -1,9 +1,9 @@
-"""Data-set problems: one clear error naming the file, or (opted in) a logged skip with counts.
+"""Data-set problems: one clear error naming the file, or (opted in) a logged skip with counts and names.
 
 Readers report every problem they find to a :class:`ProblemLog`; at the end of a scan the log
-either raises one :class:`DataError` that names the first files and what was expected there
-(``on_error="raise"``, the default), or logs how many items of each kind were skipped
-(``on_error="skip"``). Labels are never guessed: whatever cannot be labelled is dropped.
+either raises one single-line :class:`DataError` that names the first files and what was expected
+there (``on_error="raise"``, the default), or logs how many items of each kind were skipped and
+their names (``on_error="skip"``). Labels are never guessed: whatever cannot be labelled is dropped.
 """
 
 from __future__ import annotations
@@ -48,17 +48,22 @@ class ProblemLog:
     def counts(self) -> dict[str, int]:
         return dict(Counter(p.kind for p in self.problems))
 
-    def finish(self, shown: int = 5) -> None:
+    def finish(self, shown: int = 5, listed: int = 20) -> None:
+        """Raise one single-line :class:`DataError` naming the first ``shown`` problems, or (skip) log each
+        kind with its count and the first ``listed`` names, so a skipped file or object is findable."""
         if not self.problems:
             return
         if self.on_error == "raise":
-            lines = "\n  ".join(str(p) for p in self.problems[:shown])
-            more = len(self.problems) - shown
-            tail = f"\n  ... and {more} more problem(s)" if more > 0 else ""
             raise DataError(
-                f"{self.source}: {len(self.problems)} problem(s) in the data set:\n  {lines}{tail}\n"
-                "(set data.on_error=skip to skip the affected files and log a count instead)"
+                f"{self.source}: {len(self.problems)} problem(s) in the data set: {_join(self.problems, shown)} "
+                "(set data.on_error=skip to skip the affected files and log them instead)"
             )
         for kind, count in sorted(self.counts.items()):
-            example = next(p for p in self.problems if p.kind == kind)
-            log.warning("%s: skipped %d item(s) with problem %r, e.g. %s", self.source, count, kind, example)
+            of_kind = [p for p in self.problems if p.kind == kind]
+            log.warning("%s: skipped %d item(s) with problem %r (%s): %s", self.source, count, kind,
+                        of_kind[0].message, _join([p.path for p in of_kind], listed, ", "))
+
+
+def _join(items: list, shown: int, sep: str = "; ") -> str:
+    more = len(items) - shown
+    return sep.join(str(i) for i in items[:shown]) + (f"{sep}... and {more} more" if more > 0 else "")

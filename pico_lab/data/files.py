@@ -2,7 +2,9 @@
 
 A PNG starts with an 8-byte signature and an IHDR chunk holding width and height, and ends with
 an IEND chunk (PNG spec, W3C REC-PNG sec. 5.2-5.6). Reading the first 24 and last 12 bytes finds
-empty, non-PNG and truncated files without decoding them. Listing a directory resolves every
+empty, non-PNG and truncated files without decoding them (a file with bytes after its IEND is read
+whole once, to tell trailing data from truncation). Damaged pixel data needs a decode:
+:func:`pico_lab.data.records.undecodable`. Listing a directory resolves every
 entry, so a symlink loop is reported as such instead of hanging or crashing a walk.
 """
 
@@ -44,7 +46,11 @@ def png_size(path: Path, check_end: bool = True) -> tuple[int, int]:
                     raise FileCheckError("truncated", "PNG is truncated (shorter than a minimal PNG)")
                 handle.seek(-12, os.SEEK_END)
                 if handle.read(12) != PNG_IEND:
-                    raise FileCheckError("truncated", "PNG is truncated (no IEND chunk at the end)")
+                    # Bytes after IEND are ignored by decoders (some tools append metadata): only a
+                    # file without any IEND chunk is truncated; verify=full decodes it either way.
+                    handle.seek(0)
+                    if PNG_IEND not in handle.read():
+                        raise FileCheckError("truncated", "PNG is truncated (no IEND chunk)")
     except OSError as err:
         raise FileCheckError("unreadable", f"cannot read file ({err.strerror or err})") from err
     if width == 0 or height == 0:

@@ -19,7 +19,7 @@ from pathlib import Path
 from pico_lab.data.datamodule import RecordDataModule
 from pico_lab.data.errors import DataError, ProblemLog
 from pico_lab.data.files import FileCheckError, list_dir, png_size
-from pico_lab.data.records import SampleRecord, read_mask, read_rgb
+from pico_lab.data.records import SampleRecord, read_mask, undecodable
 from pico_lab.registry import register
 
 EXTENSIONS = (".png", ".jpg", ".jpeg")
@@ -43,15 +43,16 @@ def _images(directory: Path, problems: ProblemLog, verify: str) -> dict[str, tup
                 size = png_size(entry.path)
             elif entry.path.stat().st_size == 0:
                 raise FileCheckError("empty_file", "file is empty (0 bytes)")
-            if verify == "full":
-                read_rgb(str(entry.path))
         except FileCheckError as err:
             problems.report(err.kind, entry.path, f"{err}; expected a valid image")
             continue
-        except DataError as err:
-            problems.report("unreadable", entry.path, str(err))
-            continue
         out[entry.path.stem] = (entry.path, size)
+    if verify == "full":  # decode now (threads), not in a loader worker mid-run
+        bad = undecodable([str(path) for path, _ in out.values()])
+        for stem, (path, _) in list(out.items()):
+            if str(path) in bad:
+                problems.report("unreadable", path, f"{bad[str(path)]}; expected a valid image")
+                del out[stem]
     return out
 
 
@@ -114,9 +115,12 @@ def scan_folder(
 
 @register("datamodule", "folder")
 class FolderDataModule(RecordDataModule):
-    """MVTec-style folders; validation images are drawn from ``train/good``."""
+    """MVTec-style folders; validation images are drawn from ``train/good``.
 
-    def __init__(self, root: str, categories: list[str] | None = None, verify: str = "header",
+    ``verify``: as the M2AD reader's (``full``, the default, decodes every image at setup).
+    """
+
+    def __init__(self, root: str, categories: list[str] | None = None, verify: str = "full",
                  on_error: str = "raise", **loader_kwargs) -> None:
         super().__init__(**loader_kwargs)
         self.root = str(root)

@@ -14,7 +14,8 @@ Layout and protocol, as in M2AD's official metadata code (hustCYQ/M2AD, ``gen_me
 
 Every problem (missing class or views, stray or misnamed files, empty/truncated/undecodable PNGs,
 masks whose size differs from their images, symlink loops, masks without an NG object) is reported
-with its path; ``on_error="skip"`` drops what cannot be labelled and logs counts instead.
+with its path; ``on_error="skip"`` drops what cannot be labelled and logs counts and names instead.
+The split is fixed before anything is skipped, so a skipped object leaves only its own side.
 Object names are reported as ``Good/<name>`` or ``NG/<name>`` so equal names never merge.
 """
 
@@ -31,7 +32,7 @@ from pathlib import Path
 from pico_lab.data.datamodule import RecordDataModule
 from pico_lab.data.errors import DataError, ProblemLog
 from pico_lab.data.files import FileCheckError, list_dir, png_size
-from pico_lab.data.records import SampleRecord, read_mask, read_rgb
+from pico_lab.data.records import SampleRecord, read_mask, undecodable
 from pico_lab.registry import register
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,8 @@ class _Object:
     images: dict[tuple[str, str], tuple[Path, tuple[int, int] | None]] = field(default_factory=dict)
     masks: dict[str, tuple[Path, bool]] = field(default_factory=dict)  # view -> (path, non-empty)
     has_gt_dir: bool = False
+    named: bool = False  # holds an A###_I##.png name (usable or not, any view): an object of the split
+    rejected: set[tuple[str, str]] = field(default_factory=set)  # images present but reported unusable
 
 
 def official_split(good_names: list[str], train_ratio: float = 0.6, seed: int = 42) -> tuple[list[str], list[str]]:
@@ -108,19 +111,24 @@ class M2ADScanner:
         )
 
     def _check(self, path: Path, kind: str) -> tuple[int, int] | None:
-        """Size of a PNG (None when verify=none); reports and returns False-y on problems."""
+        """Size of a PNG from its header ((0, 0) when verify=none); reports and returns None on problems."""
         if self.verify == "none":
             return (0, 0)
         try:
-            size = png_size(path)
-            if self.verify == "full" and kind == "image":
-                read_rgb(str(path))
-            return size
+            return png_size(path)
         except FileCheckError as err:
             self.problems.report(err.kind, path, f"{err}; expected a valid {kind} PNG")
-        except DataError as err:
-            self.problems.report("unreadable", path, str(err))
         return None
+
+    def _decode(self, objects: list[_Object]) -> None:
+        """verify=full: decode every image the split will read now (threads), dropping and reporting failures."""
+        bad = undecodable([str(path) for obj in objects for path, _ in obj.images.values()])
+        for obj in objects:
+            for key, (path, _) in list(obj.images.items()):
+                if str(path) in bad:
+                    self.problems.report("unreadable", path, f"{bad[str(path)]}; expected a valid image PNG")
+                    del obj.images[key]
+                    obj.rejected.add(key)
 
     def _scan_object(self, obj: _Object, directory: Path) -> None:
         entries, bad = list_dir(directory)
@@ -136,12 +144,15 @@ class M2ADScanner:
                 self.problems.report(kind, entry.path, "file name does not parse; expected A<view:3 digits>_I<light:2"
                                      " digits>.png, e.g. A030_I07.png")
                 continue
+            obj.named = True
             view, light = f"A{match.group(1)}", f"I{match.group(2)}"
             if not self._wanted(view, light):
                 continue
             size = self._check(entry.path, "image")
             if size is not None:
                 obj.images[(view, light)] = (entry.path, size)
+            else:
+                obj.rejected.add((view, light))
 
     def _scan_masks(self, obj: _Object, directory: Path) -> None:
         entries, bad = list_dir(directory)
@@ -184,7 +195,13 @@ class M2ADScanner:
             obj.masks[view] = (entry.path, bool(mask.any()))
 
     def scan_category(self, category: str) -> tuple[list[_Object], list[str]]:
-        """All objects of a class (after problems were reported) and the names of all Good object dirs."""
+        """All objects of a class (after problems were reported) and the names of its Good objects.
+
+        The Good names, which fix the official split, are taken before anything is skipped: every Good
+        directory holding an image file name counts, however damaged its files, so skipping an object
+        never moves another. A directory without any image name is not an object (it is reported):
+        counting it would reshuffle every other object, as ``random.shuffle`` depends on the length.
+        """
         cdir = self.root / category
         if not cdir.is_dir():
             raise DataError(f"class directory {cdir} does not exist; expected {cdir}/Good/<object>/A000_I01.png "
@@ -204,8 +221,10 @@ class M2ADScanner:
                 obj = _Object(category, status, entry.name)
                 self._scan_object(obj, entry.path)
                 objects.append(obj)
-                if status == "Good":
+                if status == "Good" and obj.named:
                     good_names.append(entry.name)
+        if self.verify == "full":
+            self._decode(objects)
         self._check_views(category, objects)
         ng = {o.name: o for o in objects if o.status == "NG"}
         if "GT" in subdirs:
@@ -232,15 +251,16 @@ class M2ADScanner:
     def _check_views(self, category: str, objects: list[_Object]) -> None:
         expected = set().union(*(set(o.images) for o in objects)) if objects else set()
         for obj in objects:
-            missing = sorted(expected - set(obj.images))
+            missing = sorted(expected - set(obj.images) - obj.rejected)  # unusable files are reported already
             if missing and obj.images:
                 shown = ", ".join(f"{v}_{i}.png" for v, i in missing[:4])
                 more = f" and {len(missing) - 4} more" if len(missing) > 4 else ""
                 self.problems.report("missing_views", self.root / category / obj.status / obj.name,
                                      f"missing {len(missing)} of the class's {len(expected)} images: {shown}{more}")
             elif not obj.images:
+                unlisted = "" if obj.named else " (not an object: left out of the split)"
                 self.problems.report("empty_object", self.root / category / obj.status / obj.name,
-                                     "object directory holds no usable images; expected A###_I##.png files")
+                                     f"object directory holds no usable images{unlisted}; expected A###_I##.png files")
 
 
 def scan_m2ad(
@@ -260,7 +280,8 @@ def scan_m2ad(
     wanted = list(categories) if categories else scanner.categories()
     train: list[SampleRecord] = []
     test: list[SampleRecord] = []
-    no_mask_views = 0
+    no_mask: list[Path] = []  # one per NG image without a mask file for its view
+    dropped: list[str] = []
     for category in wanted:
         objects, good_names = scanner.scan_category(category)
         train_names, _ = official_split(good_names, train_ratio, split_seed)
@@ -270,17 +291,21 @@ def scan_m2ad(
             for (view, light), (path, _) in sorted(obj.images.items()):
                 mask_path, nonempty = obj.masks.get(view, ("", False))
                 if obj.status == "NG" and not mask_path:
-                    no_mask_views += 1
+                    no_mask.append(scanner.root / category / "GT" / obj.name / f"{view}_mask.png")
                 records.append(SampleRecord(str(path), category, f"{obj.status}/{obj.name}", view, light,
                                             int(nonempty), int(obj.status == "NG"), str(mask_path)))
-            if obj.status == "Good" and obj.name in train_set:
-                train += records
-            else:
-                test += records
+            side = "train" if obj.status == "Good" and obj.name in train_set else "test"
+            if obj.named and not records:
+                dropped.append(f"{category}/{obj.status}/{obj.name} ({side})")
+            (train if side == "train" else test).extend(records)
     problems.finish()
-    if no_mask_views:
-        log.info("M2AD reader: %d NG image(s) have no mask for their view: labelled normal (M2AD's rule)",
-                 no_mask_views)
+    if dropped:
+        log.warning("M2AD reader (%s): skipped %d object(s), each dropped from its own side of the official split "
+                    "(every other object keeps its side): %s", root, len(dropped), ", ".join(dropped))
+    if no_mask:
+        log.warning("M2AD reader (%s): %d NG image(s) in %d view(s) have no mask file, e.g. %s: labelled normal "
+                    "(M2AD's rule; require_masks=true makes this an error)", root, len(no_mask), len(set(no_mask)),
+                    no_mask[0])
     return train, test
 
 
@@ -289,8 +314,10 @@ class M2ADDataModule(RecordDataModule):
     """Any M2AD-layout root: official split, class-separated (``categories=[X]``) or unified (all).
 
     ``views``/``illuminations`` restrict the images used (e.g. ``[A000, A030]``, ``[I01]``);
-    ``verify``: ``header`` checks every PNG's signature, size and trailer at setup, ``full`` also
-    decodes every image, ``none`` trusts the files.
+    ``verify``: ``header`` checks every PNG's signature, size and trailer at setup, ``full`` (the
+    default) also decodes every image the split reads, so damaged pixel data is one error at setup
+    instead of a worker crash mid-run (about 1.6 ms of CPU per 256x256 PNG, spread over the cores),
+    ``none`` trusts the files.
     """
 
     def __init__(
@@ -301,7 +328,7 @@ class M2ADDataModule(RecordDataModule):
         illuminations: list[str] | None = None,
         train_ratio: float = 0.6,
         split_seed: int = 42,
-        verify: str = "header",
+        verify: str = "full",
         require_masks: bool = False,
         on_error: str = "raise",
         **loader_kwargs,

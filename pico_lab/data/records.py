@@ -8,6 +8,8 @@ size with nearest-neighbour interpolation, as M2AD's protocol does (masks at 256
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -52,6 +54,32 @@ def read_mask(path: str) -> np.ndarray:
     if mask is None:
         raise DataError(f"{path}: cannot decode mask (corrupt or not an image); expected a grey PNG")
     return mask > 0
+
+
+def _decode_error(path: str) -> str | None:
+    try:
+        ok = cv2.imread(path, cv2.IMREAD_COLOR) is not None
+    except cv2.error as err:  # e.g. an image beyond OpenCV's size limits
+        return f"cannot decode image ({err.msg or err})"
+    return None if ok else "cannot decode image (damaged pixel data, or not an image)"
+
+
+def undecodable(paths: list[str], threads: int | None = None) -> dict[str, str]:
+    """{path: reason} for the images the loader could not decode: a setup-time check with its decoder.
+
+    A header check cannot see damaged pixel data; unchecked, a loader worker crashes on its first
+    read, possibly in the test split after all of training. OpenCV releases the GIL while decoding,
+    so one thread per core scales (PNG decoding is CPU-bound).
+    """
+    if threads is None:
+        cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
+        threads = min(8, len(cores))
+    if threads <= 1 or len(paths) < 2:
+        results = [_decode_error(p) for p in paths]
+    else:
+        with ThreadPoolExecutor(threads) as pool:
+            results = list(pool.map(_decode_error, paths))
+    return {path: reason for path, reason in zip(paths, results) if reason}
 
 
 def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
