@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import difflib
+import errno
 import inspect
+import logging
+import os
 import re
+import shutil
+from pathlib import Path
 
 from hydra.errors import InstantiationException
 from hydra.utils import get_object
@@ -16,6 +21,45 @@ class ConfigError(ValueError):
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable or does not match what it is used for."""
+
+
+def _free_space(path: str | os.PathLike) -> str:
+    """Free space on the file system of ``path`` (or of its nearest existing parent), e.g. ``"0 B"``."""
+    probe = Path(path).absolute()
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        free = float(shutil.disk_usage(probe).free)
+    except OSError:
+        return "unknown space"
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if free < 1024:
+            return f"{free:.0f} {unit}" if unit == "B" else f"{free:.1f} {unit}"
+        free /= 1024
+    return f"{free:.1f} TiB"
+
+
+class StorageError(OSError):
+    """A file a run writes could not be written (disk full, quota, read-only, I/O error)."""
+
+    @classmethod
+    def of(cls, path: str | os.PathLike, err: BaseException) -> StorageError:
+        """The one-line error for a failed write of ``path``: the file, why, and the space left there.
+
+        It is logged here because the command line ends a user error with a line on stderr only, and the
+        run log (``__main__.log``) should still say why the run stopped.
+        """
+        if isinstance(err, StorageError):
+            return err
+        cause = err
+        while cause is not None and not isinstance(cause, OSError):  # torch's writer hides the OSError
+            cause = cause.__cause__ or cause.__context__
+        reason = (cause.strerror or str(cause)) if cause is not None else " ".join(str(err).split())
+        message = f"cannot write {path}: {reason} ({_free_space(path)} free on its file system)"
+        if cause is not None and cause.errno in (errno.ENOSPC, errno.EDQUOT):
+            message += "; free space there or write the run elsewhere (hydra.run.dir / paths.root_dir)"
+        logging.getLogger("pico_lab").error(message)
+        return cls(message)
 
 
 _UNEXPECTED = re.compile(r"unexpected keyword argument '([^']+)'")

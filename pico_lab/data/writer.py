@@ -3,6 +3,8 @@
 Every file is written to ``<name>.tmp`` in the same directory and then moved onto its final name
 with ``os.replace`` (atomic on POSIX), so an interrupted run never leaves a half-written PNG under
 a name that a reader would take as valid; leftover ``.tmp`` files are removed on the next run.
+The data is fsynced before the rename and the directory after it, so once a write returns the file
+survives a power cut: a manifest or progress record written after it never lists a file that is lost.
 The sha256 of every written file is returned for the manifest.
 """
 
@@ -25,8 +27,22 @@ def write_bytes_atomic(path: Path, data: bytes) -> str:
     tmp = path.with_name(path.name + TMP_SUFFIX)
     with open(tmp, "wb") as handle:
         handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
     os.replace(tmp, path)
+    fsync_directory(path.parent)
     return hashlib.sha256(data).hexdigest()
+
+
+def fsync_directory(directory: Path) -> None:
+    """Make a rename into ``directory`` durable (POSIX; Windows cannot open a directory, nor needs to)."""
+    if os.name != "posix":
+        return
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def encode_png(image: np.ndarray, compression: int = 1) -> bytes:

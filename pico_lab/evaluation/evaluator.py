@@ -30,6 +30,7 @@ from pathlib import Path
 import lightning as L
 import torch
 
+from pico_lab.errors import StorageError
 from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions, merge_shards
 from pico_lab.evaluation.smoothing import gaussian_smooth
@@ -187,7 +188,12 @@ class Evaluator(L.Callback):
         metrics = evaluate_predictions(load_predictions(self.predictions_dir), self.settings, threshold)
         metrics["predictions"] = PREDICTIONS_DIR
         metrics["evaluator_sigma"] = self.sigma
-        self.output_dir.mkdir(parents=True, exist_ok=True)
-        (self.output_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-        write_tables(metrics, self.output_dir)
+        path = self.output_dir / "metrics.json"
+        try:
+            self.output_dir.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(metrics, indent=2))
+            write_tables(metrics, self.output_dir)
+        except OSError as err:
+            path.unlink(missing_ok=True)  # a truncated metrics.json would mark the job finished to a sweep re-run
+            raise StorageError.of(err.filename or path, err) from err
         return metrics

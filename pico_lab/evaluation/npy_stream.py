@@ -50,3 +50,11 @@ class NpyStreamWriter:
             self._file.write(_header(self.dtype, (self.rows, *self.row_shape)))
             self._file.close()
         return self.path
+
+    def discard(self) -> None:
+        """Close and delete the file unfinished (a failed run): its header must not count the rows written so far."""
+        try:
+            self._file.close()
+        except OSError:  # the buffered rest cannot be written either (disk full): the file goes anyway
+            pass
+        self.path.unlink(missing_ok=True)

@@ -22,8 +22,10 @@ string columns as strings: object names such as ``007`` are not numbers).
 from __future__ import annotations
 
 import json
+import os
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +33,8 @@ import numpy as np
 import pandas as pd
 import torch
 
+from pico_lab.data.errors import DataError
+from pico_lab.errors import StorageError
 from pico_lab.evaluation.npy_stream import NpyStreamWriter
 from pico_lab.metrics.arrays import PredictionArrays
 from pico_lab.metrics.errors import MetricInputError
@@ -44,6 +48,14 @@ FLOAT_COLUMNS = ("pred_score", "uncertainty")
 COLUMNS = ("index", *STRING_COLUMNS, *INT_COLUMNS, *FLOAT_COLUMNS)
 TABLE, MAPS, MASKS, META = "predictions.csv", "maps.npy", "masks.npy", "meta.json"
 MAP_DTYPES = ("float16", "float32")
+
+
+class PredictionsError(DataError, MetricInputError):
+    """A predictions directory that is damaged or was edited by hand: one line naming the file and the problem."""
+
+
+class IncompletePredictions(PredictionsError, FileNotFoundError):
+    """A file of the predictions set is missing."""
 
 
 def _numpy(value, name: str) -> np.ndarray:
@@ -108,12 +120,16 @@ class PredictionWriter:
         if self.map_shape is None:
             self.map_shape = tuple(maps.shape[1:])
             pixels = self.map_shape[0] * self.map_shape[1]
-            self._maps = NpyStreamWriter(self.directory / MAPS, self.map_dtype, self.map_shape)
-            self._masks = NpyStreamWriter(self.directory / MASKS, np.uint8, ((pixels + 7) // 8,))
+            with self._writing(self.directory / MAPS):
+                self._maps = NpyStreamWriter(self.directory / MAPS, self.map_dtype, self.map_shape)
+            with self._writing(self.directory / MASKS):
+                self._masks = NpyStreamWriter(self.directory / MASKS, np.uint8, ((pixels + 7) // 8,))
         elif tuple(maps.shape[1:]) != self.map_shape:
             raise MetricInputError(f"{where}: map size changed from {self.map_shape} to {maps.shape[1:]}")
-        self._maps.append(stored)
-        self._masks.append(np.packbits(masks.reshape(size, -1) > 0.5, axis=1))
+        with self._writing(self._maps.path):
+            self._maps.append(stored)
+        with self._writing(self._masks.path):
+            self._masks.append(np.packbits(masks.reshape(size, -1) > 0.5, axis=1))
         labels = {c: _numpy(outputs[c], c).reshape(-1).astype(np.int64) for c in INT_COLUMNS}
         uncertainty = _numpy(outputs.get("uncertainty", np.full(size, np.nan)), "uncertainty").reshape(-1)
         for c in STRING_COLUMNS:
@@ -124,25 +140,42 @@ class PredictionWriter:
         self.records["uncertainty"] += uncertainty.astype(np.float64).tolist()
 
     def discard(self) -> None:
-        """Close the open array files after a failed run (what was written stays, unfinalised)."""
+        """Close and delete what a failed run wrote: a ``maps.npy`` whose header counts the rows written so far
+        reads as a complete (smaller) result. The directory goes too when nothing else is in it."""
         for stream in (self._maps, self._masks):
             if stream is not None:
-                stream.close()
+                stream.discard()
+        for name in (MAPS, MASKS, TABLE, META):
+            (self.directory / name).unlink(missing_ok=True)
+        if self.directory.is_dir() and not any(self.directory.iterdir()):
+            self.directory.rmdir()
+
+    @contextmanager
+    def _writing(self, path: Path) -> Iterator[None]:
+        """A failed write of ``path`` (disk full, quota, I/O error): the partial files go, one StorageError line."""
+        try:
+            yield
+        except OSError as err:
+            self.discard()
+            raise StorageError.of(path, err) from err
 
     def close(self, meta: Mapping | None = None) -> Path:
         """Write ``predictions.csv`` and ``meta.json``; returns the directory."""
         self.directory.mkdir(parents=True, exist_ok=True)
         if self._maps is None:
             raise MetricInputError("no test predictions were recorded (empty test set?)")
-        self._maps.close()
-        self._masks.close()
+        with self._writing(self._maps.path):
+            self._maps.close()
+        with self._writing(self._masks.path):
+            self._masks.close()
         table = pd.DataFrame(self.records)
         root = (meta or {}).get("data_root")
         if root:
             for column in ("path", "mask_path"):
                 table[column] = [relative_to_root(v, root) for v in table[column]]
         table.insert(0, "index", np.arange(len(table)))
-        table.to_csv(self.directory / TABLE, index=False)
+        with self._writing(self.directory / TABLE):
+            table.to_csv(self.directory / TABLE, index=False)
         info = {
             "format": FORMAT,
             "version": VERSION,
@@ -152,7 +185,8 @@ class PredictionWriter:
             "mask_encoding": "numpy.packbits(axis=1) of the row-major (H, W) mask",
             **dict(meta or {}),
         }
-        (self.directory / META).write_text(json.dumps(info, indent=2))
+        with self._writing(self.directory / META):
+            (self.directory / META).write_text(json.dumps(info, indent=2))
         return self.directory
 
 
@@ -180,6 +214,28 @@ class Predictions:
     @property
     def map_shape(self) -> tuple[int, int]:
         return tuple(self.maps.shape[1:])
+
+    def describe(self, row: int) -> str:
+        """Which image row ``row`` is: its path, class, object, view and illumination."""
+        r = self.table.iloc[int(row)]
+        return f"row {int(row)} ({r['path']}: {r['category']} object {r['object']} {r['view']} {r['illumination']})"
+
+    def check_finite(self, chunk: int = 256) -> None:
+        """Refuse NaN/inf scores or maps (a damaged or edited file), naming the first such image: the metrics
+        would name only a position in the arrays they are given."""
+        scores = self.table["pred_score"].to_numpy(np.float64)
+        bad = np.flatnonzero(~np.isfinite(scores))
+        if bad.size:
+            raise PredictionsError(f"{self.directory / TABLE}: pred_score is {scores[bad[0]]} for {bad.size} "
+                                   f"image(s), first {self.describe(bad[0])}")
+        maps = self.maps
+        for start in range(0, len(maps), chunk):
+            block = np.asarray(maps[start : start + chunk])
+            finite = np.isfinite(block.reshape(len(block), -1)).all(axis=1)
+            if not finite.all():
+                first = start + int(np.flatnonzero(~finite)[0])
+                raise PredictionsError(f"{self.directory / MAPS}: the anomaly map of {self.describe(first)} "
+                                       "holds NaN/inf (the first such image)")
 
     def masks(self, rows: np.ndarray) -> np.ndarray:
         """Unpacked boolean masks (len(rows), H, W) of the given rows."""
@@ -231,31 +287,80 @@ def read_table(path: Path) -> pd.DataFrame:
     return pd.read_csv(path, dtype={c: str for c in STRING_COLUMNS}, keep_default_na=False, na_values={})
 
 
+def _read_meta(path: Path) -> dict:
+    try:
+        meta = json.loads(path.read_text())
+    except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
+        raise PredictionsError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise PredictionsError(f"{path}: a JSON object expected, got {type(meta).__name__}")
+    return meta
+
+
+def _open_array(path: Path, dtypes: Sequence[str], ndim: int) -> np.ndarray:
+    """``np.load(path, mmap_mode="r")``, refusing what the writer never writes (pickles, other shapes or dtypes)."""
+    try:
+        array = np.load(path, mmap_mode="r")
+    except (ValueError, OSError, EOFError) as err:
+        raise PredictionsError(f"{path}: not a readable .npy array ({' '.join(str(err).split())})") from err
+    if array.dtype.name not in dtypes or array.ndim != ndim:
+        raise PredictionsError(
+            f"{path}: {array.dtype} array of shape {array.shape}, expected {ndim} dimensions of {' or '.join(dtypes)}"
+        )
+    return array
+
+
+def _check_inside_root(table: pd.DataFrame, root: str, where: Path) -> None:
+    """Refuse a relative path that climbs out of ``data_root``: the writer never stores one (it stores paths
+    under the root relative, others absolute), and the figures would open it."""
+    for column in ("path", "mask_path"):
+        for row, value in enumerate(table[column]):
+            if not value or "://" in value or Path(value).is_absolute():
+                continue
+            parts = Path(os.path.normpath(value)).parts
+            if parts and parts[0] == "..":
+                raise PredictionsError(
+                    f"{where}: row {row} {column} {value!r} points outside data_root {root}; "
+                    "predictions.csv was edited or is damaged"
+                )
+
+
 def load_predictions(directory: str | Path) -> Predictions:
-    """Open a predictions directory written by :class:`PredictionWriter` (clear errors if incomplete)."""
+    """Open a predictions directory written by :class:`PredictionWriter`; a missing, damaged or edited file is one
+    :class:`PredictionsError` naming it, raised before any image the table names is opened."""
     directory = Path(directory)
     for name in (TABLE, MAPS, MASKS, META):
         if not (directory / name).is_file():
-            raise FileNotFoundError(f"{directory / name} is missing: not a complete {FORMAT} directory")
-    meta = json.loads((directory / META).read_text())
+            raise IncompletePredictions(f"{directory / name} is missing: not a complete {FORMAT} directory")
+    meta = _read_meta(directory / META)
     if meta.get("format") != FORMAT or meta.get("version") not in READABLE_VERSIONS:
-        raise MetricInputError(
+        raise PredictionsError(
             f"{directory / META}: format {meta.get('format')!r} v{meta.get('version')}, expected {FORMAT!r} "
             f"v{' or v'.join(map(str, READABLE_VERSIONS))}"
         )
-    table = read_table(directory / TABLE)
-    if meta.get("version", 1) >= 2 and meta.get("data_root"):
-        for column in ("path", "mask_path"):
-            if column in table.columns:
-                table[column] = [resolve_from_root(v, meta["data_root"]) for v in table[column]]
+    try:
+        table = read_table(directory / TABLE)
+    except ValueError as err:  # pandas' ParserError / EmptyDataError, UnicodeDecodeError
+        raise PredictionsError(f"{directory / TABLE}: not a readable predictions table ({err})") from err
     absent = [c for c in COLUMNS if c not in table.columns]
     if absent:
-        raise MetricInputError(f"{directory / TABLE} lacks columns {absent}")
-    maps = np.load(directory / MAPS, mmap_mode="r")
-    masks = np.load(directory / MASKS, mmap_mode="r")
+        raise PredictionsError(f"{directory / TABLE} lacks columns {absent}")
+    not_numbers = [c for c in (*INT_COLUMNS, *FLOAT_COLUMNS) if not pd.api.types.is_numeric_dtype(table[c])]
+    if not_numbers:
+        raise PredictionsError(f"{directory / TABLE}: columns {not_numbers} hold values that are not numbers")
+    if meta.get("version", 1) >= 2 and meta.get("data_root"):
+        _check_inside_root(table, str(meta["data_root"]), directory / TABLE)
+        for column in ("path", "mask_path"):
+            table[column] = [resolve_from_root(v, meta["data_root"]) for v in table[column]]
+    maps = _open_array(directory / MAPS, MAP_DTYPES, 3)
+    masks = _open_array(directory / MASKS, ("uint8",), 2)
     if not len(table) == len(maps) == len(masks):
-        raise MetricInputError(
+        raise PredictionsError(
             f"{directory}: {len(table)} table rows, {len(maps)} maps and {len(masks)} masks; they must agree"
+        )
+    if masks.shape[1] != (maps.shape[1] * maps.shape[2] + 7) // 8:
+        raise PredictionsError(
+            f"{directory / MASKS}: {masks.shape[1]} bytes per mask do not fit maps of {maps.shape[1:]}"
         )
     return Predictions(directory, table, meta)
 

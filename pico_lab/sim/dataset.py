@@ -310,14 +310,42 @@ def _render_categories(cfg: SimDatasetConfig, root: Path, categories: list[str],
     return rendered
 
 
+def _die_with_parent(parent: int) -> None:
+    """Have Linux SIGKILL this render process when ``parent`` dies.
+
+    A parent killed with SIGKILL (or by the OOM killer) cannot stop its workers, which then kept rendering
+    as orphans beside the next run's. The request is checked against the parent pid afterwards: a parent
+    that died before it took effect would never trigger it. (Linux sends the signal when the parent *thread*
+    ends; :func:`_render_parallel` waits for its workers in the thread that started them.)
+    """
+    import ctypes
+    import os
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1  # <linux/prctl.h>
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:
+        os._exit(1)
+
+
 def _worker_main() -> None:
-    """``python -c`` entry of a render process: argv = config JSON, root, categories (comma-separated)."""
+    """``python -c`` entry of a render process: argv = config JSON, root, categories (comma-separated), parent
+    pid."""
     import os
     import sys
 
+    _die_with_parent(int(sys.argv[4]))
     os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread: the processes are the parallelism
     config, root, categories = sys.argv[1], sys.argv[2], sys.argv[3].split(",")
     _render_categories(SimDatasetConfig.from_dict(json.loads(config)), Path(root), categories)
+
+
+def _exit_on_sigterm(signum: int, frame) -> None:
+    """SIGTERM as ``SystemExit``, so the ``finally`` that stops the render processes runs (the default action
+    ends the parent at once and leaves them running); the message is the one line the process ends with."""
+    raise SystemExit("error: rendering stopped by SIGTERM, its workers too; a rerun goes on from the finished objects")
 
 
 def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
@@ -325,20 +353,27 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
     """Categories spread over ``processes`` child processes; progress records are polled for ``on_object``.
 
     Children are plain ``python -c`` processes (not multiprocessing), so callers need no
-    ``if __name__ == "__main__"`` guard.
+    ``if __name__ == "__main__"`` guard. They die with this process: killed, it takes them along
+    (:func:`_die_with_parent`); interrupted (Ctrl-C, SIGTERM), it kills them before it exits. They run in
+    their own process group, so a Ctrl-C reaches only this process (not one traceback per worker).
     """
+    import os
+    import signal
     import subprocess
     import sys
+    import threading
 
     chunks = [list(cfg.categories[k::processes]) for k in range(processes)]
     seen = {p.name for p in (root / ".progress").glob("*.json")}
     before = len(seen)
     code = "from pico_lab.sim.dataset import _worker_main; _worker_main()"
-    children = [
-        subprocess.Popen([sys.executable, "-c", code, json.dumps(cfg.to_dict()), str(root), ",".join(chunk)])
-        for chunk in chunks if chunk
-    ]
+    main_thread = threading.current_thread() is threading.main_thread()  # signal handlers: main thread only
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
+    children = []
     try:
+        for chunk in (c for c in chunks if c):
+            args = [json.dumps(cfg.to_dict()), str(root), ",".join(chunk), str(os.getpid())]
+            children.append(subprocess.Popen([sys.executable, "-c", code, *args], process_group=0))
         while any(child.poll() is None for child in children):
             time.sleep(0.5)
             for path in sorted((root / ".progress").glob("*.json")):
@@ -351,6 +386,8 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
             if child.poll() is None:
                 child.kill()
                 child.wait()
+        if main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
     failed = [(chunk, child.returncode) for chunk, child in zip(chunks, children) if child.returncode != 0]
     if failed:
         raise RuntimeError(f"PiCo-Sim render process(es) failed: {failed} (categories, exit code); see their stderr")

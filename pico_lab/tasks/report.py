@@ -20,6 +20,7 @@ from pico_lab.evaluation.predictions import load_predictions
 from pico_lab.evaluation.tables import write_tables
 from pico_lab.registry import register
 from pico_lab.reports.figures import run_figures, save_figures
+from pico_lab.safe_config import stored_config
 from pico_lab.tasks.common import ConfigError
 
 log = logging.getLogger(__name__)
@@ -27,7 +28,8 @@ EXPECTED = "predictions/{predictions.csv,maps.npy,masks.npy,meta.json} (a run) o
 
 
 def report_run(run: Path) -> list[Path]:
-    pred = load_predictions(run / "predictions")
+    pred = load_predictions(run / "predictions")  # a damaged or edited file: one line, before any image is read
+    pred.check_finite()  # a NaN named by its image, not by a position in the metric's arrays
     settings = EvaluationSettings(**(pred.meta.get("settings") or {})) if pred.meta.get("settings") else None
     metrics = evaluate_predictions(pred, settings or EvaluationSettings(), pred.meta.get("image_threshold"))
     metrics["predictions"] = "predictions"
@@ -46,10 +48,13 @@ def report_sweep(sweep: Path) -> list[Path]:
     callbacks = OmegaConf.to_container(OmegaConf.load(sweep / "multirun.yaml"), resolve=False)
     callbacks = (callbacks.get("hydra") or {}).get("callbacks") or {}
     for name, spec in callbacks.items():
-        # Only our own table callbacks are rebuilt: a sweep file cannot make us run arbitrary code.
-        if not str(spec.get("_target_", "")).startswith("pico_lab.reports."):
-            log.warning("skipping hydra.callbacks.%s (%s): not a pico_lab.reports table", name, spec.get("_target_"))
+        # Only our own table callbacks are rebuilt. A sweep file could still name any code (a name under
+        # pico_lab.reports. walks to any object, an argument nests any _target_), so what is built passes the gate.
+        target = spec.get("_target_") if isinstance(spec, dict) else None
+        if not str(target or "").startswith("pico_lab.reports."):
+            log.warning("skipping hydra.callbacks.%s (%s): not a pico_lab.reports table", name, target)
             continue
+        spec = stored_config(spec, str(sweep / "multirun.yaml"), f"hydra.callbacks.{name}", ConfigError)
         callback = instantiate(spec)
         if hasattr(callback, "build"):
             written += callback.build(sweep)
