@@ -8,6 +8,11 @@ defaults:
   - protocol: main
   - model: pico
   - trainer: cpu
+  # auto (bf16 where the hardware runs it natively, else fp32) | fp32 | bf16: the chosen value, never `auto`, lands in
+  # the config. After `model` (Hydra walks a defaults list from its end, so conf/backbone/*.yaml's interpolation
+  # sees this choice) and after `trainer` (whose precision the next line sets).
+  - precision: auto
+  - precision/trainer@trainer: ${pico_lab_precision:${oc.select:precision,auto},${oc.select:trainer,cpu}}
   - logger: csv
   - callbacks: default
   - paths: default
@@ -19,11 +24,10 @@ hydra:
   searchpath: ${pico_lab_plugin_configs:}   # the conf/ package of every installed plugin (README "Writing a plugin")
 
 # The main job's budget (python -m pico_lab): fixed optimiser steps (200 x 16 images, 1.4 epochs of the
-# small set: what fits the 10-minute bound on 2 CPU cores), bf16 on CPU.
+# small set: what fits the 10-minute bound on 2 CPU cores), at the precision `precision=` chose.
 trainer:
   max_epochs: -1
   max_steps: 200
-  precision: bf16-mixed
 
 task: train            # train | test | list | bench | make_data | active | report | predict | export
 experiment_name: default

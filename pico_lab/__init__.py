@@ -6,6 +6,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from pico_lab.hardware import precision_option
+
 __version__ = "0.1.0"
 
 #: The project's Hydra config directory (``conf/`` beside the package in an editable install).
@@ -57,3 +59,5 @@ def job_dirname(override_dirname: str, limit: int = NAME_MAX) -> str:
 OmegaConf.register_new_resolver("pico_lab_job_dirname", job_dirname, replace=True)
 OmegaConf.register_new_resolver("pico_lab_home", lambda: str(home()), replace=True)
 OmegaConf.register_new_resolver("pico_lab_plugin_configs", plugin_config_dirs, replace=True)
+# precision=auto|fp32|bf16: the option of conf/precision/<part>/ composed (pico_lab/hardware.py)
+OmegaConf.register_new_resolver("pico_lab_precision", precision_option, replace=True)

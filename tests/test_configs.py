@@ -95,7 +95,7 @@ def test_experiment_composes(option, tmp_path):
 
 def test_every_group_directory_is_known():
     known = set(PLUGIN_GROUPS) | set(PRIMARY_GROUPS) | {"paths", "hydra", "experiment", "ablation", "hparams_search",
-                                                         "schedule"}
+                                                         "schedule", "precision"}  # precision: tests/test_precision.py
     unexpected = [g for g in _all_groups() if g not in known and g.split("/")[0] not in known]
     assert not unexpected, f"config groups nobody tests: {unexpected}"
 

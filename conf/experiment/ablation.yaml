@@ -13,7 +13,6 @@ experiment_name: ablation
 trainer:
   max_epochs: -1
   max_steps: 800          # the reference budget (README "Amendment (2026-12-15)")
-  precision: bf16-mixed
 
 hydra:
   mode: MULTIRUN

@@ -39,7 +39,6 @@ data:
 trainer:                   # only used when no ckpt is given (the default model is trained first)
   max_epochs: -1
   max_steps: 800           # the reference budget (README "Amendment (2026-12-15)"), as +experiment=baselines
-  precision: bf16-mixed
 
 active:
   num_cases: 200           # per environment; half defective, half normal (issue: >= 200)

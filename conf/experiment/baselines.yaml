@@ -21,7 +21,7 @@ data:
 trainer:
   max_epochs: -1
   max_steps: 800           # the reference budget (README "Amendment (2026-12-15)": Dinomaly's learning curve,
-  precision: bf16-mixed    # capped at a 25-min job on 2 CPU cores)
+                           # capped at a 25-min job on 2 CPU cores)
 
 hydra:
   mode: MULTIRUN

@@ -1,6 +1,6 @@
 # @package _global_
 # Our Dinomaly against anomalib 2.7's (model=anomalib_dinomaly, the `bench` extra) on the same work: unified
-# training on PiCo-Sim, the same batches of 16 images, 800 steps, bf16, each under its own recipe
+# training on PiCo-Sim, the same batches of 16 images, 800 steps, one precision, each under its own recipe
 # (protocol=official: Dinomaly's for ours, anomalib's TRAINING_CONFIG for anomalib's), 3 seeds, both scored by
 # our evaluator from their maps and scores; then dinomaly_vs_anomalib.{md,csv,tex} in the sweep dir.
 #   python -m pico_lab +experiment=dinomaly_vs_anomalib hydra.sweep.dir=outputs/reference/dinomaly_vs_anomalib
@@ -16,7 +16,6 @@ data:
 trainer:
   max_epochs: -1
   max_steps: 800
-  precision: bf16-mixed
 
 hydra:
   mode: MULTIRUN

@@ -30,7 +30,6 @@ data:
   image_size: 224
 trainer:
   max_epochs: -1
-  precision: bf16-mixed
 
 hydra:
   mode: MULTIRUN

@@ -12,7 +12,7 @@ limit_test_batches: null
 check_val_every_n_epoch: null
 val_check_interval: 1000000000
 gradient_clip_val: null
-precision: 32-true
+# precision: set by the run's `precision=` (conf/precision/trainer/: 32 | bf16-mixed)
 deterministic: true     # torch.use_deterministic_algorithms: reruns give identical metrics
 log_every_n_steps: 10
 num_sanity_val_steps: 0

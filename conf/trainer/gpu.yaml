@@ -4,4 +4,4 @@ defaults:
 
 accelerator: gpu
 devices: 1
-precision: bf16-mixed
+# precision: the run's `precision=` (auto: bf16-mixed on a GPU of compute capability >= 8.0, else 32)
