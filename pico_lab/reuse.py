@@ -23,6 +23,9 @@ from omegaconf import DictConfig, OmegaConf
 #: Always dropped before comparing: Hydra's own node, file locations, this feature's settings, and ``resume``
 #: (a resumed run ends with the same weights and metrics as an uninterrupted one).
 NOT_COMPARED = ("hydra", "paths", "reuse", "resume")
+#: Nested keys dropped too: how data are checked and loaded, not which data or what is computed (a job recorded
+#: with an earlier default, e.g. ``data.verify: header``, still equals today's).
+NOT_COMPARED_NESTED = (("data", "verify"), ("data", "num_workers"), ("data", "pin_memory"))
 #: Never copied from the source job: the source's own Hydra files and its bulky outputs.
 NOT_COPIED = (".hydra", "checkpoints", "predictions", "error.txt", "reused_from.txt")
 RECORD = "reused_from.txt"
@@ -30,7 +33,11 @@ RECORD = "reused_from.txt"
 
 def comparable(config: dict, ignore: list[str] | tuple[str, ...] = ()) -> dict:
     """``config`` without the keys that do not change what a job computes."""
-    return {k: v for k, v in config.items() if k not in NOT_COMPARED and k not in ignore}
+    kept = {k: v for k, v in config.items() if k not in NOT_COMPARED and k not in ignore}
+    for group, key in NOT_COMPARED_NESTED:
+        if isinstance(kept.get(group), dict) and key in kept[group]:
+            kept[group] = {k: v for k, v in kept[group].items() if k != key}
+    return kept
 
 
 def find_reusable(cfg: DictConfig, sources: list[str], ignore: list[str]) -> Path | None:

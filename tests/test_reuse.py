@@ -61,3 +61,20 @@ def test_results_are_copied_without_the_source_hydra_files_weights_or_prediction
     assert not (out / "__main__.log").exists()
     assert (out / ".hydra" / "config.yaml").read_text() == "own: config\n"
     assert str(source) in (out / RECORD).read_text()
+
+
+def test_a_committed_job_still_equals_its_command_line_under_todays_defaults():
+    """The committed comparison job (bf16, recorded with ``data.verify: header``) equals what its command line
+    composes today with ``precision=bf16``: how data are checked or loaded is not part of what a job computes, so
+    a later default does not orphan the committed sweeps that ``reuse.from`` and ``resume`` read."""
+    from pathlib import Path
+
+    from pico_lab.configs import compose_config
+
+    sweep = Path(__file__).resolve().parents[1] / "outputs" / "reference" / "baselines"
+    job = sweep / "+experiment=baselines,model=pico,seed=0"
+    cfg = compose_config(["+experiment=baselines", "model=pico", "seed=0", "precision=bf16",
+                          "hydra.sweep.dir=" + str(sweep)])
+    assert OmegaConf.load(job / ".hydra" / "config.yaml").data.verify == "header"
+    assert cfg.data.verify == "full"
+    assert find_reusable(cfg, [str(sweep)], IGNORE) == job

@@ -13,6 +13,7 @@ from lightning.pytorch.loggers import CSVLogger
 from omegaconf import DictConfig
 
 from pico_lab.memory import release_training_state
+from pico_lab.models.checkpoint_io import checkpoint_write
 from pico_lab.models.loading import read_checkpoint
 from pico_lab.registry import register
 from pico_lab.tasks.common import ConfigError, build_module, build_trainer, find_evaluator, output_dir
@@ -40,36 +41,31 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, validation: dict | None = None)
 
 
 def unfinished_run_checkpoint(cfg: DictConfig) -> Path | None:
-    """``last.ckpt`` of the run to continue: this run's own folder when it has one and no ``metrics.json`` (a
-    sweep job in a fixed ``hydra.sweep.dir``, killed part-way), else the newest earlier run of this experiment
-    that has no ``metrics.json`` (single runs get a new timestamped folder each time)."""
-    here = output_dir(cfg).resolve()
-    if (here / "checkpoints" / "last.ckpt").is_file() and not (here / "metrics.json").exists():
-        return here / "checkpoints" / "last.ckpt"
-    runs = Path(cfg.paths.outputs_dir) / "runs" / cfg.experiment_name
-    candidates = [
-        run
-        for run in sorted(runs.glob("*"), reverse=True)
-        if run.resolve() != here
-        and (run / "checkpoints" / "last.ckpt").is_file()
-        and not (run / "metrics.json").exists()
-    ]
-    return candidates[0] / "checkpoints" / "last.ckpt" if candidates else None
+    """``last.ckpt`` of this run's own folder when it has one and no ``metrics.json``.
+
+    A run continues only in its own folder, and only a run of its config: ``resume=true`` chose the folder before
+    Hydra made one (:func:`pico_lab.runs.resume_arguments`: the newest unfinished run whose config equals this one,
+    or ``resume=DIR``), a sweep job's folder is named by its overrides, and ``main`` refused a folder whose
+    unfinished run has another config (:func:`pico_lab.runs.check_unchanged`)."""
+    here = output_dir(cfg)
+    ckpt = here / "checkpoints" / "last.ckpt"
+    return ckpt if ckpt.is_file() and not (here / "metrics.json").exists() else None
 
 
 @register("task", "train")
 def train(cfg: DictConfig) -> dict:
     """Fit the model on the datamodule's train split, then test it.
 
-    ``resume=true`` continues from the last checkpoint of a killed run (:func:`unfinished_run_checkpoint`:
-    a sweep job's own, else the newest unfinished run of the same experiment): weights, optimiser, loop
-    position, data-loader position and RNG states are restored, so the result equals an uninterrupted run.
+    ``resume=true`` (or ``resume=DIR``) continues a killed run in its own folder from its last checkpoint
+    (:func:`unfinished_run_checkpoint`): weights, optimiser, loop position, data-loader position and RNG states
+    are restored, so the result equals an uninterrupted run.
     """
     ckpt = cfg.get("ckpt")
     if cfg.get("resume") and not ckpt:
         ckpt = unfinished_run_checkpoint(cfg)
         if ckpt is None:
-            log.info("resume=true: no unfinished run of %s found; starting fresh", cfg.experiment_name)
+            log.info("resume: no unfinished run of %s with this config; starting afresh in %s", cfg.experiment_name,
+                     output_dir(cfg))
         else:
             log.info("resume=true: continuing from %s", ckpt)
     resumed_step = int(read_checkpoint(ckpt).get("global_step", 0)) if ckpt else 0  # a damaged file: one clear error
@@ -83,7 +79,9 @@ def train(cfg: DictConfig) -> dict:
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
     results = trainer.validate(module, datamodule=datamodule, verbose=False)
-    trainer.save_checkpoint(output_dir(cfg) / "checkpoints" / "last.ckpt", weights_only=False)  # full: resumable
+    last = output_dir(cfg) / "checkpoints" / "last.ckpt"
+    with checkpoint_write(last):  # disk full: one line naming the file and the free space, with any trainer.plugins
+        trainer.save_checkpoint(last, weights_only=False)  # full: resumable
     release_training_state(trainer, module)
     trainer.test(module, datamodule=datamodule)
     return _finish(cfg, trainer, validation_summary(results, module))
