@@ -4,6 +4,7 @@ it, a full disk is one line (and a log line) with no partial file, and tampered 
 from __future__ import annotations
 
 import errno
+import json
 import logging
 import os
 import signal
@@ -298,3 +299,14 @@ def test_report_names_a_nan_by_its_image(run_dir):
     message = _report(run_dir)
     assert f"row 5 ({run_dir.parent / 'data' / 'Ring/img5.png'}: Ring object 002 A000 I04)" in message
     assert "index" not in message
+
+
+@pytest.mark.parametrize("settings, expected", [
+    ({"bootstrap_samplez": 10}, "settings.bootstrap_samplez is not an evaluation setting"),
+    ({"fpr_limit": "0.3"}, "settings.fpr_limit='0.3' is a str; expected float"),
+    (["pixel"], "settings is a list; expected a mapping"),
+])
+def test_report_on_edited_evaluation_settings_is_one_line(run_dir, settings, expected):
+    meta = run_dir / "predictions" / "meta.json"
+    meta.write_text(json.dumps({**json.loads(meta.read_text()), "settings": settings}))
+    assert _report(run_dir).startswith(f"{meta}: {expected}")

@@ -8,6 +8,7 @@ callbacks named in its ``multirun.yaml``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -16,7 +17,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
-from pico_lab.evaluation.predictions import load_predictions
+from pico_lab.evaluation.predictions import PredictionsError, load_predictions
 from pico_lab.evaluation.tables import write_tables
 from pico_lab.registry import register
 from pico_lab.reports.figures import run_figures, save_figures
@@ -30,8 +31,8 @@ EXPECTED = "predictions/{predictions.csv,maps.npy,masks.npy,meta.json} (a run) o
 def report_run(run: Path) -> list[Path]:
     pred = load_predictions(run / "predictions")  # a damaged or edited file: one line, before any image is read
     pred.check_finite()  # a NaN named by its image, not by a position in the metric's arrays
-    settings = EvaluationSettings(**(pred.meta.get("settings") or {})) if pred.meta.get("settings") else None
-    metrics = evaluate_predictions(pred, settings or EvaluationSettings(), pred.meta.get("image_threshold"))
+    metrics = evaluate_predictions(pred, _stored_settings(pred.meta, run / "predictions" / "meta.json"),
+                                   pred.meta.get("image_threshold"))
     metrics["predictions"] = "predictions"
     metrics["evaluator_sigma"] = pred.meta.get("evaluator_sigma", 0.0)
     figures = run_figures(pred)  # first: a figure that cannot be drawn stops the report before it writes anything
@@ -39,6 +40,23 @@ def report_run(run: Path) -> list[Path]:
         metrics["validation"] = pred.meta["validation"]
     (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return [run / "metrics.json", *write_tables(metrics, run), *save_figures(figures, run)]
+
+
+def _stored_settings(meta: dict, path: Path) -> EvaluationSettings:
+    """The evaluation settings ``meta.json`` records; an unknown key or a value of the wrong type is one line."""
+    stored = meta.get("settings") or {}
+    if not isinstance(stored, dict):
+        raise PredictionsError(f"{path}: settings is a {type(stored).__name__}; expected a mapping")
+    fields = {f.name: f for f in dataclasses.fields(EvaluationSettings)}
+    for key, value in stored.items():
+        if key not in fields:
+            raise PredictionsError(f"{path}: settings.{key} is not an evaluation setting; known: {sorted(fields)}")
+        kind = type(fields[key].default)
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+            if not (kind is float and isinstance(value, int) and not isinstance(value, bool)):
+                raise PredictionsError(f"{path}: settings.{key}={value!r} is a {type(value).__name__}; "
+                                       f"expected {kind.__name__}")
+    return EvaluationSettings(**stored)
 
 
 def report_sweep(sweep: Path) -> list[Path]:
