@@ -231,7 +231,12 @@ def test_timm_file_cnn_missing_file_and_sha256(tmp_path) -> None:
 
 # Configs --------------------------------------------------------------------------------------
 def backbone_yaml(name: str) -> dict:
-    return OmegaConf.to_container(OmegaConf.load(Path(CONF_DIR) / "backbone" / f"{name}.yaml"))
+    """``conf/backbone/<name>.yaml`` as Hydra composes it into a model (its defaults list sets ``precision``)."""
+    from pico_lab.configs import compose_config
+
+    cfg = compose_config(["model=dinomaly", f"backbone@model.backbone={name}"])
+    assert (Path(CONF_DIR) / "backbone" / f"{name}.yaml").is_file()
+    return OmegaConf.to_container(cfg.model.backbone, resolve=False)
 
 
 def test_wheel_backbone_configs_instantiate() -> None:

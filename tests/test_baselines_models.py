@@ -64,7 +64,9 @@ def build(name: str, *overrides: str):
 def fitted(request, tmp_path_factory):
     name = request.param
     size, steps, lr, betas = FITS[name]
-    model = build(name, f"paths.output_dir={tmp_path_factory.mktemp(name)}")
+    # the fits above were set at bf16, the default before precision followed the hardware; pinned so that hosts with
+    # and without native bf16 train the same toy model (RD++ at fp32 reaches AUROC 0.745 here, below the 0.8 bound)
+    model = build(name, "precision=bf16", f"paths.output_dir={tmp_path_factory.mktemp(name)}")
     generator = torch.Generator().manual_seed(0)
     batches = [toy_batch(8, size, generator) for _ in range(4)]
     model.prepare(batches)  # MSFlow: fit its input standardisation on the training batches

@@ -345,6 +345,12 @@ def load_predictions(directory: str | Path) -> Predictions:
     absent = [c for c in COLUMNS if c not in table.columns]
     if absent:
         raise PredictionsError(f"{directory / TABLE} lacks columns {absent}")
+    for column in FLOAT_COLUMNS:  # strings are kept as written, so a missing value ("", "nan") is text here
+        if not pd.api.types.is_numeric_dtype(table[column]):
+            text = table[column].astype(str).str.strip()
+            number = pd.to_numeric(text.where(~text.str.lower().isin(["", "nan"]), "nan"), errors="coerce")
+            if not (number.isna() & ~text.str.lower().isin(["", "nan"])).any():
+                table[column] = number
     not_numbers = [c for c in (*INT_COLUMNS, *FLOAT_COLUMNS) if not pd.api.types.is_numeric_dtype(table[c])]
     if not_numbers:
         raise PredictionsError(f"{directory / TABLE}: columns {not_numbers} hold values that are not numbers")
