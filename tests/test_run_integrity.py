@@ -14,24 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 from omegaconf import OmegaConf
-
-KILLER = '''
-import os, signal
-import lightning as L
-
-
-class KillAtStep(L.Callback):
-    """Fault injection for the test: SIGKILL this process after training step ``step``."""
-
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
-        if trainer.global_step == self.step:
-            os.kill(os.getpid(), signal.SIGKILL)
-'''
-
-RUN = ["+experiment=smoke", "trainer.max_epochs=3", "callbacks.model_checkpoint.every_n_train_steps=5", "seed=3"]
+from test_resume import KILLER, RUN  # the fault-injection callback and the run it kills
 
 
 def _kill_at(step: int) -> list[str]:
