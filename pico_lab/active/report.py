@@ -118,6 +118,22 @@ def _tests(results: dict[str, dict[str, list[CaseResult]]], max_moves: int) -> p
     return pd.DataFrame(rows)
 
 
+def write_case_tables(
+    out: Path, results: dict[str, dict[str, list[CaseResult]]], max_moves: int
+) -> tuple[pd.DataFrame, list[Path]]:
+    """``active_kinds.*`` and ``active_tests.*``: what the per-case records alone determine (so they can be
+    rebuilt from a run's ``results.jsonl``, :func:`pico_lab.active.records.read_results`). Returns the kinds
+    table and the files written."""
+    written: list[Path] = []
+    kinds = _kind_rows(results, max_moves)
+    if not kinds.empty:
+        written += write_table(kinds, out, "active_kinds", f"Accuracy per hard-case kind after 0 and {max_moves} moves")
+    tests = _tests(results, max_moves)
+    if not tests.empty:
+        written += write_table(tests, out, "active_tests", f"Paired exact McNemar tests after {max_moves} moves")
+    return kinds, written
+
+
 def write_report(
     out: Path,
     results: dict[str, dict[str, list[CaseResult]]],
@@ -139,12 +155,8 @@ def write_report(
         with open(out / "active.md", "a") as handle:
             handle.write("\n" + "".join(f"- **Note** {note}\n" for note in notes))
     pd.DataFrame(rows).to_csv(out / "active_long.csv", index=False)
-    kinds = _kind_rows(results, max_moves)
-    if not kinds.empty:
-        written += write_table(kinds, out, "active_kinds", f"Accuracy per hard-case kind after 0 and {max_moves} moves")
-    tests = _tests(results, max_moves)
-    if not tests.empty:
-        written += write_table(tests, out, "active_tests", f"Paired exact McNemar tests after {max_moves} moves")
+    kinds, tables = write_case_tables(out, results, max_moves)
+    written += tables
     taus = {}
     for env, by_policy in results.items():
         tau = (calibrations.get(env) or {}).get("tau", {})

@@ -370,6 +370,7 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
 def active(cfg: DictConfig) -> dict:
     """Closed-loop evaluation of every policy on every environment's hard cases (see module docstring)."""
     from pico_lab.active.env import EnvContext, EnvError
+    from pico_lab.active.records import record_files
     from pico_lab.active.report import write_report
     from pico_lab.active.runner import prepare_calibration_cases, prepare_cases
 
@@ -448,8 +449,9 @@ def active(cfg: DictConfig) -> dict:
     results: dict = {}
     extra: dict = {}
     calibrations: dict = {}
-    results_file = out / "results.jsonl"
-    results_file.unlink(missing_ok=True)
+    results_file, *older_forms = record_files(out)  # the plain file this run appends to, then its .gz
+    for path in (results_file, *older_forms):
+        path.unlink(missing_ok=True)
     timings: dict = {}
     try:
         for env_name, env in envs.items():
