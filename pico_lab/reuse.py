@@ -1,12 +1,13 @@
 """Reuse a finished sweep job whose config equals this one's instead of running it again.
 
-Two grids can hold the same job: the ablation's (d) is the comparison's PiCo job (Table 2 (d) = Table 1's
-PiCo, same seed and budget). ``reuse.from`` lists sweep dirs to look in; a finished job there (one with
-``metrics.json``) whose stored config (``.hydra/config.yaml``, unresolved) equals this job's — after dropping
-``hydra``, ``paths`` (where files go, not what is computed), ``reuse`` itself, ``resume`` and the label keys of
-``reuse.ignore`` — has its results copied into this job's dir, which also gets ``reused_from.txt`` naming the
-source. Its own ``.hydra/`` stays, so the tables read this grid's labels. Only the config is compared, not the
-code's commit: reuse across code versions is the caller's choice, made by listing the dir.
+Two grids can hold the same job: the ablation's (d) is the comparison's PiCo job (Table 2 (d) = Table 1's PiCo, same
+seed and budget). ``reuse.from`` lists sweep dirs to look in; a finished job there (one with ``metrics.json``) whose
+stored config (``.hydra/config.yaml``, unresolved) equals this job's — after dropping ``hydra``, ``paths`` (where
+files go, not what is computed), ``reuse`` itself, ``resume`` and the label keys of ``reuse.ignore``, a key added
+since at its default read as absent (:data:`ADDED_WITH_DEFAULT`) — has its results copied into this job's dir, which
+also gets ``reused_from.txt`` naming the source. Its own ``.hydra/`` stays, so the tables read this grid's labels.
+Only the config is compared, not the code's commit: reuse across code versions is the caller's choice, made by
+listing the dir.
 
 The active evaluation reuses checkpoints the same way (``active.detectors_from``): its loop's detector is the
 finished job whose config equals the run's training config (:func:`find_reusable`, then :func:`job_checkpoint`),
@@ -20,12 +21,20 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-#: Always dropped before comparing: Hydra's own node, file locations, this feature's settings, and ``resume``
-#: (a resumed run ends with the same weights and metrics as an uninterrupted one).
-NOT_COMPARED = ("hydra", "paths", "reuse", "resume")
-#: Nested keys dropped too: how data are checked and loaded, not which data or what is computed (a job recorded
-#: with an earlier default, e.g. ``data.verify: header``, still equals today's).
-NOT_COMPARED_NESTED = (("data", "verify"), ("data", "num_workers"), ("data", "pin_memory"))
+#: Always dropped before comparing: Hydra's own node, file locations, this feature's settings, ``resume`` (a
+#: resumed run ends with the same weights and metrics as an uninterrupted one), the settings of ``task=bench`` and
+#: the phase estimate (timed on a copy of the model, it changes nothing a run computes).
+NOT_COMPARED = ("hydra", "paths", "reuse", "resume", "bench", "estimate")
+#: Nested keys dropped too: how data are checked, loaded and rendered, not which data or what is computed (a job
+#: recorded with an earlier default, e.g. ``data.verify: header`` or ``data.render_processes: 2``, still equals
+#: today's; the rendered bytes do not depend on the number of render processes, so a sweep resumed on a machine
+#: with more cores is the same run).
+NOT_COMPARED_NESTED = (
+    ("data", "verify"), ("data", "num_workers"), ("data", "pin_memory"), ("data", "render_processes"),
+)
+#: Keys added after jobs were recorded, with the value that computes what those jobs computed: a config holding that
+#: value equals one recorded before the key existed (any other value is compared as usual).
+ADDED_WITH_DEFAULT = ((("data", "train_illuminations"), None), (("data", "heldout_illuminations"), None))
 #: Never copied from the source job: the source's own Hydra files and its bulky outputs.
 NOT_COPIED = (".hydra", "checkpoints", "predictions", "error.txt", "reused_from.txt")
 RECORD = "reused_from.txt"
@@ -36,6 +45,9 @@ def comparable(config: dict, ignore: list[str] | tuple[str, ...] = ()) -> dict:
     kept = {k: v for k, v in config.items() if k not in NOT_COMPARED and k not in ignore}
     for group, key in NOT_COMPARED_NESTED:
         if isinstance(kept.get(group), dict) and key in kept[group]:
+            kept[group] = {k: v for k, v in kept[group].items() if k != key}
+    for (group, key), default in ADDED_WITH_DEFAULT:
+        if isinstance(kept.get(group), dict) and key in kept[group] and kept[group][key] == default:
             kept[group] = {k: v for k, v in kept[group].items() if k != key}
     return kept
 

@@ -4,6 +4,8 @@ root: ${paths.data_dir}/M2AD_256   # <root>/<Class>/{Good,NG,GT}/<object>/A000_I
 categories: null        # null = every class directory (unified); [Cube] = class-separated
 views: null             # e.g. [A000, A030]
 illuminations: null     # e.g. [I01, I05]
+train_illuminations: null    # an illumination shift (set both, data.illuminations null): train, val, pairs and
+heldout_illuminations: null  # every fit read the training lights only; test = test objects under both lists
 image_size: 256
 mask_size: 256
 batch_size: 16

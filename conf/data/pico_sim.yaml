@@ -7,10 +7,13 @@ defaults:
 
 _target_: pico_lab.data.pico_sim.PicoSimDataModule
 data_dir: ${paths.data_dir}
-render_processes: 2     # parallel render processes if the set must be made (same bytes for any value)
+render_processes: auto  # parallel render processes if the set must be made: auto = one per core, or an int
+                        # (same bytes for any value)
 categories: null        # null = every class of the set (unified); [Cube] = class-separated
 views: null             # e.g. [A000, A060] to use a subset
 illuminations: null     # e.g. [I01]
+train_illuminations: null    # an illumination shift (set both, data.illuminations null): train, val, pairs and
+heldout_illuminations: null  # every fit read the training lights only; test = test objects under both lists
 image_size: 224         # model input size (224 for ViTs: the default PiCo; 256 for CNNs)
 mask_size: 256          # evaluation size of masks (nearest)
 batch_size: 16           # images per optimiser step, partners included: 8 anchors + 8 distinct partners (pairs),

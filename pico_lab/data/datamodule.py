@@ -1,11 +1,14 @@
 """The LightningDataModule shared by the record-based readers (M2AD layout, MVTec-style folders).
 
 Subclasses implement :meth:`RecordDataModule.build_splits` (train / val / test record lists); this
-class turns them into loaders. Validation objects are drawn from the *training* objects (never from
-test), so thresholds and early stopping never see test data. ``pairs`` makes the train and validation
-loaders yield invariance pairs (:mod:`pico_lab.data.pairs`). ``batch_size`` counts the images of one
-optimiser step, partners included: with pairs a batch is ``batch_size / 2`` anchors + as many distinct
-partners, without pairs ``batch_size`` images; the last incomplete training batch of an epoch is dropped.
+class turns them into loaders. Validation objects are drawn from the *training* objects (never from test), so
+thresholds and early stopping never see test data. ``pairs`` makes the train and validation loaders yield invariance
+pairs (:mod:`pico_lab.data.pairs`). A reader with an illumination split
+(:meth:`RecordDataModule.illumination_split`) keeps only the training lights in train and validation, after the
+object split: everything fitted or calibrated reads those loaders, and only the test split holds held-out lights.
+``batch_size`` counts the images of one optimiser step, partners included: with pairs a batch is ``batch_size / 2``
+anchors + as many distinct partners, without pairs ``batch_size`` images; the last incomplete training batch of an
+epoch is dropped.
 """
 
 from __future__ import annotations
@@ -97,6 +100,11 @@ class RecordDataModule(L.LightningDataModule):
     def describe(self) -> str:
         return type(self).__name__
 
+    def illumination_split(self) -> dict[str, list[str]] | None:
+        """``{"train": [...], "heldout": [...]}``: the lights training, validation and every fit read, and the lights
+        only the test split adds (in the configured order); None when the data have no such split (the default)."""
+        return None
+
     # lightning ----------------------------------------------------------------
     def setup(self, stage: str | None = None) -> None:
         if self.train_records or self.test_records:
@@ -108,6 +116,17 @@ class RecordDataModule(L.LightningDataModule):
             raise DataError(f"{self.describe()}: the test split is empty (no test objects found)")
         self.train_records, self.val_records = split_validation(train, self.val_fraction, self.val_seed)
         self.test_records = test
+        split = self.illumination_split()
+        if split is not None:  # after the object split, so the objects are the full set's
+            seen = set(split["train"])
+            self.train_records = [r for r in self.train_records if r.illumination in seen]
+            self.val_records = [r for r in self.val_records if r.illumination in seen]
+            if not self.train_records:
+                raise DataError(f"{self.describe()}: no training image under data.train_illuminations="
+                                f"[{', '.join(split['train'])}]")
+            log.info("%s: train and validation under %s only; test under %s (training lights) + %s (held out)",
+                     self.describe(), ", ".join(split["train"]), ", ".join(split["train"]),
+                     ", ".join(split["heldout"]))
         log.info(
             "%s: %d train, %d val, %d test images", self.describe(), len(self.train_records), len(self.val_records),
             len(self.test_records),

@@ -33,6 +33,7 @@ from pico_lab.data.datamodule import RecordDataModule
 from pico_lab.data.errors import DataError, ProblemLog
 from pico_lab.data.files import FileCheckError, list_dir, png_size
 from pico_lab.data.records import SampleRecord, read_mask, undecodable
+from pico_lab.errors import ConfigError
 from pico_lab.registry import register
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,23 @@ def official_split(good_names: list[str], train_ratio: float = 0.6, seed: int = 
     random.Random(seed).shuffle(names)
     cut = int(len(names) * train_ratio)
     return names[:cut], names[cut:]
+
+
+def _lights_named(category_dir: Path) -> set[str]:
+    """The lights named by the image files of a class's objects (unreadable directories are the scan's to report)."""
+    lights: set[str] = set()
+    for status in STATUSES:
+        try:
+            objects, _ = list_dir(category_dir / status)
+        except OSError:
+            continue
+        for entry in (e for e in objects if e.is_dir):
+            try:
+                names, _ = list_dir(entry.path)
+            except OSError:
+                continue
+            lights.update(f"I{m.group(2)}" for e in names if (m := IMAGE_NAME.match(e.name)))
+    return lights
 
 
 def _dirs(path: Path, problems: ProblemLog, what: str) -> list:
@@ -273,11 +291,22 @@ def scan_m2ad(
     verify: str = "header",
     require_masks: bool = False,
     on_error: str = "raise",
+    illumination_split: dict[str, list[str]] | None = None,
 ) -> tuple[list[SampleRecord], list[SampleRecord]]:
-    """(train records, test records) of an M2AD-layout root with the official split."""
+    """(train records, test records) of an M2AD-layout root with the official split.
+
+    ``illumination_split`` (``{"train": [...], "heldout": [...]}``, see :func:`check_illumination_split`): scan
+    under the lights of both lists (instead of ``illuminations``), after checking that the set has them.
+    """
+    if illumination_split is not None:
+        illuminations = [*illumination_split["train"], *illumination_split["heldout"]]
     problems = ProblemLog(on_error, f"M2AD reader ({root})")
     scanner = M2ADScanner(Path(root), views, illuminations, verify, require_masks, problems)
     wanted = list(categories) if categories else scanner.categories()
+    if illumination_split is not None and all((scanner.root / c).is_dir() for c in wanted):  # else scan reports it
+        # file names only: an unknown light is one line before anything is decoded
+        named = set().union(*(_lights_named(scanner.root / category) for category in wanted))
+        check_known_lights(illumination_split, named, f"{root} ({', '.join(wanted)})")
     train: list[SampleRecord] = []
     test: list[SampleRecord] = []
     no_mask: list[Path] = []  # one per NG image without a mask file for its view
@@ -309,11 +338,58 @@ def scan_m2ad(
     return train, test
 
 
+def _shown(lights: list[str] | None) -> str:
+    return "null" if lights is None else f"[{', '.join(lights)}]"
+
+
+def check_illumination_split(
+    illuminations: list[str] | None, train: list[str] | None, heldout: list[str] | None
+) -> dict[str, list[str]] | None:
+    """``{"train": [...], "heldout": [...]}`` from ``data.train_illuminations`` / ``data.heldout_illuminations``
+    (None when neither is set); one :class:`ConfigError` line naming the keys for a split that cannot work."""
+    if train is None and heldout is None:
+        return None
+    keys = "data.train_illuminations and data.heldout_illuminations"
+    if train is None or heldout is None:
+        raise ConfigError(f"{keys} go together: set both (the lights training and calibration read, the lights only "
+                          f"the test adds) or neither; got {_shown(train)} and {_shown(heldout)}")
+    if illuminations is not None:
+        raise ConfigError(f"data.illuminations={_shown(illuminations)} cannot be set with {keys}: the test split "
+                          "reads the lights of both lists; leave data.illuminations null")
+    split = {"train": [str(x) for x in train], "heldout": [str(x) for x in heldout]}
+    for side, lights in split.items():
+        repeated = sorted({x for x in lights if lights.count(x) > 1})
+        if not lights or repeated:
+            what = f"lists {', '.join(repeated)} twice" if repeated else "is empty"
+            raise ConfigError(f"data.{side}_illuminations={_shown(lights)} {what}; expected distinct lights, e.g. "
+                              "[I01, I10]")
+    shared = [x for x in split["train"] if x in split["heldout"]]
+    if shared:
+        raise ConfigError(f"{keys} share {', '.join(shared)}; a held-out light must not be a training light "
+                          f"(got {_shown(split['train'])} and {_shown(split['heldout'])})")
+    return split
+
+
+def check_known_lights(split: dict[str, list[str]] | None, known: list[str] | set[str], where: str) -> None:
+    """One :class:`ConfigError` line naming the key of a light ``where`` (the set) does not have."""
+    for side, lights in (split or {}).items():
+        unknown = [x for x in lights if x not in known]
+        if unknown:
+            raise ConfigError(f"data.{side}_illuminations={_shown(lights)}: {', '.join(unknown)} "
+                              f"{'is' if len(unknown) == 1 else 'are'} not a light of {where} (it has "
+                              f"{', '.join(sorted(known)) or 'none'})")
+
+
 @register("datamodule", "m2ad")
 class M2ADDataModule(RecordDataModule):
     """Any M2AD-layout root: official split, class-separated (``categories=[X]``) or unified (all).
 
     ``views``/``illuminations`` restrict the images used (e.g. ``[A000, A030]``, ``[I01]``);
+    ``train_illuminations``/``heldout_illuminations`` (set both, or neither) are an illumination shift: the set is
+    scanned under the lights of both lists, so the object split and the problems reported are the full set's; then
+    training and validation (and with them pairs, pre-training, memory banks, fitted statistics and the image
+    threshold) keep the training lights only, while the test split holds the test objects under both lists;
+    :meth:`illumination_split` names them for the evaluation;
     ``verify``: ``header`` checks every PNG's signature, size and trailer at setup, ``full`` (the
     default) also decodes every image the split reads, so damaged pixel data is one error at setup
     instead of a worker crash mid-run (about 1.6 ms of CPU per 256x256 PNG, spread over the cores),
@@ -326,6 +402,8 @@ class M2ADDataModule(RecordDataModule):
         categories: list[str] | None = None,
         views: list[str] | None = None,
         illuminations: list[str] | None = None,
+        train_illuminations: list[str] | None = None,
+        heldout_illuminations: list[str] | None = None,
         train_ratio: float = 0.6,
         split_seed: int = 42,
         verify: str = "full",
@@ -334,6 +412,11 @@ class M2ADDataModule(RecordDataModule):
         **loader_kwargs,
     ) -> None:
         super().__init__(**loader_kwargs)
+        self.split_lights = check_illumination_split(
+            list(illuminations) if illuminations is not None else None,
+            list(train_illuminations) if train_illuminations is not None else None,
+            list(heldout_illuminations) if heldout_illuminations is not None else None,
+        )  # before the root is checked or any model is built
         self.root = str(root)
         if not self.creates_root and not Path(self.root).is_dir():  # before any model is built
             raise DataError(
@@ -355,6 +438,11 @@ class M2ADDataModule(RecordDataModule):
     def describe(self) -> str:
         return f"M2AD reader ({self.root})"
 
+    def illumination_split(self) -> dict[str, list[str]] | None:
+        if self.split_lights is None:
+            return None
+        return {side: list(lights) for side, lights in self.split_lights.items()}
+
     def defect_types(self) -> dict[tuple[str, str], str] | None:
         """{(class, "NG/<object>"): defect type} of the NG objects, from ``<root>/manifest.json`` where the set
         has one (PiCo-Sim writes it; the real M2AD has none: None)."""
@@ -374,5 +462,6 @@ class M2ADDataModule(RecordDataModule):
                             "'objects' records with 'category', 'object' and 'defect.type'") from err
 
     def build_splits(self) -> tuple[list[SampleRecord], list[SampleRecord]]:
+        """The official split; with an illumination split, under the lights of both lists (filtered by ``setup``)."""
         return scan_m2ad(self.root, self.categories, self.views, self.illuminations, self.train_ratio,
-                         self.split_seed, self.verify, self.require_masks, self.on_error)
+                         self.split_seed, self.verify, self.require_masks, self.on_error, self.split_lights)

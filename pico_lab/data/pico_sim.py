@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pico_lab.data.m2ad import M2ADDataModule
+from pico_lab.data.m2ad import M2ADDataModule, check_known_lights
 from pico_lab.registry import register
 
 
@@ -30,6 +30,8 @@ class PicoSimDataModule(M2ADDataModule):
         if not reader_kwargs.get("categories"):
             reader_kwargs["categories"] = list(self.sim_config.categories)
         super().__init__(root=str(self.data_dir / self.sim_config.directory_name()), **reader_kwargs)
+        # the set's lights are its config's: an unknown one is one line before anything is rendered
+        check_known_lights(self.split_lights, set(self.sim_config.illuminations), "the PiCo-Sim set (data.sim)")
 
     def prepare_data(self) -> None:
         """Render the set unless a complete one with this config hash exists (rank 0 only in DDP)."""

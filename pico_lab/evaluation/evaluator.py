@@ -8,7 +8,10 @@ on disk, never all in RAM. At the end it computes every metric of
 writes ``metrics.json`` plus ``metrics_per_class.csv`` / ``.md`` into ``output_dir``; where the
 datamodule knows each NG object's defect type (PiCo-Sim's manifest), also O-AUROC / I-AUROC / AUPRO
 per defect type (``per_defect_type``, :func:`~pico_lab.evaluation.evaluate.evaluate_defect_types`; the
-types travel in ``predictions/meta.json``).
+types travel in ``predictions/meta.json``). Where the datamodule trains under some lights and holds others
+out (its ``illumination_split()``), the same metrics per condition and per light as well
+(``in_distribution``, ``shifted``, ``per_illumination``: the schema in :mod:`pico_lab.evaluation.evaluate`;
+the split travels in ``meta.json`` too, so ``task=report`` recomputes every block from the predictions).
 Raw scores go in unchanged (no sigmoid anywhere). Decision metrics (accuracy, TPR, TNR) use the
 module's ``image_threshold`` (fixed on validation) when it is finite.
 
@@ -31,7 +34,7 @@ import lightning as L
 import torch
 
 from pico_lab.errors import StorageError
-from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
+from pico_lab.evaluation.evaluate import EvaluationSettings, check_illumination_split, evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions, merge_shards
 from pico_lab.evaluation.smoothing import gaussian_smooth
 from pico_lab.evaluation.tables import write_tables
@@ -95,6 +98,7 @@ class Evaluator(L.Callback):
 
     def on_test_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self.metrics = {}
+        self._read_illumination_split(trainer)  # a malformed split is one line before the test pass, not after
         if trainer.is_global_zero and self.predictions_dir.exists():
             shutil.rmtree(self.predictions_dir)  # a second trainer.test() in the same run replaces the first
         trainer.strategy.barrier("evaluator-start")
@@ -123,6 +127,9 @@ class Evaluator(L.Callback):
         types = self._read_defect_types(trainer)
         if types:  # kept with the predictions, so task=report recomputes the per-type block from them alone
             meta["defect_types"] = [[c, o, t] for (c, o), t in sorted(types.items())]
+        split = self._read_illumination_split(trainer)
+        if split:  # likewise: the in-distribution / shifted / per-light blocks come from the predictions alone
+            meta["illumination_split"] = split
         self._writer.close(meta)
         self._writer = None
         return_freed_memory()  # the test loop's freed activations go back before the metrics read the maps
@@ -159,6 +166,15 @@ class Evaluator(L.Callback):
         """The datamodule's {(class, object): defect type}, where its data set records one (PiCo-Sim)."""
         read = getattr(getattr(trainer, "datamodule", None), "defect_types", None)
         return read() if callable(read) else None
+
+    @staticmethod
+    def _read_illumination_split(trainer: L.Trainer) -> dict[str, list[str]] | None:
+        """The datamodule's {"train": [lights], "heldout": [lights]}, where it holds lights out of training."""
+        read = getattr(getattr(trainer, "datamodule", None), "illumination_split", None)
+        split = read() if callable(read) else None
+        if split is None:
+            return None
+        return check_illumination_split(split, f"{type(trainer.datamodule).__name__}.illumination_split()")
 
     @staticmethod
     def _threshold(pl_module: L.LightningModule) -> float | None:

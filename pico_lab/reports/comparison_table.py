@@ -16,13 +16,21 @@ a seed averages the classes where the metric is defined; the "interval" row is t
 the two-sided 95 % Student-t interval of the seed class-means (``interval="t95"``) or their sample
 standard deviation (``interval="std"``); with one seed it is "n/a". A failed job is counted in the
 ``runs`` row and never silently dropped; a method whose jobs all failed shows "failed".
+
+``block`` reads one metrics block of every job instead of its top level (``in_distribution``, ``shifted``,
+``per_illumination.I04``: the illumination-shift blocks of :mod:`pico_lab.evaluation.evaluate`); a finished
+job without it is one line. ``rows="illuminations"`` lays the table out by light instead: one row per
+light of the jobs' ``per_illumination`` blocks ("I04 (held out)"), each cell the mean over seeds of the
+class mean, then the runs; ``<name>_long.csv`` then has an ``illumination`` column. Claims read their own
+blocks (``claims.py``; a claim without one reads the table's).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections import defaultdict
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -31,13 +39,17 @@ import pandas as pd
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from pico_lab.reports.claims import Claim, check_claim, claims_frame
+from pico_lab.errors import ConfigError
+from pico_lab.reports.claims import Claim, check_claim, claims_frame, within_seed_difference
 from pico_lab.reports.sweep import JobRecord, read_sweep
 from pico_lab.reports.tables import interval_half_width, write_table
 
 log = logging.getLogger(__name__)
 
 INTERVALS = ("t95", "std")
+ROWS = ("classes", "illuminations")
+#: How a light's row names its role in the jobs' illumination split.
+ROLES = {"train": "train", "heldout": "held out"}
 DEFAULT_LABELS = {
     "patchcore": "PatchCore", "dinomaly": "Dinomaly", "rdpp": "RD++", "msflow": "MSFlow", "inpformer": "INP-Former",
     "pico": "PiCo",
@@ -45,9 +57,12 @@ DEFAULT_LABELS = {
 
 
 class Comparison:
-    """Per (method, seed) per-class metrics of a sweep, merged over class-separated jobs."""
+    """Per (method, seed) per-class metrics of a sweep, merged over class-separated jobs; ``block``: the
+    metrics block read (None: the top level of ``metrics.json``)."""
 
-    def __init__(self, records: list[JobRecord], metrics: list[str], method_group: str = "model") -> None:
+    def __init__(
+        self, records: list[JobRecord], metrics: list[str], method_group: str = "model", block: str | None = None
+    ) -> None:
         self.metrics = list(metrics)
         self.values: dict[str, dict[Any, dict[str, dict[str, float | None]]]] = defaultdict(lambda: defaultdict(dict))
         self.type_values: dict[str, dict[Any, dict[str, dict[str, float | None]]]] = defaultdict(
@@ -60,11 +75,20 @@ class Comparison:
             if not record.ok:
                 continue
             self.runs[method][0] += 1
-            per_class = record.metrics.get("per_class") or {}
+            source = record.block(block)
+            if source is None:
+                known = [k for k, v in record.metrics.items() if isinstance(v, dict) and "per_class" in v] + [
+                    f"per_illumination.{light}" for light in record.metrics.get("per_illumination") or {}
+                ]
+                raise ConfigError(
+                    f"comparison table block={block!r}: {record.directory / 'metrics.json'} has no such block "
+                    f"(its blocks: {known or 'none'}; a job evaluated without an illumination split has none)"
+                )
+            per_class = source.get("per_class") or {}
             seed = record.value("seed", 0)
             for category, values in per_class.items():
                 self.values[method][seed][category] = {m: values.get(m) for m in self.metrics}
-            for kind, values in (record.metrics.get("per_defect_type") or {}).items():
+            for kind, values in (source.get("per_defect_type") or {}).items():
                 self.type_values[method][seed][kind] = {m: values.get(m) for m in self.metrics}
 
     @property
@@ -116,6 +140,12 @@ class Comparison:
 def _diff(a: list[float | None], b: list[float | None]) -> list[float | None]:
     """Element-wise a - b; None where either is undefined."""
     return [None if x is None or y is None else x - y for x, y in zip(a, b)]
+
+
+def paired_difference(target: dict, reference: dict, seeds: Collection | None = None) -> float | None:
+    """Mean over the seeds both have (and in ``seeds``) of target − reference (seed -> class mean each)."""
+    both = sorted(set(target) & set(reference) & (set(seeds) if seeds is not None else set(target)))
+    return float(np.mean([target[seed] - reference[seed] for seed in both])) if both else None
 
 
 def _cell(values: list[float | None], digits: int, signed: bool = False) -> str:
@@ -180,10 +210,7 @@ def comparison_frame(
         spread.append("/".join("n/a" if w is None else f"±{100 * w:.{digits}f}" for w in widths))
         runs.append(f"{ok}/{total}")
     if improve:
-        differences = []
-        for t, r in zip(per_seed[target], per_seed[reference]):  # per metric: seed -> class mean
-            both = sorted(paired & set(t) & set(r))
-            differences.append(float(np.mean([t[seed] - r[seed] for seed in both])) if both else None)
+        differences = [paired_difference(t, r, paired) for t, r in zip(per_seed[target], per_seed[reference])]
         average.append(_cell(differences, digits, signed=True))
         spread.append("")
         runs.append("")
@@ -204,6 +231,54 @@ def comparison_frame(
     return pd.DataFrame(rows, columns=columns)
 
 
+def illumination_roles(records: list[JobRecord]) -> dict[str, str]:
+    """Light -> its role in the finished jobs' illumination splits ("train", "held out"; both where jobs differ),
+    for every light of their ``per_illumination`` blocks, sorted."""
+    roles: dict[str, set[str]] = defaultdict(set)
+    for record in records:
+        if not record.ok:
+            continue
+        split = record.metrics.get("illumination_split") or {}
+        for light in record.metrics.get("per_illumination") or {}:
+            roles[light] |= {ROLES[part] for part in ROLES if light in split.get(part, [])} or {"neither"}
+    return {light: "/".join(sorted(roles[light])) for light in sorted(roles)}
+
+
+def illumination_frame(
+    by_light: dict[str, Comparison],
+    roles: dict[str, str],
+    method_order: list[str] | None = None,
+    labels: dict[str, str] | None = None,
+    reference: str | None = "dinomaly",
+    target: str | None = "pico",
+    digits: int = 1,
+) -> pd.DataFrame:
+    """One row per light ("I04 (held out)"): per method the mean over seeds of the class mean of each metric
+    under that light alone (+ the paired improvement of ``target`` over ``reference``), then the runs."""
+    labels = {**DEFAULT_LABELS, **(labels or {})}
+    first = next(iter(by_light.values()))
+    present = first.methods
+    order = [m for m in (method_order or []) if m in present] + [m for m in present if m not in (method_order or [])]
+    metrics = first.metrics
+    improve = reference in present and target in present and reference != target
+    columns = ["Illumination"] + [f"{labels.get(m, m)} ({'/'.join(metrics)})" for m in order]
+    if improve:
+        columns.append(f"Improvement ({labels.get(target, target)} vs {labels.get(reference, reference)})")
+    rows = []
+    for light, comparison in by_light.items():
+        per_seed = {method: [comparison.seed_class_means(method, m) for m in metrics] for method in order}
+        row = [f"{light} ({roles[light]})"]
+        for method in order:
+            means = [float(np.mean(list(s.values()))) if s else None for s in per_seed[method]]
+            row.append(_cell(means, digits) if comparison.runs[method][0] else "failed")
+        if improve:
+            differences = [paired_difference(t, r) for t, r in zip(per_seed[target], per_seed[reference])]
+            row.append(_cell(differences, digits, signed=True))
+        rows.append(row)
+    runs = ["runs"] + [f"{first.runs[m][0]}/{first.runs[m][1]}" for m in order] + ([""] if improve else [])
+    return pd.DataFrame([*rows, runs], columns=columns)
+
+
 class ComparisonTable(Callback):
     """Writes ``<name>.{md,csv,tex}``, ``<name>_long.csv``, ``sweep_summary.md`` and, with ``claims``,
     ``<name>_claims.{md,csv,tex}`` (each claim's paired per-seed differences and verdict, ``claims.py``)."""
@@ -221,19 +296,28 @@ class ComparisonTable(Callback):
         digits: int = 1,
         caption: str = "",
         claims: list[dict] | None = None,
+        block: str | None = None,
+        rows: str = "classes",
     ) -> None:
         if interval not in INTERVALS:
             raise ValueError(f"ComparisonTable interval={interval!r}; expected one of {list(INTERVALS)}")
+        if rows not in ROWS:
+            raise ConfigError(f"ComparisonTable rows={rows!r}; expected one of {list(ROWS)}")
+        if rows == "illuminations" and block:
+            raise ConfigError(f"ComparisonTable rows=illuminations reads the per_illumination blocks; block={block!r} "
+                              "must be null")
         self.name, self.method_group, self.caption = name, method_group, caption
+        self.block, self.rows = block, rows
         self.claims = []
         for i, spec in enumerate(claims or []):
             try:
-                self.claims.append(Claim(**dict(spec)))
+                claim = Claim(**dict(spec))
             except TypeError as error:
                 raise ValueError(
                     f"ComparisonTable claims[{i}]={dict(spec)}: expected keys target, reference and optionally "
-                    f"metric, margin, source ({error})"
+                    f"metric, margin, source, block, minus_block ({error})"
                 ) from None
+            self.claims.append(claim if claim.block else dataclasses.replace(claim, block=block))
         self.metrics = list(metrics or ["O-AUROC", "I-AUROC", "AUPRO"])
         self.method_order = list(method_order or ["dinomaly", "rdpp", "msflow", "inpformer", "pico"])
         self.labels = dict(labels or {})
@@ -243,19 +327,34 @@ class ComparisonTable(Callback):
         records = read_sweep(sweep_dir)
         if not records:
             raise FileNotFoundError(f"{sweep_dir}: no job dirs with .hydra/config.yaml — nothing to tabulate")
-        comparison = Comparison(records, self.metrics, self.method_group)
-        frame = comparison_frame(
-            comparison, self.method_order, self.labels, self.reference, self.target, self.interval, self.digits
-        )
-        paths = write_table(frame, Path(sweep_dir), self.name, self.caption)
+        comparisons: dict[str | None, Comparison] = {}
+
+        def comparison(block: str | None) -> Comparison:
+            if block not in comparisons:
+                comparisons[block] = Comparison(records, self.metrics, self.method_group, block)
+            return comparisons[block]
+
         long_path = Path(sweep_dir) / f"{self.name}_long.csv"
-        comparison.long_frame().to_csv(long_path, index=False)
+        if self.rows == "illuminations":
+            roles = illumination_roles(records)
+            if not roles:
+                raise ConfigError(f"ComparisonTable {self.name} rows=illuminations: no finished job in {sweep_dir} "
+                                  "has per_illumination blocks (jobs evaluated without an illumination split)")
+            by_light = {light: comparison(f"per_illumination.{light}") for light in roles}
+            frame = illumination_frame(
+                by_light, roles, self.method_order, self.labels, self.reference, self.target, self.digits
+            )
+            long = pd.concat([c.long_frame().assign(illumination=light) for light, c in by_light.items()])
+        else:
+            frame = comparison_frame(
+                comparison(self.block), self.method_order, self.labels, self.reference, self.target, self.interval,
+                self.digits,
+            )
+            long = comparison(self.block).long_frame()
+        paths = write_table(frame, Path(sweep_dir), self.name, self.caption)
+        long.to_csv(long_path, index=False)
         if self.claims:
-            checks = [
-                check_claim(c, comparison.seed_class_means(c.target, c.metric),
-                            comparison.seed_class_means(c.reference, c.metric))
-                for c in self.claims
-            ]
+            checks = [check_claim(c, *self._claim_means(c, comparison)) for c in self.claims]
             labels = {**DEFAULT_LABELS, **self.labels}
             paths += write_table(claims_frame(checks, labels, self.digits), Path(sweep_dir), f"{self.name}_claims",
                                  "The paper's claims on this sweep: paired per-seed differences of class means, "
@@ -268,6 +367,19 @@ class ComparisonTable(Callback):
         ]
         (Path(sweep_dir) / "sweep_summary.md").write_text("\n".join(lines) + "\n")
         return [*paths[:3], long_path, *paths[3:]]
+
+    @staticmethod
+    def _claim_means(claim: Claim, comparison: Callable[[str | None], Comparison]) -> tuple[dict, dict]:
+        """Seed -> the target's and the reference's class means the claim compares (within-seed differences
+        of two blocks for a difference of differences)."""
+        means = []
+        for method in (claim.target, claim.reference):
+            seed_means = comparison(claim.block).seed_class_means(method, claim.metric)
+            if claim.minus_block:
+                minus = comparison(claim.minus_block).seed_class_means(method, claim.metric)
+                seed_means = within_seed_difference(seed_means, minus)
+            means.append(seed_means)
+        return means[0], means[1]
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)

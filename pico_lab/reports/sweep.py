@@ -34,6 +34,15 @@ class JobRecord:
                 return value
         return "?"
 
+    def block(self, name: str | None) -> dict | None:
+        """The metrics block ``name`` of a finished job: None = the top level, else a dotted path such as
+        ``shifted`` or ``per_illumination.I04`` (schema: :mod:`pico_lab.evaluation.evaluate`); None where the
+        job has no such block."""
+        node = self.metrics
+        for part in name.split(".") if name else ():
+            node = node.get(part) if isinstance(node, dict) else None
+        return node if isinstance(node, dict) else None
+
     def value(self, dotted: str, default=None):
         node = self.config
         for part in dotted.split("."):
