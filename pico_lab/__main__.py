@@ -99,6 +99,7 @@ def _in_sweep() -> bool:
 def main(cfg: DictConfig):
     from pico_lab.hardware import log_precision
     from pico_lab.progress import quiet_third_party
+    from pico_lab.provenance import machine_line
     from pico_lab.tasks.common import check_top_level_types
 
     quiet_third_party()
@@ -136,6 +137,7 @@ def main(cfg: DictConfig):
         (out / "error.txt").unlink(missing_ok=True)
         check_top_level_types(cfg)
         if getattr(task, "writes_outputs", True):  # the tasks that run models (not list, report)
+            log.info("%s", machine_line())
             log_precision(cfg)
         result = task(cfg)
     except runs.RunInUse as err:  # another process's folder: left as that process has it

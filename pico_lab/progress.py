@@ -2,8 +2,9 @@
 
 - :class:`TerminalProgressBar`: Lightning's rich bar when standard output is a terminal, nothing otherwise
   (a redirected rich bar reaches the log file only once, at the end).
-- :class:`ProgressLog`: plain log lines every ``every_n_steps`` training steps (step / max, loss, it/s, ETA),
-  at the end of validation, and every ``every_n_batches`` test batches (images done / total).
+- :class:`ProgressLog`: plain log lines every ``every_n_steps`` training steps (step / max, loss, it/s from the
+  first step on, ETA), at the end of validation, and every ``every_n_batches`` test batches (images done / total).
+  What a run will cost before it starts: :mod:`pico_lab.phase_estimate`.
 - :func:`quiet_third_party`: drops messages that say nothing about the run (Lightning's logger tip, its
   eval-mode module count, deprecation notices of dependencies, PyOpenGL's INFO lines); warnings about the run
   itself stay.
@@ -75,8 +76,13 @@ class ProgressLog(L.Callback):
         self._test_images = 0
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._start = (time.perf_counter(), trainer.global_step)
-        log.info("training: step %d of %s", trainer.global_step, trainer.max_steps if trainer.max_steps > 0 else "?")
+        self._start = None  # set at the first step: what runs before it (the phase estimate) is no part of the rate
+
+    def on_train_batch_start(self, trainer: L.Trainer, pl_module, batch, batch_idx: int) -> None:
+        if self._start is None:
+            self._start = (time.perf_counter(), trainer.global_step)
+            log.info("training: step %d of %s", trainer.global_step,
+                     trainer.max_steps if trainer.max_steps > 0 else "?")
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx: int) -> None:
         step, total = trainer.global_step, trainer.max_steps

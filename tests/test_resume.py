@@ -31,6 +31,14 @@ def _finished(root: Path) -> list[Path]:
     return sorted(p.parent for p in (root / "outputs" / "runs").rglob("metrics.json"))
 
 
+def computed(run: Path) -> dict:
+    """A run's ``metrics.json`` without ``provenance``: that block records how the run was made (its command, times,
+    memory), which differs between two runs that compute the same numbers."""
+    metrics = json.loads((run / "metrics.json").read_text())
+    metrics.pop("provenance", None)
+    return metrics
+
+
 def _weights(run: Path) -> dict:
     return torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
 
@@ -60,7 +68,7 @@ def test_sigkill_mid_epoch_then_resume_equals_uninterrupted(cli, tmp_path):
     # the resumed fit reads its checkpoint weights-only, as every other loader (no unsafe-load warning)
     assert "weights_only` was not set" not in resumed.stdout + resumed.stderr
     (finished,) = _finished(crash_root)
-    assert json.loads((finished / "metrics.json").read_text()) == json.loads((reference / "metrics.json").read_text())
+    assert computed(finished) == computed(reference)
     ref_w, res_w = _weights(reference), _weights(finished)
     for name, value in ref_w.items():
         assert torch.allclose(value.float(), res_w[name].float(), atol=1e-6, rtol=0), name
@@ -70,7 +78,7 @@ def test_same_seed_gives_identical_metrics(cli, tmp_path):
     for name in ("a", "b"):
         assert cli("+experiment=smoke", "seed=5", f"paths.root_dir={tmp_path / name}").returncode == 0
     (a,), (b,) = _finished(tmp_path / "a"), _finished(tmp_path / "b")
-    assert (a / "metrics.json").read_bytes() == (b / "metrics.json").read_bytes()
+    assert computed(a) == computed(b)
     for name, value in _weights(a).items():
         assert torch.equal(value, _weights(b)[name]), name
 
@@ -98,8 +106,7 @@ def test_killed_sweep_job_resumes_in_its_own_folder(cli, tmp_path):
     resumed = cli("-m", *RUN, f"hydra.sweep.dir={crashed}", "resume=true")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert f"continuing from {partial}" in resumed.stdout + resumed.stderr
-    assert json.loads((crashed / job / "metrics.json").read_text()) == json.loads(
-        (reference / job / "metrics.json").read_text())
+    assert computed(crashed / job) == computed(reference / job)
     # one training curve from step 0: the rows logged before each kill are kept (CSVLogger deletes the file)
     assert _logged(crashed / job) == _logged(reference / job)
 
@@ -145,8 +152,7 @@ def test_paired_run_killed_mid_epoch_twice_resumes_to_the_uninterrupted_run(cli,
 
     assert len(_logged(reference / job)) == 12
     assert _logged(crashed / job) == _logged(reference / job)
-    assert json.loads((crashed / job / "metrics.json").read_text()) == json.loads(
-        (reference / job / "metrics.json").read_text())
+    assert computed(crashed / job) == computed(reference / job)
     ref_w, res_w = _weights(reference / job), _weights(crashed / job)
     for name, value in ref_w.items():
         assert torch.allclose(value.float(), res_w[name].float(), atol=1e-6, rtol=0), name

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import fcntl
 import itertools
-import json
 import shutil
 from datetime import datetime
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from omegaconf import OmegaConf
-from test_resume import KILLER, RUN  # the fault-injection callback and the run it kills
+from test_resume import KILLER, RUN, computed  # the fault-injection callback and the run it kills
 
 
 def _kill_at(step: int) -> list[str]:
@@ -189,7 +188,7 @@ def test_two_kills_in_a_row_resume_in_the_same_folder_to_the_uninterrupted_resul
     resumed = cli(*RUN, "resume=true", f"paths.root_dir={tmp_path}")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert _runs(tmp_path) == [run, newer], "no new folder"
-    assert json.loads((run / "metrics.json").read_text()) == json.loads((reference / "metrics.json").read_text())
+    assert computed(run) == computed(reference)
     assert _logged(run) == _logged(reference), "one training curve from step 0"
     assert [p.name for p in (run / "checkpoints").iterdir()] == ["last.ckpt"]
     assert not (newer / "metrics.json").exists()
@@ -201,7 +200,7 @@ def test_resume_dir_continues_that_run_with_its_saved_config(cli, tmp_path, kill
     result = cli(f"resume={run}", "callbacks.killer.step=1000", f"paths.root_dir={tmp_path}", env=fault)
     assert result.returncode == 0, result.stderr[-3000:]
     assert _runs(tmp_path) == [run]
-    assert json.loads((run / "metrics.json").read_text()) == json.loads((reference / "metrics.json").read_text())
+    assert computed(run) == computed(reference)
     assert f"resume={run}" in (run / ".hydra" / "overrides.yaml").read_text()
 
 

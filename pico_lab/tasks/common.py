@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import lightning as L
@@ -40,10 +41,12 @@ def build_module(cfg: DictConfig) -> AnomalyModule:
     return AnomalyModule(model=model, optimizer=optimizer, scheduler=scheduler, config=config, **cfg.module)
 
 
-def build_trainer(cfg: DictConfig) -> L.Trainer:
+def build_trainer(cfg: DictConfig, extra_callbacks: Sequence[L.Callback] = ()) -> L.Trainer:
+    """The trainer of ``cfg.trainer`` with the callbacks of ``cfg.callbacks``, then ``extra_callbacks`` (a task's
+    own, in this order), and the loggers of ``cfg.logger``."""
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
-    return instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    return instantiate(cfg.trainer, callbacks=[*callbacks, *extra_callbacks], logger=loggers or False)
 
 
 def find_evaluator(trainer: L.Trainer):

@@ -36,8 +36,9 @@ def report_run(run: Path) -> list[Path]:
     metrics["predictions"] = "predictions"
     metrics["evaluator_sigma"] = pred.meta.get("evaluator_sigma", 0.0)
     figures = run_figures(pred)  # first: a figure that cannot be drawn stops the report before it writes anything
-    if pred.meta.get("validation"):  # the validation loss and threshold travel with the predictions
-        metrics["validation"] = pred.meta["validation"]
+    for key in ("validation", "provenance"):  # the validation loss and threshold, what made the run: kept in meta
+        if pred.meta.get(key):
+            metrics[key] = pred.meta[key]
     (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return [run / "metrics.json", *write_tables(metrics, run), *save_figures(figures, run)]
 

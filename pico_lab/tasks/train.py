@@ -15,29 +15,58 @@ from omegaconf import DictConfig
 from pico_lab.memory import release_training_state
 from pico_lab.models.checkpoint_io import checkpoint_write
 from pico_lab.models.loading import read_checkpoint
+from pico_lab.phase_estimate import PhaseEstimate, comparison_line
+from pico_lab.provenance import PhaseClock, children_peak_mib, collect
 from pico_lab.registry import register
+from pico_lab.sim.dataset import render_processes
 from pico_lab.tasks.common import ConfigError, build_module, build_trainer, find_evaluator, output_dir
 
 log = logging.getLogger(__name__)
 
 
-def _finish(cfg: DictConfig, trainer: L.Trainer, validation: dict | None = None) -> dict:
+def _finish(cfg: DictConfig, trainer: L.Trainer, clock: PhaseClock, validation: dict | None = None,
+            estimate: PhaseEstimate | None = None) -> dict:
     """``metrics.json``: the evaluator's test metrics, plus ``validation`` (the validation loss and threshold,
-    the only numbers configurations are chosen on)."""
+    the only numbers configurations are chosen on) and ``provenance`` (what made them: :mod:`pico_lab.provenance`)."""
     evaluator = find_evaluator(trainer)
     metrics = evaluator.metrics if evaluator else {}
     out = output_dir(cfg)
     if not evaluator:  # still leave a metrics.json: the callback-metrics of the test loop
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
-    if validation:
-        metrics = {**metrics, "validation": validation}
-        meta = out / "predictions" / "meta.json"
-        if meta.is_file():  # with the predictions too, so task=report rebuilds metrics.json with it
-            meta.write_text(json.dumps({**json.loads(meta.read_text()), "validation": validation}, indent=2))
-    if validation or not evaluator:
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    estimated = estimate.seconds if estimate is not None else None
+    if estimated:
+        log.info("%s", comparison_line(estimated, clock.seconds))
+    provenance = collect(cfg, trainer, clock, estimated)
+    added = {**({"validation": validation} if validation else {}), "provenance": provenance}
+    metrics = {**metrics, **added}
+    meta = out / "predictions" / "meta.json"
+    if meta.is_file():  # with the predictions too, so task=report rebuilds metrics.json with them
+        meta.write_text(json.dumps({**json.loads(meta.read_text()), **added}, indent=2))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     log.info("outputs written to %s", out)
     return metrics
+
+
+def prepare_data(datamodule: L.LightningDataModule, clock: PhaseClock) -> None:
+    """Render a data set made on first use (``creates_root``, no ``manifest.json`` yet) before the fit, timed as
+    the ``render`` phase (Lightning's own ``prepare_data`` then finds it made); its estimate comes from its first
+    rendered objects. Called where Lightning would call it: after the model is built."""
+    root = getattr(datamodule, "root", None)
+    if not getattr(datamodule, "creates_root", False) or root is None or (Path(root) / "manifest.json").is_file():
+        return
+    log.info("the data set %s is rendered first; its progress lines give the ETA from the first objects", root)
+    clock.start("render")
+    datamodule.prepare_data()
+    clock.stop("render")
+    if render_processes(getattr(datamodule, "render_processes", 1)) > 1:  # its workers are the only children so far
+        clock.render_workers_mib = children_peak_mib()
+
+
+def _estimator(cfg: DictConfig, clock: PhaseClock) -> PhaseEstimate | None:
+    enabled = cfg.get("estimate", True)
+    if not isinstance(enabled, bool):
+        raise ConfigError(f"estimate={enabled!r} is a {type(enabled).__name__}; expected true or false")
+    return PhaseEstimate(clock) if enabled else None
 
 
 def unfinished_run_checkpoint(cfg: DictConfig) -> Path | None:
@@ -60,6 +89,8 @@ def train(cfg: DictConfig) -> dict:
     (:func:`unfinished_run_checkpoint`): weights, optimiser, loop position, data-loader position and RNG states
     are restored, so the result equals an uninterrupted run.
     """
+    clock = PhaseClock()
+    estimate = _estimator(cfg, clock)
     ckpt = cfg.get("ckpt")
     if cfg.get("resume") and not ckpt:
         ckpt = unfinished_run_checkpoint(cfg)
@@ -72,9 +103,10 @@ def train(cfg: DictConfig) -> dict:
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
-    trainer = build_trainer(cfg)
+    trainer = build_trainer(cfg, [clock, *([estimate] if estimate else [])])  # the estimate after the clock
     if resumed_step:
         keep_logged_rows_before(trainer, resumed_step)
+    prepare_data(datamodule, clock)
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None, weights_only=True)
     # Fix the image threshold on the validation split (normal train objects only), then save the
     # final weights with it, so task=test / predict / active reuse exactly this threshold.
@@ -84,7 +116,7 @@ def train(cfg: DictConfig) -> dict:
         trainer.save_checkpoint(last, weights_only=False)  # full: resumable
     release_training_state(trainer, module)
     trainer.test(module, datamodule=datamodule)
-    return _finish(cfg, trainer, validation_summary(results, module))
+    return _finish(cfg, trainer, clock, validation_summary(results, module), estimate)
 
 
 def keep_logged_rows_before(trainer: L.Trainer, step: int) -> None:
@@ -124,9 +156,11 @@ def test(cfg: DictConfig) -> dict:
     if not cfg.get("ckpt"):
         raise ConfigError("task=test needs ckpt=PATH (a checkpoint written by task=train)")
     read_checkpoint(cfg.ckpt)  # a damaged file is one clear error before anything heavy is built
+    clock = PhaseClock()
     L.seed_everything(cfg.seed, workers=True)
     datamodule = instantiate(cfg.data, _convert_="all")
     module = build_module(cfg)
-    trainer = build_trainer(cfg)
+    trainer = build_trainer(cfg, [clock])
+    prepare_data(datamodule, clock)
     trainer.test(module, datamodule=datamodule, ckpt_path=cfg.ckpt, weights_only=True)
-    return _finish(cfg, trainer)
+    return _finish(cfg, trainer, clock)

@@ -1,0 +1,108 @@
+"""The phase estimate at a run's start: it is logged, can be switched off, and changes nothing the run computes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from test_resume import PAIRED
+from torch.utils.data import DataLoader
+
+from pico_lab.data.sampling import EpochShuffleSampler
+from pico_lab.phase_estimate import new_images_per_step, preserved_rng
+
+
+def _run(cli, root: Path, *overrides: str) -> tuple[Path, str]:
+    done = cli(*overrides, f"paths.root_dir={root}", timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    (metrics,) = (root / "outputs" / "runs").rglob("metrics.json")
+    return metrics.parent, (metrics.parent / "__main__.log").read_text()
+
+
+def _losses(run: Path) -> list[tuple[str, str]]:
+    with (run / "logs" / "metrics.csv").open(newline="") as file:
+        return [(row["step"], row["train/loss"]) for row in csv.DictReader(file) if row.get("train/loss")]
+
+
+def _results(run: Path) -> dict:
+    return {k: v for k, v in json.loads((run / "metrics.json").read_text()).items() if k != "provenance"}
+
+
+def _same_run(on: Path, off: Path) -> None:
+    assert _losses(on) and _losses(on) == _losses(off)  # every step's loss, as logged
+    assert _results(on) == _results(off)
+    weights_on = torch.load(on / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    weights_off = torch.load(off / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    assert weights_on.keys() == weights_off.keys()
+    for name, value in weights_on.items():
+        assert torch.equal(value, weights_off[name]), name
+
+
+def test_estimate_is_logged_changes_nothing_and_switches_off(cli, tmp_path):
+    run = ["+experiment=smoke", "seed=3", "trainer.max_epochs=3"]
+    on, on_log = _run(cli, tmp_path / "on", *run)
+    off, off_log = _run(cli, tmp_path / "off", *run, "estimate=false")
+    _same_run(on, off)
+
+    assert "estimate: train " in on_log and "validation " in on_log and "with metrics and figures" in on_log
+    assert on_log.index("estimate: train") < on_log.index("training: step 0")  # before the first step
+    assert "phases against the estimate: train" in on_log
+    assert "estimate:" not in off_log and "against the estimate" not in off_log
+    on_block, off_block = (json.loads((r / "metrics.json").read_text())["provenance"] for r in (on, off))
+    assert set(on_block["estimate_seconds"]) == {"train", "validation", "test"} and "estimate" in on_block[
+        "phase_seconds"]
+    assert off_block["estimate_seconds"] is None and "estimate" not in off_block["phase_seconds"]
+
+
+def test_estimate_must_be_a_boolean(cli, tmp_path):
+    done = cli("+experiment=smoke", "estimate=often", f"paths.root_dir={tmp_path}")
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines()[-1] == "error: estimate='often' is a str; expected true or false"
+
+
+@pytest.mark.slow
+def test_estimate_changes_nothing_on_a_paired_pico_sim_run(cli, tmp_path):
+    """Paired batches (anchors and partners drawn from generators of the run's samplers), a rendered set, workers."""
+    on, on_log = _run(cli, tmp_path / "on", *PAIRED)
+    off, _ = _run(cli, tmp_path / "off", *PAIRED, "estimate=false")
+    _same_run(on, off)
+    assert "estimate: train" in on_log
+
+
+def test_the_measurement_puts_every_random_state_back():
+    """torch's fork_rng alone would leave numpy's and Python's generators advanced."""
+    def seed() -> None:
+        torch.manual_seed(0)
+        np.random.seed(0)
+        random.seed(0)
+
+    seed()
+    with preserved_rng(torch.device("cpu")):
+        torch.rand(5), np.random.rand(5), random.random()
+    after = torch.rand(2), np.random.rand(2), random.random()
+    seed()
+    assert torch.equal(after[0], torch.rand(2))
+    assert (after[1] == np.random.rand(2)).all() and after[2] == random.random()
+
+
+def test_new_images_follow_the_samplers_epoch_by_epoch():
+    """The count of images a step reads for the first time, as a feature cache sees them: everything in the first
+    epoch, nothing after it (drop_last: the images an epoch leaves out are new when a later epoch reads them)."""
+    loader = DataLoader(list(range(10)), batch_size=4, sampler=EpochShuffleSampler(10, seed=1), drop_last=True)
+    seen, expected = set(), []
+    for epoch in range(3):
+        sampler = EpochShuffleSampler(10, seed=1)
+        sampler.set_epoch(epoch)
+        order = list(sampler)
+        for batch in (order[:4], order[4:8]):
+            expected.append(len(set(batch) - seen))
+            seen.update(batch)
+    assert expected[:2] == [4, 4] and sum(expected[2:]) == 1  # epoch 1 reads one of the two epoch 0 left out
+    assert new_images_per_step(loader, 0, 6, per_epoch=2) == expected
+    assert new_images_per_step(loader, 2, 2, per_epoch=2) == [4, 4]  # a resumed run's cache starts empty
+    assert new_images_per_step(loader, 0, 3, per_epoch=1)[:1] == [4]  # limit_train_batches: 1 batch an epoch
