@@ -35,6 +35,7 @@ seed: 0
 ckpt: null             # checkpoint path (task=test | predict | export | active; resume for task=train)
 optimized_metric: null # a metric name: sweeps (Optuna) optimise its class mean from metrics.json
 resume: false          # task=train: continue the newest unfinished run of this experiment
+estimate: true         # task=train: first log each phase's expected time (pico_lab/phase_estimate.py)
 reuse:                 # sweep jobs: copy a finished job of these sweep dirs whose config equals this job's
   from: []             # e.g. [outputs/reference/baselines] (ablation (d) = the comparison's PiCo job); see pico_lab/reuse.py
   ignore: [experiment_name, ablation_variant]   # label keys, compared neither way
@@ -48,8 +49,18 @@ module:                # arguments of pico_lab.models.module.AnomalyModule besid
 
 bench:
   suites: []           # empty: every registered suite
-  repeats: 5          # timed calls per measurement
-  rounds: 3           # suite inference: best of this many rounds that time the compared models in turn
+  # Adaptive repeats (pico_lab/bench/timing.py): a measurement takes at least min_repeats timed rounds and stops
+  # once its last min_repeats agree within `spread` (slowest/fastest - 1), after `repeats` rounds at the latest;
+  # rows report `rounds` and `spread_%`.
+  repeats: 5           # most timed rounds per measurement
+  min_repeats: 2        # 2 agreeing rounds (medians: 3; the roofline's GEMMs: 5)
+  spread: 0.05
+  rounds: 3            # most interleaved rounds of the side-by-side medians (training vs anomalib, patchcore)
+  calls_per_round: 2   # suite inference: calls of each compared function per interleaved round (224 px)
+  roofline:            # suite roofline: FLOPs / time of each phase as a fraction of this run's dense GEMM rate
+    models: [pico, dinomaly]
+    profile_below: 0.6   # rows under this fraction list their top operators (self CPU time) in bench.md
+    top_operators: 6
   patchcore:           # suite patchcore: fit + inference of ours and anomalib's on one class of random images
     train_images: 32     # 32 x 784 patches: anomalib's coreset takes ~25 s per round (64: ~100 s)
     test_images: 16

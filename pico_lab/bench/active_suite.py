@@ -4,7 +4,7 @@ Every case runs the full budget (tau = -inf, so the loop never stops early): res
 light, grasp), 4 observations and 3 physics moves chosen by ``uncertainty_greedy``. Per move the
 wall time splits into IK (mink), physics (``drive_to``), rendering and model inference; the
 simulated settle time and the final orientation error are reported too. The model is PiCo at
-224 px (bf16 autocast) — ``bench.active_ckpt=PATH`` uses a trained checkpoint, otherwise the
+224 px (the run's precision) — ``bench.active_ckpt=PATH`` uses a trained checkpoint, otherwise the
 untrained default model (the same network, so the same cost). Also: hard-case generation cost
 per surveyed object, and the projected wall time of a 200-case evaluation of one policy.
 """
@@ -17,6 +17,7 @@ import time
 import numpy as np
 from omegaconf import DictConfig
 
+from pico_lab.bench import run_precision
 from pico_lab.registry import register
 
 
@@ -32,6 +33,7 @@ def _module(cfg: DictConfig):
         return load_module(cfg.bench.active_ckpt), "checkpoint"
     composed = compose_config(
         [
+            f"precision={run_precision(cfg)}",
             "model=pico",
             "data=pico_sim",
             "data.image_size=224",
@@ -58,7 +60,7 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     n_cases = int(cfg.bench.get("active_cases", max(int(cfg.bench.repeats), 2)))
     categories = list(cfg.bench.get("active_categories", ["Car", "Cube", "Ring"]))
     module, source = _module(cfg)
-    scorer = ModelScorer(module, 224, 256, "bf16")
+    scorer = ModelScorer(module, 224, 256, run_precision(cfg))
     inference: list[float] = []
     score = scorer.score
 

@@ -142,8 +142,11 @@ class AnomalibDinomaly(AnomalyModel):
         with torch.no_grad():
             out = self.model(self._input(batch["image"]))
         maps = F.interpolate(out.anomaly_map.float(), size=size, mode="bilinear", align_corners=False)
-        return {"anomaly_map": maps, "pred_score": out.pred_score.float().flatten(),
-                "uncertainty": maps.flatten(1).mean(dim=1)}
+        return {
+            "anomaly_map": maps,
+            "pred_score": out.pred_score.float().flatten(),
+            "uncertainty": maps.flatten(1).mean(dim=1),
+        }
 
 
 def anomalib_warm_cosine(optimizer: torch.optim.Optimizer, total_steps: int | None = None):

@@ -111,8 +111,12 @@ class AnomalibPatchCore(AnomalyModel):
                 torch.manual_seed(self.seed * 1_000_003 + zlib.crc32(name.encode()))
                 model.subsample_embedding(self.coreset_ratio)
             model.eval()
-            log.info("anomalib patchcore: class %s bank %d in %.1f s", name, len(model.memory_bank),
-                     time.perf_counter() - begin)
+            log.info(
+                "anomalib patchcore: class %s bank %d in %.1f s",
+                name,
+                len(model.memory_bank),
+                time.perf_counter() - begin,
+            )
 
     def forward(self, batch: dict) -> dict[str, Tensor]:
         return self.predict(batch)

@@ -6,7 +6,8 @@ the ``timm_file`` architectures the baselines publish with (DINOv2 ViT-B/14-reg4
 WideResNet50-2 for RD++/MSFlow), the same wrapper around a randomly initialised timm model —
 their weight files are not on this machine and speed does not depend on weight values.
 Options (``+bench.KEY=...``): ``backbone_batch`` (8), ``backbone_image_size`` (224),
-``backbone_names`` (all rows' names), ``repeats`` (timed batches after one warm-up batch).
+``backbone_names`` (all rows' names); timed batches after one warm-up batch until the last ``bench.min_repeats``
+agree within ``bench.spread``, at most ``bench.repeats`` (:mod:`pico_lab.bench.timing`).
 ``value`` is batch / median batch time, ``best`` batch / fastest batch time; ``load_avg_1m`` is the
 machine's load when the row started (other processes share the CPU cores: compare rows with low load).
 """
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import os
 import statistics
-import time
 from collections.abc import Callable
 
 import timm
@@ -27,6 +27,7 @@ from pico_lab.backbones.base import PRECISIONS, FrozenBackbone
 from pico_lab.backbones.cnn import CNNPyramid
 from pico_lab.backbones.vit import DINOMALY_LAYERS, ViTTokens
 from pico_lab.bench import rate
+from pico_lab.bench.timing import Repeats, time_until_settled, timing_columns
 from pico_lab.registry import register
 
 
@@ -64,21 +65,16 @@ def _specs(cache_dir: str | None) -> dict[str, tuple[str, Callable[[str], Frozen
     }
 
 
-def batch_seconds(backbone: FrozenBackbone, images: torch.Tensor, repeats: int) -> list[float]:
-    """Wall-clock seconds of each of ``repeats`` batches of ``backbone(images)``, after one warm-up batch."""
-    times = []
+def batch_seconds(backbone: FrozenBackbone, images: torch.Tensor, rule: Repeats) -> list[float]:
+    """Wall-clock seconds of each timed batch of ``backbone(images)`` (until ``rule`` settles), after one warm-up."""
     with torch.inference_mode():
         backbone(images)
-        for _ in range(repeats):
-            start = time.perf_counter()
-            backbone(images)
-            times.append(time.perf_counter() - start)
-    return times
+        return time_until_settled(lambda: backbone(images), rule)
 
 
 @register("bench", "backbones")
 def backbone_throughput(cfg: DictConfig) -> list[dict]:
-    repeats = max(1, int(OmegaConf.select(cfg, "bench.repeats", default=5)))
+    rule = Repeats.from_cfg(cfg)
     batch = int(OmegaConf.select(cfg, "bench.backbone_batch", default=8))
     size = int(OmegaConf.select(cfg, "bench.backbone_image_size", default=224))
     cache_dir = OmegaConf.select(cfg, "paths.cache_dir", default=None)
@@ -94,7 +90,7 @@ def backbone_throughput(cfg: DictConfig) -> list[dict]:
         for precision in PRECISIONS:
             backbone = build(precision)
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-            times = batch_seconds(backbone, images, repeats)
+            times = batch_seconds(backbone, images, rule)
             rows.append(
                 {
                     "suite": "backbones",
@@ -108,6 +104,7 @@ def backbone_throughput(cfg: DictConfig) -> list[dict]:
                     "weights": weights,
                     "threads": torch.get_num_threads(),
                     "load_avg_1m": round(load, 2),
+                    **timing_columns(times, rule),
                 }
             )
             del backbone

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import time
-
 from omegaconf import DictConfig
 
+from pico_lab.bench.timing import Repeats, time_until_settled, timing_columns
 from pico_lab.registry import register
 
 
@@ -13,9 +12,15 @@ from pico_lab.registry import register
 def config_composition(cfg: DictConfig) -> list[dict]:
     from pico_lab.configs import compose_config
 
-    repeats = int(cfg.bench.get("repeats", 5))
-    start = time.perf_counter()
-    for _ in range(repeats):
-        compose_config(["+experiment=smoke"])
-    seconds = (time.perf_counter() - start) / repeats
-    return [{"suite": "config", "name": "compose +experiment=smoke", "value": round(seconds * 1000, 2), "unit": "ms"}]
+    rule = Repeats.from_cfg(cfg)
+    compose_config(["+experiment=smoke"])  # warm-up: imports, the config search path
+    seconds = time_until_settled(lambda: compose_config(["+experiment=smoke"]), rule)
+    return [
+        {
+            "suite": "config",
+            "name": "compose +experiment=smoke, best round",
+            "value": round(min(seconds) * 1000, 2),
+            "unit": "ms",
+            **timing_columns(seconds, rule),
+        }
+    ]

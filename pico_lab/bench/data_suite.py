@@ -35,12 +35,14 @@ def data_suite(cfg: DictConfig) -> list[dict]:
     from pico_lab.sim.dataset import SimDatasetConfig, generate
 
     knobs = dict(cfg.bench.get("data") or {})
-    sim = SimDatasetConfig.from_dict({
-        "name": "bench",
-        "categories": list(knobs.get("categories", ["Car", "Cube"])),
-        "good_objects": int(knobs.get("good_objects", 3)),
-        "ng_objects": int(knobs.get("ng_objects", 3)),
-    })
+    sim = SimDatasetConfig.from_dict(
+        {
+            "name": "bench",
+            "categories": list(knobs.get("categories", ["Car", "Cube"])),
+            "good_objects": int(knobs.get("good_objects", 3)),
+            "ng_objects": int(knobs.get("ng_objects", 3)),
+        }
+    )
     per_object = len(sim.views) * len(sim.illuminations)
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -53,27 +55,54 @@ def data_suite(cfg: DictConfig) -> list[dict]:
             times = [t for c, t in stamps if c == category]
             steady_images += (len(times) - 1) * per_object  # from the first finished object to the last
             steady_seconds += times[-1] - times[0]
-        common = {"suite": "data", "image_size": sim.image_size, "shadow_size": sim.shadow_size,
-                  "illuminations": "+".join(sim.illuminations), "load_avg_1min": _load()}
-        rows.append({**common, "name": "render + PNG write (steady)", "value": rate(steady_images / steady_seconds),
-                     "unit": "images/s", "images": steady_images})
-        rows.append({**common, "name": "render + PNG write incl. setup", "value": rate(manifest["num_images"] / total),
-                     "unit": "images/s", "images": manifest["num_images"]})
+        common = {
+            "suite": "data",
+            "image_size": sim.image_size,
+            "shadow_size": sim.shadow_size,
+            "illuminations": "+".join(sim.illuminations),
+            "load_avg_1min": _load(),
+        }
+        rows.append(
+            {
+                **common,
+                "name": "render + PNG write (steady)",
+                "value": rate(steady_images / steady_seconds),
+                "unit": "images/s",
+                "images": steady_images,
+            }
+        )
+        rows.append(
+            {
+                **common,
+                "name": "render + PNG write incl. setup",
+                "value": rate(manifest["num_images"] / total),
+                "unit": "images/s",
+                "images": manifest["num_images"],
+            }
+        )
         with tempfile.TemporaryDirectory() as tmp2:
             start = time.perf_counter()
             parallel = generate(sim, Path(tmp2), processes=2)
             seconds = time.perf_counter() - start
         assert parallel["files"] == manifest["files"], "parallel rendering changed the bytes"
-        rows.append({**common, "name": "render + PNG write incl. setup, 2 processes",
-                     "value": rate(parallel["num_images"] / seconds), "unit": "images/s",
-                     "images": parallel["num_images"], "load_avg_1min": _load()})
+        rows.append(
+            {
+                **common,
+                "name": "render + PNG write incl. setup, 2 processes",
+                "value": rate(parallel["num_images"] / seconds),
+                "unit": "images/s",
+                "images": parallel["num_images"],
+                "load_avg_1min": _load(),
+            }
+        )
         train, test = scan_m2ad(tmp)
         records = train + test
         dataset = ImageDataset(records, image_size=224, mask_size=256)
         epochs = int(knobs.get("read_epochs", 2))
         for workers in (0, 2):
-            loader = DataLoader(dataset, batch_size=16, shuffle=True, num_workers=workers,
-                                persistent_workers=workers > 0)
+            loader = DataLoader(
+                dataset, batch_size=16, shuffle=True, num_workers=workers, persistent_workers=workers > 0
+            )
             next(iter(loader))  # start workers outside the timing
             start = time.perf_counter()
             count = 0
@@ -81,7 +110,14 @@ def data_suite(cfg: DictConfig) -> list[dict]:
                 for batch in loader:
                     count += len(batch["image"])
             seconds = time.perf_counter() - start
-            rows.append({"suite": "data", "name": f"read: decode + resize 256->224, {workers} workers",
-                         "value": rate(count / seconds), "unit": "images/s", "images": count,
-                         "load_avg_1min": _load()})
+            rows.append(
+                {
+                    "suite": "data",
+                    "name": f"read: decode + resize 256->224, {workers} workers",
+                    "value": rate(count / seconds),
+                    "unit": "images/s",
+                    "images": count,
+                    "load_avg_1min": _load(),
+                }
+            )
     return rows

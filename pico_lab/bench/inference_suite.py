@@ -1,15 +1,18 @@
 """Suites ``inference`` (pipeline vs encoder images/s, cost vs image size) and ``memory`` (peak RSS).
 
-``inference``: the same batch (8 images), size (224 px) and precision (bf16 encoder; bf16 autocast
-for the rest) for the encoder's full forward (all 12 ViT blocks) and for the whole PiCo and
+``inference``: the same batch (8 images), size (224 px) and precision (the run's, :func:`pico_lab.bench.run_precision`:
+the encoder at it, bf16 autocast for the rest where it is bf16) for the encoder's full forward (all 12 ViT blocks)
+and for the whole PiCo and
 Dinomaly pipelines (Stage I, encoder to block 9, bottleneck, 8 decoder blocks, map at 256 px,
 Gaussian, top-1 % score). The ratio pipeline / encoder is the target (anomalib: 0.53 here; ≥ 0.6).
 Side by side, same images and autocast: anomalib's own Dinomaly (``DinomalyModel``, eval: map and
 score) on the same weights, its encoder alone, their ratio and ours / anomalib's
 (:mod:`pico_lab.bench.anomalib_dinomaly`; optional extra ``bench``, else one row says it is missing).
 Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3,
-Dinomaly) and softmax decoders. Every figure is the best of ``bench.rounds`` rounds that time the
-compared functions in turn (:func:`best_throughputs`), so the ratios compare like with like.
+Dinomaly) and softmax decoders. Every figure is the best of interleaved rounds that time the compared functions in
+turn (:func:`best_throughputs`; ``bench.calls_per_round`` calls each at 224 px, one at the other sizes), so the ratios
+compare like with like; rounds stop once every function's last ``bench.min_repeats`` agree within ``bench.spread``
+(:mod:`pico_lab.bench.timing`).
 """
 
 from __future__ import annotations
@@ -25,35 +28,45 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from timm.data import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 
-from pico_lab.bench import rate
+from pico_lab.bench import autocast, rate, run_precision
+from pico_lab.bench.timing import Repeats
 from pico_lab.registry import register
 
 
-def best_throughputs(fns: dict[str, Callable], images: torch.Tensor, repeats: int, rounds: int) -> dict[str, float]:
-    """Images/s of each function: the best of ``rounds`` rounds, each timing every function in turn.
+def best_throughputs(
+    fns: dict[str, Callable], images: torch.Tensor, repeats: int, rounds: int | Repeats, precision: str = "fp32"
+) -> dict[str, float]:
+    """Images/s of each function: the best of the rounds, each timing every function in turn (``repeats`` calls).
 
-    Interleaving makes the ratios robust on a shared machine: a slow spell of the host hits the numerator
-    and the denominator of a ratio alike instead of one of them (measured one after the other, the encoder
-    alone once ran at 19 img/s against 33-37 img/s in the same process minutes later).
+    ``rounds``: a fixed count, or a :class:`~pico_lab.bench.timing.Repeats` rule that stops once every function's
+    last rounds agree. Interleaving makes the ratios robust on a shared machine: a slow spell of the host hits the
+    numerator and the denominator of a ratio alike instead of one of them (measured one after the other, the
+    encoder alone once ran at 19 img/s against 33-37 img/s in the same process minutes later).
     """
-    best = dict.fromkeys(fns, 0.0)
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+    rule = rounds if isinstance(rounds, Repeats) else Repeats(int(rounds), int(rounds), 0.0)
+    seconds: dict[str, list[float]] = {name: [] for name in fns}
+    with torch.no_grad(), autocast(precision):
         for fn in fns.values():
             fn(images)  # warm-up
-        for _ in range(rounds):
+        while not all(rule.settled(s) for s in seconds.values()):
             for name, fn in fns.items():
                 start = time.perf_counter()
                 for _ in range(repeats):
                     fn(images)
-                best[name] = max(best[name], repeats * images.shape[0] / (time.perf_counter() - start))
-    return best
+                seconds[name].append(time.perf_counter() - start)
+    return {name: repeats * images.shape[0] / min(s) for name, s in seconds.items()}
 
 
 def _model(cfg: DictConfig, overrides: list[str]):
     from pico_lab.configs import compose_config
 
-    composed = compose_config(
-        [*overrides, f"paths.output_dir={cfg.paths.output_dir}", f"paths.cache_dir={cfg.paths.cache_dir}"]
+    composed = compose_config(  # at the run's precision; an explicit override in ``overrides`` still wins
+        [
+            f"precision={run_precision(cfg)}",
+            *overrides,
+            f"paths.output_dir={cfg.paths.output_dir}",
+            f"paths.cache_dir={cfg.paths.cache_dir}",
+        ]
     )
     return instantiate(composed.model, _convert_="all").eval()
 
@@ -110,14 +123,15 @@ def anomalib_rows(label: str, speeds: dict[str, float], size: int) -> list[dict]
 
 @register("bench", "inference")
 def inference_throughput(cfg: DictConfig) -> list[dict]:
-    repeats, rounds, batch = int(cfg.bench.get("repeats", 5)), int(cfg.bench.get("rounds", 3)), 8
+    repeats, batch, precision = int(cfg.bench.get("calls_per_round", 2)), 8, run_precision(cfg)
+    rounds = Repeats.from_cfg(cfg)
     generator = torch.Generator().manual_seed(0)
     images = torch.rand(batch, 3, 224, 224, generator=generator)
     from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus
 
     mask = torch.zeros(batch, 1, 256, 256)
     fns: dict[str, Callable] = {
-        "encoder": Dinov2ViTS14ImgFocus(layers=list(range(12)), precision="bf16", cache_dir=cfg.paths.cache_dir)
+        "encoder": Dinov2ViTS14ImgFocus(layers=list(range(12)), precision=precision, cache_dir=cfg.paths.cache_dir)
     }
     for name in ("pico", "dinomaly"):
         model = _model(cfg, [f"model={name}"])
@@ -125,11 +139,12 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
     anomalib = anomalib_functions(cfg.paths.cache_dir)
     if anomalib is not None:
         fns.update(anomalib[1])
-    speeds = best_throughputs(fns, images, repeats, rounds)
+    speeds = best_throughputs(fns, images, repeats, rounds, precision)
     rows = [
         {
             "suite": "inference",
-            "name": f"encoder full forward (12 blocks), 224 px, best of {rounds} interleaved rounds",
+            "name": f"encoder full forward (12 blocks), 224 px, best of {rounds.min_repeats}-{rounds.max_repeats} "
+            "interleaved rounds",
             "value": rate(speeds["encoder"]),
             "unit": "img/s",
         }
@@ -167,7 +182,7 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
             model = _model(cfg, [*overrides, f"model.input_size={size}"])
             fns[label] = lambda t, m=model: m.predict({"image": t, "mask": torch.zeros(2, 1, 256, 256)})
         x = torch.rand(2, 3, size, size, generator=generator)
-        for label, speed in best_throughputs(fns, x, max(1, repeats // 2), rounds).items():
+        for label, speed in best_throughputs(fns, x, 1, rounds, precision).items():
             rows.append(
                 {
                     "suite": "inference",

@@ -4,7 +4,7 @@ The maps are smooth noise plus a blurred bump of random strength on elliptical d
 cover about 1.5 % of all pixels (about 60 % of the maps have 1–3 blobs), the regime of M2AD.
 Settings under ``bench.metrics`` (all optional): ``num_maps`` (2000), ``size`` (256),
 ``seed`` (0), ``legacy`` (true), ``dtypes`` ([float32, float16]), ``repeats`` (bench.repeats, at most 3;
-exact timings report the best run).
+exact timings report the best run; runs stop early once the last ``bench.min_repeats`` agree within ``bench.spread``).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig
 
+from pico_lab.bench.timing import Repeats
 from pico_lab.metrics.aupro import aupro, aupro_legacy
 from pico_lab.registry import register
 
@@ -62,11 +63,15 @@ def metrics_suite(cfg: DictConfig) -> list[dict]:
     def row(name: str, value: float, unit: str) -> None:
         rows.append({"suite": "metrics", "name": name, "value": value, "unit": unit, **context})
 
-    repeats = int(opts.get("repeats", cfg.bench.get("repeats", 3)))
+    most = max(1, min(int(opts.get("repeats", cfg.bench.get("repeats", 3))), 3))
+    base = Repeats.from_cfg(cfg)
+    rule = Repeats(min(base.min_repeats, most), most, base.spread)
     exact32, exact32_time = None, None
     for dtype in list(opts.get("dtypes", ["float32", "float16"])):
         typed = maps.astype(dtype)
-        runs = [_timed(aupro, typed, masks) for _ in range(max(1, min(repeats, 3)))]
+        runs: list[tuple[float, float]] = []
+        while not rule.settled([s for _, s in runs]):
+            runs.append(_timed(aupro, typed, masks))
         value, seconds = runs[0][0], min(s for _, s in runs)
         if dtype == "float32":
             exact32, exact32_time = value, seconds

@@ -3,8 +3,9 @@
 One class of ``bench.patchcore.train_images`` training and ``test_images`` test images (random, 224 px:
 the cost depends only on the patch and bank counts), the side-by-side configuration of
 ``outputs/reference/patchcore_vs_anomalib/``: EfficientNet-Lite0 stride 8 + 16 in fp32 for both, coreset
-ratio 0.1, 9 re-weighting neighbours. Each model is fitted and run ``bench.rounds`` times in turn
-(interleaved); the median is reported; glibc's mmap threshold is pinned first (:func:`pin_mmap_threshold`).
+ratio 0.1, 9 re-weighting neighbours. Each model is fitted and run in turn (interleaved rounds: at least
+3 (a median), until every model's last fits agree within ``bench.spread``, at most ``bench.rounds``); the
+median is reported; glibc's mmap threshold is pinned first (:func:`pin_mmap_threshold`).
 anomalib's rows need the ``bench`` extra.
 """
 
@@ -19,6 +20,7 @@ from omegaconf import DictConfig
 
 from pico_lab.bench import rate
 from pico_lab.bench.anomalib_dinomaly import INSTALL_HINT, anomalib_available
+from pico_lab.bench.timing import Repeats, timing_columns
 from pico_lab.registry import register
 
 #: Our model in the side-by-side configuration (conf/model/patchcore.yaml with these overrides).
@@ -49,8 +51,11 @@ def pin_mmap_threshold(size: int = 1 << 20) -> bool:
 def _images(count: int, seed: int) -> list[dict]:
     generator = torch.Generator().manual_seed(seed)
     return [
-        {"image": torch.rand(min(16, count - s), 3, 224, 224, generator=generator),
-         "category": ["bench"] * min(16, count - s), "mask": torch.zeros(min(16, count - s), 1, 256, 256)}
+        {
+            "image": torch.rand(min(16, count - s), 3, 224, 224, generator=generator),
+            "category": ["bench"] * min(16, count - s),
+            "mask": torch.zeros(min(16, count - s), 1, 256, 256),
+        }
         for s in range(0, count, 16)
     ]
 
@@ -78,7 +83,10 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
 
         factories["anomalib 2.7"] = lambda: AnomalibPatchCore(categories=["bench"], seed=0)
     timings: dict[str, list[tuple[float, float]]] = {name: [] for name in factories}
-    for _ in range(max(1, int(cfg.bench.get("rounds", 3)))):
+    base = Repeats.from_cfg(cfg)
+    most = max(1, int(cfg.bench.get("rounds", 3)))
+    rule = Repeats(min(max(3, base.min_repeats), most), most, base.spread)  # a median: 3 rounds unless capped
+    while not all(rule.settled([fit for fit, _ in values]) for values in timings.values()):
         for name, make in factories.items():
             timings[name].append(_time(make(), train, test))
     images = sum(len(b["image"]) for b in train)
@@ -86,17 +94,34 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
     for name, values in timings.items():
         fit = statistics.median(v[0] for v in values)
         images_per_s = statistics.median(v[1] for v in values)
-        common = {"suite": "patchcore", "images": images, "mmap_threshold_pinned": pinned}
+        common = {
+            "suite": "patchcore",
+            "images": images,
+            "mmap_threshold_pinned": pinned,
+            **timing_columns([fit for fit, _ in values], rule),
+        }
         rows.append({**common, "name": f"{name}: fit (features + coreset)", "value": round(fit, 2), "unit": "s"})
         rows.append({**common, "name": f"{name}: inference", "value": rate(images_per_s), "unit": "img/s"})
     if "anomalib 2.7" in timings:
         ours, theirs = timings["ours"], timings["anomalib 2.7"]
         fit_ratio = statistics.median(v[0] for v in theirs) / statistics.median(v[0] for v in ours)
         infer_ratio = statistics.median(v[1] for v in ours) / statistics.median(v[1] for v in theirs)
-        rows.append({"suite": "patchcore", "name": "fit: anomalib time / ours", "value": round(fit_ratio, 2),
-                     "unit": "ratio (target ≥ 1)"})
-        rows.append({"suite": "patchcore", "name": "inference: ours / anomalib img/s", "value": round(infer_ratio, 2),
-                     "unit": "ratio (target ≥ 1)"})
+        rows.append(
+            {
+                "suite": "patchcore",
+                "name": "fit: anomalib time / ours",
+                "value": round(fit_ratio, 2),
+                "unit": "ratio (target ≥ 1)",
+            }
+        )
+        rows.append(
+            {
+                "suite": "patchcore",
+                "name": "inference: ours / anomalib img/s",
+                "value": round(infer_ratio, 2),
+                "unit": "ratio (target ≥ 1)",
+            }
+        )
     else:
         rows.append({"suite": "patchcore", "name": "anomalib rows skipped", "value": INSTALL_HINT, "unit": ""})
     return rows

@@ -1,8 +1,8 @@
 """Suite ``training_scale``: how training cost grows with work, linear (LA3) against softmax attention.
 
 The PiCo pipeline with its LA3 decoder and the same pipeline with the softmax-attention decoder
-(``stage/decoder@model.decoder=softmax_attention``), trained as in the ``training`` suite (bf16
-autocast, one AdamW step per batch, Stage I frozen), on synthetic batches:
+(``stage/decoder@model.decoder=softmax_attention``), trained as in the ``training`` suite (the run's
+precision, one AdamW step per batch, Stage I frozen), on synthetic batches:
 
 - more data: one training pass over 1×, 2×, 4× a base number of batches (``base_batches`` of
   ``batch_size`` images at ``data_size`` px) without the feature cache, so every pass runs the frozen encoder
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from omegaconf import DictConfig
 
+from pico_lab.bench import run_precision
 from pico_lab.bench.inference_suite import _model
 from pico_lab.bench.training_suite import (
     _batches,
@@ -41,16 +42,16 @@ def _row(name: str, value: float, unit: str, digits: int = 1) -> dict:
     return {"suite": "training_scale", "name": name, "value": round(value, digits), "unit": unit}
 
 
-def _data_rows(model, optimizer, settings, label: str) -> list[dict]:
+def _data_rows(model, optimizer, settings, label: str, precision: str) -> list[dict]:
     base, batch_size, size = int(settings.base_batches), int(settings.batch_size), int(settings.data_size)
     multiples = [int(k) for k in settings.data_multiples]
     model.input_size = size
     batches = _batches(base * max(multiples), batch_size, size)
-    _epoch(model, optimizer, batches[:1], _losses)  # warm-up
+    _epoch(model, optimizer, batches[:1], _losses, precision)  # warm-up
     rows, seconds = [], {}
     for k in multiples:
         n = base * k * batch_size
-        seconds[k] = n / _epoch(model, optimizer, batches[: base * k], _losses)
+        seconds[k] = n / _epoch(model, optimizer, batches[: base * k], _losses, precision)
         what = f"{label}: training pass over {k}× data ({base * k} batches of {batch_size}, {size} px)"
         rows += [_row(f"{what}, time", seconds[k], "s", 2), _row(f"{what}, per sample", 1000 * seconds[k] / n, "ms")]
     lo, hi = min(multiples), max(multiples)
@@ -59,17 +60,17 @@ def _data_rows(model, optimizer, settings, label: str) -> list[dict]:
     return rows
 
 
-def _token_rows(model, optimizer, settings, label: str) -> list[dict]:
+def _token_rows(model, optimizer, settings, label: str, precision: str) -> list[dict]:
     n_batches, batch_size = int(settings.token_batches), int(settings.token_batch_size)
     sizes = [int(s) for s in settings.sizes]
     rows, per_sample, tokens = [], {}, {}
     for size in sizes:
         model.input_size = size  # nothing in the pipeline depends on the size but this resize target
         batches = _batches(n_batches, batch_size, size)
-        _epoch(model, optimizer, batches[:1], _losses)  # warm-up at this size
-        whole = 1000 / _epoch(model, optimizer, batches, _losses)
+        _epoch(model, optimizer, batches[:1], _losses, precision)  # warm-up at this size
+        whole = 1000 / _epoch(model, optimizer, batches, _losses, precision)
         _precompute_features(model, batches)
-        alone = 1000 / _epoch(model, optimizer, batches, _decoder_only)
+        alone = 1000 / _epoch(model, optimizer, batches, _decoder_only, precision)
         per_sample[size] = {"whole step": whole, "bottleneck + decoder alone": alone}
         grid_h, grid_w = model.backbone.grid(size, size)
         tokens[size] = grid_h * grid_w
@@ -92,12 +93,13 @@ def _token_rows(model, optimizer, settings, label: str) -> list[dict]:
 @register("bench", "training_scale")
 def training_scale(cfg: DictConfig) -> list[dict]:
     settings = cfg.bench.training_scale
+    precision = run_precision(cfg)
     data_rows: list[dict] = []
     token_rows: list[dict] = []
     for label, overrides in DECODERS:
         model = _model(cfg, overrides)
         model.use_feature_cache = False  # every pass pays the encoder, as a first epoch does
         optimizer = _for_training(model)
-        data_rows += _data_rows(model, optimizer, settings, label)
-        token_rows += _token_rows(model, optimizer, settings, label)
+        data_rows += _data_rows(model, optimizer, settings, label, precision)
+        token_rows += _token_rows(model, optimizer, settings, label, precision)
     return data_rows + token_rows

@@ -1,12 +1,14 @@
 """Suite ``training``: training samples/s of PiCo and Dinomaly with and without the feature cache.
 
-Same batch (8 images at 224 px), same precision (bf16 autocast for the trainable part, the encoder in
-its own bf16), one optimiser step per batch. With the cache, passes after the first should cost
-what a bottleneck + decoder step alone costs (the "decoder only" row: features precomputed).
+Same batch (8 images at 224 px), same precision (the run's, :func:`pico_lab.bench.run_precision`: where it is
+bf16, bf16 autocast for the trainable part and the encoder in its own bf16), one optimiser step per batch.
+With the cache, passes after the first should cost what a bottleneck + decoder step alone costs (the "decoder
+only" row: features precomputed).
 
 With the ``bench`` extra, anomalib 2.7's Dinomaly (``model=anomalib_dinomaly``: its bottleneck, decoder and
-loss on our ViT-S/14 weights) trains on the same batches in the same run: ``bench.rounds`` interleaved rounds
-(ours without the cache, ours with a warm cache, anomalib's), the median of each; one optimiser
+loss on our ViT-S/14 weights) trains on the same batches in the same run, at the same precision: interleaved rounds
+(ours without the cache, ours with a warm cache, anomalib's; at least ``bench.min_repeats``, until the last ones
+agree within ``bench.spread``, at most ``bench.rounds``), the median of each; one optimiser
 (``torch.optim.AdamW``) for both, so only the models differ.
 """
 
@@ -18,6 +20,8 @@ import time
 import torch
 from omegaconf import DictConfig
 
+from pico_lab.bench import autocast, run_precision
+from pico_lab.bench.timing import Repeats
 from pico_lab.registry import register
 
 
@@ -40,10 +44,10 @@ def _batches(n_batches: int, batch_size: int, size: int) -> list[dict]:
     return batches
 
 
-def _epoch(model, optimizer, batches: list[dict], step_fn) -> float:
+def _epoch(model, optimizer, batches: list[dict], step_fn, precision: str) -> float:
     start = time.perf_counter()
     for batch in batches:
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with autocast(precision):
             loss = sum(step_fn(model, batch).values())
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -90,19 +94,20 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
     from pico_lab.bench.inference_suite import _model
 
     n_batches, batch_size = int(cfg.bench.get("train_batches", 6)), 8
+    precision = run_precision(cfg)
     rows = []
     for name in cfg.bench.get("train_models", ["pico", "dinomaly"]):
         model = _model(cfg, [f"model={name}"])
         optimizer = _for_training(model)
         batches = _batches(n_batches, batch_size, 224)
-        _epoch(model, optimizer, batches[:1], _losses)  # warm-up
+        _epoch(model, optimizer, batches[:1], _losses, precision)  # warm-up
         model.use_feature_cache = False
-        no_cache = _epoch(model, optimizer, batches, _losses)
+        no_cache = _epoch(model, optimizer, batches, _losses, precision)
         model.use_feature_cache = True
-        first = _epoch(model, optimizer, batches, _losses)
-        cached = _epoch(model, optimizer, batches, _losses)
+        first = _epoch(model, optimizer, batches, _losses, precision)
+        cached = _epoch(model, optimizer, batches, _losses, precision)
         _precompute_features(model, batches)
-        alone = _epoch(model, optimizer, batches, _decoder_only)
+        alone = _epoch(model, optimizer, batches, _decoder_only, precision)
         for label, value in (
             ("no cache", no_cache),
             ("cache, first epoch", first),
@@ -130,27 +135,40 @@ def anomalib_training_rows(cfg: DictConfig, n_batches: int, batch_size: int) -> 
 
     if not anomalib_available():
         return []
+    precision = run_precision(cfg)
     ours = _model(cfg, ["model=dinomaly"])
     theirs = AnomalibDinomaly(input_size=224, cache_dir=cfg.paths.cache_dir)
     optimizers = {"ours": _for_training(ours), "anomalib": _for_training(theirs)}
     batches = _batches(n_batches, batch_size, 224)
     ours.use_feature_cache = True
-    _epoch(ours, optimizers["ours"], batches, _losses)  # fills the cache (and warms up)
-    _epoch(theirs, optimizers["anomalib"], batches[:1], _losses)
+    _epoch(ours, optimizers["ours"], batches, _losses, precision)  # fills the cache (and warms up)
+    _epoch(theirs, optimizers["anomalib"], batches[:1], _losses, precision)
     timed: dict[str, list[float]] = {"ours, no cache": [], "ours, cache": [], "anomalib": []}
-    for _ in range(max(3, int(cfg.bench.get("rounds", 3)))):
+    base = Repeats.from_cfg(cfg)  # a median needs 3 rounds: at least 3, at most bench.rounds
+    rule = Repeats(max(3, base.min_repeats), max(3, base.min_repeats, int(cfg.bench.get("rounds", 3))), base.spread)
+    while not all(rule.settled([1 / v for v in values]) for values in timed.values()):
         ours.use_feature_cache = False
-        timed["ours, no cache"].append(_epoch(ours, optimizers["ours"], batches, _losses))
+        timed["ours, no cache"].append(_epoch(ours, optimizers["ours"], batches, _losses, precision))
         ours.use_feature_cache = True
-        timed["ours, cache"].append(_epoch(ours, optimizers["ours"], batches, _losses))
-        timed["anomalib"].append(_epoch(theirs, optimizers["anomalib"], batches, _losses))
+        timed["ours, cache"].append(_epoch(ours, optimizers["ours"], batches, _losses, precision))
+        timed["anomalib"].append(_epoch(theirs, optimizers["anomalib"], batches, _losses, precision))
     median = {k: statistics.median(v) for k, v in timed.items()}
     rows = [
-        {"suite": "training", "name": f"Dinomaly vs anomalib 2.7: {label} (median of {len(timed[label])} rounds)",
-         "value": round(value, 1), "unit": "samples/s"}
+        {
+            "suite": "training",
+            "name": f"Dinomaly vs anomalib 2.7: {label} (median of {len(timed[label])} rounds)",
+            "value": round(value, 1),
+            "unit": "samples/s",
+        }
         for label, value in median.items()
     ]
     for label, target in (("ours, no cache", "≥ 1.0"), ("ours, cache", "≥ 1.5")):
-        rows.append({"suite": "training", "name": f"Dinomaly vs anomalib 2.7: {label} / anomalib",
-                     "value": round(median[label] / median["anomalib"], 3), "unit": f"ratio (target {target})"})
+        rows.append(
+            {
+                "suite": "training",
+                "name": f"Dinomaly vs anomalib 2.7: {label} / anomalib",
+                "value": round(median[label] / median["anomalib"], 3),
+                "unit": f"ratio (target {target})",
+            }
+        )
     return rows

@@ -1,0 +1,75 @@
+"""Adaptive repeats: time a measurement until its last rounds agree, so a quiet machine needs few rounds.
+
+Rule (:class:`Repeats`): at least ``min_repeats`` rounds; stop as soon as the last ``min_repeats`` rounds
+agree within ``spread`` (slowest / fastest - 1 <= spread), and after ``max_repeats`` rounds at the latest.
+The reported figure is the best round (other processes on a shared machine only ever slow a round down,
+as ``timeit`` takes its minimum) and the spread of the last rounds goes beside it, so a row that stopped
+at ``max_repeats`` without agreeing shows a spread above ``spread``.
+Settings: ``bench.min_repeats``, ``bench.repeats`` (the most rounds) and ``bench.spread`` in config.yaml.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from omegaconf import DictConfig, OmegaConf
+
+from pico_lab.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Repeats:
+    """How many timed rounds one measurement takes (see the module docstring)."""
+
+    min_repeats: int = 2
+    max_repeats: int = 5
+    spread: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.min_repeats <= self.max_repeats:
+            raise ConfigError(
+                f"bench.min_repeats={self.min_repeats}, bench.repeats={self.max_repeats}: "
+                "expected 1 <= min_repeats <= repeats"
+            )
+        if self.spread < 0:
+            raise ConfigError(f"bench.spread={self.spread}: expected a fraction >= 0 (0.05 = 5 %)")
+
+    @classmethod
+    def from_cfg(cls, cfg: DictConfig, at_least: int = 1) -> Repeats:
+        """The rule of ``cfg.bench`` (``bench.repeats`` below ``bench.min_repeats`` caps both: ``repeats=1`` is one
+        round); ``at_least`` raises both bounds for a measurement that needs more rounds."""
+        high = max(at_least, int(OmegaConf.select(cfg, "bench.repeats", default=5)))
+        low = min(high, max(at_least, int(OmegaConf.select(cfg, "bench.min_repeats", default=2))))
+        return cls(low, high, float(OmegaConf.select(cfg, "bench.spread", default=0.05)))
+
+    def settled(self, seconds: list[float]) -> bool:
+        """Whether ``seconds`` (the rounds so far, in order) may stop: enough rounds and the last ones agree."""
+        if len(seconds) >= self.max_repeats:
+            return True
+        return len(seconds) >= self.min_repeats and spread(seconds[-self.min_repeats :]) <= self.spread
+
+    def last(self, seconds: list[float]) -> list[float]:
+        """The rounds the stopping rule compared (the last ``min_repeats``)."""
+        return seconds[-self.min_repeats :]
+
+
+def spread(seconds: list[float]) -> float:
+    """Slowest / fastest - 1 of ``seconds`` (0.05: the rounds agree within 5 %)."""
+    return max(seconds) / min(seconds) - 1 if min(seconds) > 0 else float("inf")
+
+
+def time_until_settled(fn: Callable[[], object], rule: Repeats) -> list[float]:
+    """Seconds of each timed call of ``fn`` (no warm-up here: call ``fn`` once before) until ``rule`` settles."""
+    seconds: list[float] = []
+    while not seconds or not rule.settled(seconds):
+        start = time.perf_counter()
+        fn()
+        seconds.append(time.perf_counter() - start)
+    return seconds
+
+
+def timing_columns(seconds: list[float], rule: Repeats) -> dict:
+    """The context columns of a row timed by ``rule``: rounds taken and the spread of the last ones (%)."""
+    return {"rounds": len(seconds), "spread_%": round(100 * spread(rule.last(seconds)), 1)}
