@@ -118,7 +118,7 @@ class ReplayEnv(ActiveEnv):
             from pico_lab.sim.dataset import SimDatasetConfig, ensure_dataset
 
             sim = SimDatasetConfig.from_dict(data["sim"])
-            return str(ensure_dataset(sim, data["data_dir"], int(data.get("render_processes", 1))))
+            return str(ensure_dataset(sim, data["data_dir"], data.get("render_processes", 1)))
         raise EnvError(
             f"replay: the checkpoint's data config ({data.get('_target_')}) names no M2AD-layout root; "
             "set env.root=/path/to/M2AD"

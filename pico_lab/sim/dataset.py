@@ -27,9 +27,10 @@ import dataclasses
 import hashlib
 import json
 import logging
+import os
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -279,12 +280,15 @@ def _progress_path(root: Path, category: str, name: str) -> Path:
 
 
 def _render_categories(cfg: SimDatasetConfig, root: Path, categories: list[str],
-                       on_object: Callable[[dict], None] | None = None) -> int:
-    """Render the unfinished objects of ``categories`` into ``root``; returns how many were rendered."""
+                       on_object: Callable[[dict], None] | None = None,
+                       only: Collection[tuple[str, str]] | None = None) -> int:
+    """Render the unfinished objects of ``categories`` (of those, only the ``(category, object)`` pairs in ``only``
+    when given) into ``root``; returns how many were rendered."""
     from pico_lab.sim.render import make_gl_context
 
     todo_by_category = {
-        c: [p for p in cfg.object_plan(c) if not _progress_path(root, c, p[0]).exists()] for c in categories
+        c: [p for p in cfg.object_plan(c) if not _progress_path(root, c, p[0]).exists()
+            and (only is None or (c, p[0]) in only)] for c in categories
     }
     if not any(todo_by_category.values()):
         return 0
@@ -331,15 +335,16 @@ def _die_with_parent(parent: int) -> None:
 
 
 def _worker_main() -> None:
-    """``python -c`` entry of a render process: argv = config JSON, root, categories (comma-separated), parent
-    pid."""
-    import os
+    """``python -c`` entry of a render process: argv = config JSON, root, objects (comma-separated
+    ``<category>/<object>``), parent pid."""
     import sys
 
     _die_with_parent(int(sys.argv[4]))
     os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread: the processes are the parallelism
-    config, root, categories = sys.argv[1], sys.argv[2], sys.argv[3].split(",")
-    _render_categories(SimDatasetConfig.from_dict(json.loads(config)), Path(root), categories)
+    config, root = sys.argv[1], sys.argv[2]
+    objects = [tuple(item.split("/", 1)) for item in sys.argv[3].split(",")]
+    categories = list(dict.fromkeys(category for category, _ in objects))
+    _render_categories(SimDatasetConfig.from_dict(json.loads(config)), Path(root), categories, only=set(objects))
 
 
 def _exit_on_sigterm(signum: int, frame) -> None:
@@ -348,22 +353,25 @@ def _exit_on_sigterm(signum: int, frame) -> None:
     raise SystemExit("error: rendering stopped by SIGTERM, its workers too; a rerun goes on from the finished objects")
 
 
-def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
+def _render_parallel(cfg: SimDatasetConfig, root: Path, todo: list[tuple[str, str]], processes: int,
                      on_object: Callable[[dict], None] | None) -> int:
-    """Categories spread over ``processes`` child processes; progress records are polled for ``on_object``.
+    """The unfinished objects ``todo`` (``(category, object)``, in plan order) split into ``processes`` contiguous
+    runs, one per child process (so a process opens one or two categories, and more processes than categories
+    still share the work); progress records are polled for ``on_object``. Every object draws from its own
+    generator and a category's renderer carries nothing from one object to the next (what resuming mid-category
+    relies on too), so the bytes do not depend on the split.
 
     Children are plain ``python -c`` processes (not multiprocessing), so callers need no
     ``if __name__ == "__main__"`` guard. They die with this process: killed, it takes them along
     (:func:`_die_with_parent`); interrupted (Ctrl-C, SIGTERM), it kills them before it exits. They run in
     their own process group, so a Ctrl-C reaches only this process (not one traceback per worker).
     """
-    import os
     import signal
     import subprocess
     import sys
     import threading
 
-    chunks = [list(cfg.categories[k::processes]) for k in range(processes)]
+    chunks = [todo[k * len(todo) // processes : (k + 1) * len(todo) // processes] for k in range(processes)]
     seen = {p.name for p in (root / ".progress").glob("*.json")}
     before = len(seen)
     code = "from pico_lab.sim.dataset import _worker_main; _worker_main()"
@@ -372,7 +380,7 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
     children = []
     try:
         for chunk in (c for c in chunks if c):
-            args = [json.dumps(cfg.to_dict()), str(root), ",".join(chunk), str(os.getpid())]
+            args = [json.dumps(cfg.to_dict()), str(root), ",".join(f"{c}/{o}" for c, o in chunk), str(os.getpid())]
             children.append(subprocess.Popen([sys.executable, "-c", code, *args], process_group=0))
         while any(child.poll() is None for child in children):
             time.sleep(0.5)
@@ -390,7 +398,8 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
     failed = [(chunk, child.returncode) for chunk, child in zip(chunks, children) if child.returncode != 0]
     if failed:
-        raise RuntimeError(f"PiCo-Sim render process(es) failed: {failed} (categories, exit code); see their stderr")
+        failed = [(f"{chunk[0][0]}/{chunk[0][1]}..{chunk[-1][0]}/{chunk[-1][1]}", code) for chunk, code in failed]
+        raise RuntimeError(f"PiCo-Sim render process(es) failed: {failed} (objects, exit code); see their stderr")
     for path in sorted((root / ".progress").glob("*.json")):
         if path.name not in seen:
             seen.add(path.name)
@@ -399,13 +408,31 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, processes: int,
     return len(seen) - before
 
 
+def render_processes(value: int | str) -> int:
+    """``data.render_processes``: ``auto`` = the cores this process may run on (``os.sched_getaffinity``, else
+    ``os.cpu_count()``), or a positive int (also as a string, as a command-line override gives it)."""
+    if value == "auto":
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        processes = int(value) if not isinstance(value, bool | float) else 0
+    except (TypeError, ValueError):
+        processes = 0
+    if processes < 1:
+        from pico_lab.errors import ConfigError
+
+        raise ConfigError(f"data.render_processes={value!r}: expected auto (one per core) or a positive integer")
+    return processes
+
+
 def generate(
-    cfg: SimDatasetConfig, root: Path, on_object: Callable[[dict], None] | None = None, processes: int = 1
+    cfg: SimDatasetConfig, root: Path, on_object: Callable[[dict], None] | None = None, processes: int | str = 1
 ) -> dict:
     """Render (or finish rendering) the set into ``root``; returns the manifest. Idempotent.
 
-    ``processes`` > 1 renders categories in parallel processes; the bytes are the same either way.
+    ``processes`` (:func:`render_processes`: ``auto`` or an int) > 1 renders the unfinished objects in that many
+    parallel processes (at most one per object); the bytes are the same either way.
     """
+    processes = render_processes(processes)
     root = Path(root)
     manifest_path = root / "manifest.json"
     config_path = root / "config.json"
@@ -429,11 +456,13 @@ def generate(
     from pico_lab.sim.contact_sheet import write_contact_sheet
 
     start = time.perf_counter()
-    processes = max(1, min(int(processes), len(cfg.categories)))
+    todo = [(c, p[0]) for c in cfg.categories for p in cfg.object_plan(c) if not _progress_path(root, c, p[0]).exists()]
+    processes = max(1, min(processes, len(todo)))
     if processes == 1:
         rendered = _render_categories(cfg, root, list(cfg.categories), on_object)
     else:
-        rendered = _render_parallel(cfg, root, processes, on_object)
+        log.info("rendering %d objects in %d processes", len(todo), processes)
+        rendered = _render_parallel(cfg, root, todo, processes, on_object)
     records: list[dict] = []
     for category in cfg.categories:
         category_records = [json.loads(_progress_path(root, category, p[0]).read_text())
@@ -469,8 +498,10 @@ def _software_versions() -> dict:
     return {"mujoco": mujoco.__version__, "opencv": cv2.__version__, "numpy": np.__version__}
 
 
-def ensure_dataset(cfg: SimDatasetConfig, data_dir: Path, processes: int = 1) -> Path:
-    """The set's directory under ``data_dir``, rendering (or finishing) it first if needed."""
+def ensure_dataset(cfg: SimDatasetConfig, data_dir: Path, processes: int | str = 1) -> Path:
+    """The set's directory under ``data_dir``, rendering (or finishing) it first if needed (``processes``: see
+    :func:`generate`)."""
+    processes = render_processes(processes)  # a bad value is refused even when the set is cached
     root = Path(data_dir) / cfg.directory_name()
     manifest = root / "manifest.json"
     if manifest.exists():

@@ -2,6 +2,7 @@
 
     python -m pico_lab task=make_data data=pico_sim                 # the small set
     python -m pico_lab task=make_data data=pico_sim data/sim=full   # M2AD-like size (hours)
+    python -m pico_lab task=make_data data.render_processes=4        # processes (default auto: one per core)
 
 The set lands in ``${paths.data_dir}/pico_sim_<name>_<confighash>/`` (M2AD layout, manifest,
 contact sheets); the run directory gets ``make_data.json`` with the location and the timing.
@@ -26,7 +27,7 @@ log = logging.getLogger(__name__)
 def make_data(cfg: DictConfig) -> dict:
     """Render, resume or reuse the configured PiCo-Sim set; returns a summary."""
     from pico_lab.data.pico_sim import PicoSimDataModule
-    from pico_lab.sim.dataset import RenderProgress, SimDatasetConfig, generate
+    from pico_lab.sim.dataset import RenderProgress, SimDatasetConfig, generate, render_processes
 
     target = cfg.data.get("_target_")
     wanted = f"{PicoSimDataModule.__module__}.{PicoSimDataModule.__qualname__}"
@@ -42,7 +43,8 @@ def make_data(cfg: DictConfig) -> dict:
     start = time.perf_counter()
     print(f"PiCo-Sim {sim.name!r}: {total} objects, {total * per_object} images -> {root}", flush=True)
     progress = RenderProgress(sim, root)  # log lines: objects done / total, objects/s, ETA
-    manifest = generate(sim, root, on_object=progress, processes=int(cfg.data.get("render_processes", 1)))
+    processes = render_processes(cfg.data.get("render_processes", "auto"))  # auto: one per core
+    manifest = generate(sim, root, on_object=progress, processes=processes)
     seconds = time.perf_counter() - start
     rendered = progress.done - progress.start_done
     summary = {
@@ -52,6 +54,7 @@ def make_data(cfg: DictConfig) -> dict:
         "objects_rendered": rendered,
         "seconds": round(seconds, 1),
         "images_per_second": round(rendered * per_object / seconds, 1) if rendered else None,
+        "render_processes": min(processes, rendered) if rendered else 0,
         "contact_sheets": sorted(str(p) for p in (root / "_contact_sheets").glob("*.png")),
     }
     out = output_dir(cfg)
