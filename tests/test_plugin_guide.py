@@ -1,4 +1,4 @@
-"""The README's plugin-author guide, executed as written: a separate package installed with pip (offline),
+"""The plugin-author guide (docs/plugins.md), executed as written: a separate package installed with pip (offline),
 found through its entry point, its configs on the search path without ``hydra.searchpath``."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ FILE_BLOCK = re.compile(r"<!-- file: (?P<path>[^ ]+) -->\n```\w*\n(?P<body>.*?)`
 
 
 def _install_readme_plugin(source: Path, site: Path) -> None:
-    """Write the README's file blocks into ``source`` and pip-install them into ``site`` (no index, no network)."""
-    blocks = FILE_BLOCK.findall((REPO / "README.md").read_text())
+    """Write the guide's file blocks into ``source`` and pip-install them into ``site`` (no index, no network)."""
+    blocks = FILE_BLOCK.findall((REPO / "docs" / "plugins.md").read_text())
     assert {rel for rel, _ in blocks} >= {"pyproject.toml", "pico_lab_gamma/__init__.py", "pico_lab_gamma/gamma.py",
                                           "pico_lab_gamma/conf/stage/photometric/gamma.yaml"}
     for rel, body in blocks:

@@ -1,0 +1,502 @@
+"""The documentation's tables, generated from the committed result files (``outputs/reference/``).
+
+A page marks each generated table with ``<!-- generated: NAME -->`` … ``<!-- /generated -->``; :func:`fill`
+re-renders every marked block of a page from the files its renderer reads (Markdown/CSV tables, ``metrics.json``,
+``time_v.txt``) and leaves the prose around the blocks as it is. ``python -m pico_lab task=docs`` rewrites the
+pages; ``tests/test_docs_blocks.py`` renders them in memory and compares them with the committed pages.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from pico_lab.errors import ConfigError
+from pico_lab.reports.tables import interval_half_width
+
+REFERENCE = Path("outputs/reference")
+#: The pages whose tables are all generated (paths relative to the repository root).
+PAGE_GLOBS: tuple[str, ...] = ("README.md", "docs/design.md", "docs/performance.md", "docs/results/*.md")
+BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w./-]+) -->\n)(?P<body>.*?)(<!-- /generated -->)", re.S)
+TABLE_ROW = re.compile(r"^\s*\|.*\|\s*$")
+FENCE = re.compile(r"^\s*(```|~~~)")
+
+Renderer = Callable[[Path], str]
+BLOCKS: dict[str, Renderer] = {}
+
+
+def block(name: str) -> Callable[[Renderer], Renderer]:
+    """Register a renderer: ``root`` (the repository) -> the Markdown that goes between the block's markers."""
+
+    def add(render: Renderer) -> Renderer:
+        BLOCKS[name] = render
+        return render
+
+    return add
+
+
+# ---------------------------------------------------------------- reading and writing tables
+
+
+def render(header: list[str], rows: Iterable[list[str]]) -> str:
+    """A compact Markdown table (``| a | b |``), one line per row, ending in a newline."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(cell).replace("|", "\\|") for cell in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _file(root: Path, rel: str | Path) -> Path:
+    path = root / REFERENCE / rel
+    if not path.is_file():
+        raise ConfigError(f"{path}: a documentation table reads this file; it is missing")
+    return path
+
+
+def read_csv(root: Path, rel: str | Path) -> list[dict[str, str]]:
+    with _file(root, rel).open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def read_md_tables(root: Path, rel: str | Path) -> list[list[list[str]]]:
+    """Every Markdown table of a file, each as rows of stripped cells (header first, separator dropped)."""
+    tables: list[list[list[str]]] = []
+    current: list[list[str]] = []
+    for line in _file(root, rel).read_text().splitlines() + [""]:
+        if TABLE_ROW.match(line):
+            cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+            if not all(set(cell) <= set(":-") and cell for cell in cells):
+                current.append(cells)
+        elif current:
+            tables.append(current)
+            current = []
+    return tables
+
+
+def read_json(root: Path, rel: str | Path) -> dict:
+    return json.loads(_file(root, rel).read_text())
+
+
+def pct(value: float | None, digits: int = 1) -> str:
+    return "–" if value is None else f"{100 * value:.{digits}f}"
+
+
+def copy_csv(
+    rel: str,
+    columns: list[str] | None = None,
+    keep: Callable[[dict], bool] = lambda row: True,
+    rename: dict[str, str] | None = None,
+) -> Renderer:
+    """A renderer that copies selected rows and columns of a committed CSV table."""
+
+    def render_csv(root: Path) -> str:
+        rows = [row for row in read_csv(root, rel) if keep(row)]
+        if not rows:
+            raise ConfigError(f"{root / REFERENCE / rel}: no row of the documentation's selection")
+        names = columns or list(rows[0])
+        missing = [name for name in names if name not in rows[0]]
+        if missing:
+            raise ConfigError(f"{root / REFERENCE / rel}: expected column(s) {missing}, found {list(rows[0])}")
+        header = [(rename or {}).get(name, name) for name in names]
+        return render(header, ([row[name] for name in names] for row in rows))
+
+    return render_csv
+
+
+def copy_md(
+    rel: str, index: int = 0, columns: list[int] | None = None, keep: Callable[[list[str]], bool] = lambda row: True
+) -> Renderer:
+    """A renderer that copies a Markdown table of a committed file (table ``index``, optional columns)."""
+
+    def render_md(root: Path) -> str:
+        tables = read_md_tables(root, rel)
+        if index >= len(tables):
+            raise ConfigError(f"{root / REFERENCE / rel}: expected at least {index + 1} table(s), found {len(tables)}")
+        header, *rows = tables[index]
+        picked = columns if columns is not None else list(range(len(header)))
+        return render([header[i] for i in picked], ([row[i] for i in picked] for row in rows if keep(row)))
+
+    return render_md
+
+
+# ---------------------------------------------------------------- README
+
+
+#: What each config group selects (the options column is read from ``conf/``).
+CONFIG_GROUPS: dict[str, str] = {
+    "data": "a LightningDataModule (`datamodule` plugins); `data/sim` picks the PiCo-Sim size",
+    "model": "a model (`model` plugins) that composes its stages and losses",
+    "backbone": "a frozen pretrained encoder, nested: `backbone@model.backbone=…`",
+    "stage/photometric": "Stage I (`stage` plugins), nested: `stage/photometric@model.photometric=…`",
+    "stage/bottleneck": "Stage II, nested: `stage/bottleneck@model.bottleneck=…`",
+    "stage/decoder": "Stage III, nested: `stage/decoder@model.decoder=…`",
+    "loss": "one named, weighted loss: `+loss@model.losses.NAME=…`",
+    "protocol": "optimiser + schedule (`main` default; `uniform` for every table; `official` per method)",
+    "schedule": "replace the protocol's schedule (`+schedule=…`)",
+    "precision": "bf16 or fp32 for backbone and trainer (`auto`: bf16 only where native)",
+    "trainer": "`lightning.Trainer` arguments",
+    "ablation": "the paper's Table 2 variants (`+ablation=…`)",
+    "experiment": "one experiment's overrides and sweep (`+experiment=…`)",
+    "method": "a model with its ablation variant, one sweep axis (`+method=…`)",
+    "policy": "active re-orientation policies",
+    "env": "active environments",
+    "hparams_search": "Optuna sweeps",
+    "logger": "loggers",
+    "callbacks": "checkpointing, progress bar, the evaluator",
+    "paths": "where data, caches and outputs live",
+    "hydra": "run/sweep folder naming; `hydra/launcher` where sweep jobs run",
+}
+
+
+@block("readme/config_groups")
+def config_groups(root: Path) -> str:
+    conf = root / "conf"
+    described = {group.split("/")[0] for group in CONFIG_GROUPS}
+    unknown = sorted(p.name for p in conf.iterdir() if p.is_dir() and p.name not in described)
+    if unknown:
+        raise ConfigError(f"conf/{unknown[0]}: a config group the README does not describe (add it to CONFIG_GROUPS)")
+    rows = []
+    for group in CONFIG_GROUPS:
+        options = sorted(p.stem for p in (conf / group).glob("*.yaml"))
+        rows.append([f"`{group}`", CONFIG_GROUPS[group], ", ".join(f"`{o}`" for o in options)])
+    return render(["group", "what it selects", "options"], rows)
+
+
+#: The first run's two machine classes: (row label, committed run folder, link for its row).
+FIRST_RUNS: tuple[tuple[str, str], ...] = (
+    ("CPU with native bf16 (AMX / AVX-512-BF16), 2 cores: bf16", "first_run"),
+    ("CPU without (AVX2 only), 2 cores: fp32", "first_run_avx2"),
+)
+
+
+def _wall_and_rss(text: str) -> tuple[str, str]:
+    wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", text)
+    rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
+    if not (wall and rss):
+        raise ConfigError("time_v.txt: expected /usr/bin/time -v output (wall clock and maximum resident set size)")
+    *hours_minutes, seconds = wall.group(1).split(":")
+    minutes = sum(int(v) * 60**i for i, v in enumerate(reversed(hours_minutes)))
+    return f"{minutes} min {round(float(seconds))} s", f"{int(rss.group(1)) / 2**20:.2f} GiB"
+
+
+@block("readme/first_run")
+def first_run(root: Path) -> str:
+    rows = []
+    for label, folder in FIRST_RUNS:
+        run = root / REFERENCE / folder
+        if (run / "time_v.txt").is_file():
+            wall, rss = _wall_and_rss((run / "time_v.txt").read_text())
+            rows.append([label, wall, rss, f"[run.md]({REFERENCE / folder / 'run.md'})"])
+        else:
+            rows.append([label, "being measured", "being measured", "see [docs/performance.md](docs/performance.md)"])
+    return render(["machine", "first run (renders the data)", "peak RSS", "record"], rows)
+
+
+def _mean_and_interval(rows: list[dict[str, str]], column: str) -> tuple[list[str], list[str]]:
+    mean = next(r for r in rows if r["Category"] == "Average")[column].split("/")
+    spread = next(r for r in rows if r["Category"].startswith("±"))[column].split("/")
+    return mean, spread
+
+
+def _summary(rel: str, label: Callable[[str], str]) -> Renderer:
+    """One row per method or variant of a sweep table: class means ± the 95 % t-interval over seeds."""
+
+    def render_summary(root: Path) -> str:
+        rows = read_csv(root, rel)
+        columns = [c for c in rows[0] if c.endswith("(O-AUROC/I-AUROC/AUPRO)")]
+        out = []
+        for column in columns:
+            mean, spread = _mean_and_interval(rows, column)
+            out.append(
+                [label(column.removesuffix(" (O-AUROC/I-AUROC/AUPRO)"))]
+                + [f"{m} ± {s.lstrip('±')}" for m, s in zip(mean, spread)]
+            )
+        return render(["", "O-AUROC", "I-AUROC", "AUPRO"], out)
+
+    return render_summary
+
+
+block("baselines/summary")(_summary("baselines/baselines.csv", lambda name: name))
+block("ablation/summary")(_summary("ablation/ablation.csv", lambda name: name))
+
+
+def _claims(rel: str, full: bool) -> Renderer:
+    """A sweep's claims table; ``full`` adds each seed's paired difference."""
+    names = ["claim", "source", *(["paired differences (points)"] if full else []), "mean [95 % t-interval]", "verdict"]
+
+    def render_claims(root: Path) -> str:
+        return render(names, ([row[name] for name in names] for row in read_csv(root, rel)))
+
+    return render_claims
+
+
+block("baselines/claims_short")(_claims("baselines/baselines_claims.csv", full=False))
+block("baselines/claims")(_claims("baselines/baselines_claims.csv", full=True))
+block("ablation/claims_short")(_claims("ablation/ablation_claims.csv", full=False))
+block("ablation/claims")(_claims("ablation/ablation_claims.csv", full=True))
+
+ACTIVE_POLICIES = ("passive", "paper", "paper_map", "evidence_seeking", "random", "coverage", "oracle (upper bound)")
+
+
+@block("active/summary")
+def active_summary(root: Path) -> str:
+    """Accuracy after 3 moves on the 200 sim-arm hard cases, PiCo's and PatchCore's whole runs side by side."""
+    runs = {"PiCo": "active/pico_seed2/active.csv", "PatchCore": "active/patchcore/active.csv"}
+    tables = {
+        name: {r["Policy"]: r for r in read_csv(root, rel) if r["Env"] == "sim_arm"} for name, rel in runs.items()
+    }
+    rows = [[policy, *(tables[name][policy]["Acc@3 % [95% CI]"] for name in runs)] for policy in ACTIVE_POLICIES]
+    return render(["policy (sim arm, 200 hard cases)", *(f"{name}: accuracy after 3 moves, %" for name in runs)], rows)
+
+
+# ---------------------------------------------------------------- the comparison and the ablation
+
+block("baselines/per_class")(copy_csv("baselines/baselines.csv"))
+block("ablation/per_class")(copy_csv("ablation/ablation.csv"))
+block("ablation/precision_check")(copy_md("precision_check/compare.md"))
+
+
+@block("baselines/patchcore_check")
+def patchcore_check(root: Path) -> str:
+    """The pre-registered data-set check: PatchCore's per-defect-type O-AUROC over its three comparison seeds."""
+    seeds = [
+        read_json(root, f"baselines/+experiment=baselines,model=patchcore,seed={s}/metrics.json") for s in (0, 1, 2)
+    ]
+    rows = []
+    for kind, first in seeds[0]["per_defect_type"].items():
+        per_seed = [m["per_defect_type"][kind] for m in seeds]
+        o_auroc = [m["O-AUROC"] for m in per_seed]
+        half = interval_half_width(o_auroc)
+        mean = sum(o_auroc) / len(o_auroc)
+        rows.append(
+            [
+                kind,
+                str(first["ng_objects"]),
+                " ".join(first["classes"]),
+                f"{pct(mean)} ± {100 * half:.1f}",
+                " / ".join(pct(v) for v in o_auroc),
+                f"[{pct(first['O-AUROC_ci_low'])}, {pct(first['O-AUROC_ci_high'])}]",
+                *(pct(sum(m[key] for m in per_seed) / len(per_seed)) for key in ("I-AUROC", "AUPRO", "O-AUROC-pooled")),
+            ]
+        )
+    return render(
+        [
+            "defect type",
+            "NG objects",
+            "classes",
+            "O-AUROC ± 95 % t",
+            "per seed",
+            "seed 0 bootstrap 95 %",
+            "I-AUROC",
+            "AUPRO",
+            "O-AUROC pooled",
+        ],
+        rows,
+    )
+
+
+# ---------------------------------------------------------------- active canonicalization
+
+ACTIVE_RUNS = ("pico_seed2", "patchcore", "pico_seed2_calibration_heldout")
+ACTIVE_KIND_POLICIES = ("passive", "evidence_seeking", "random", "coverage", "oracle (upper bound)")
+
+
+def _sim_arm(row: dict) -> bool:
+    return row["Env"] == "sim_arm"
+
+
+for _run in ACTIVE_RUNS:
+    block(f"active/{_run}/accuracy")(
+        copy_csv(
+            f"active/{_run}/active.csv",
+            ["Env", "Policy", "n", "Acc@0 % [95% CI]", "Acc@3 % [95% CI]", "Moves"],
+            keep=(lambda row: True) if _run == "pico_seed2" else _sim_arm,
+        )
+    )
+for _run in ACTIVE_RUNS[:2]:
+    block(f"active/{_run}/tests")(copy_csv(f"active/{_run}/active_tests.csv", keep=_sim_arm))
+for _run in ACTIVE_RUNS[:2]:
+    block(f"active/{_run}/kinds")(
+        copy_csv(
+            f"active/{_run}/active_kinds.csv",
+            ["Policy", "Kind", "n", "Acc@0 % [95% CI]", "Acc@3 % [95% CI]"],
+            keep=lambda row: _sim_arm(row) and row["Policy"] in ACTIVE_KIND_POLICIES,
+        )
+    )
+
+
+# ---------------------------------------------------------------- budget, defaults, main jobs
+
+
+def _learning_curve(model: str) -> Renderer:
+    def render_curve(root: Path) -> str:
+        rows = read_csv(root, f"learning_curve/+experiment=learning_curve,model={model}/learning_curve.csv")
+        out = []
+        for i, row in enumerate(rows):
+            nxt = rows[i + 1] if i + 1 < len(rows) else None
+            gain = f"{100 * (float(nxt['O-AUROC']) - float(row['O-AUROC'])):+.1f}" if nxt else "—"
+            out.append(
+                [
+                    f"{int(row['steps']):,}",
+                    *(pct(float(row[k])) for k in ("O-AUROC", "I-AUROC", "AUPRO")),
+                    f"{float(row['val_loss']):.4f}",
+                    gain,
+                ]
+            )
+        return render(
+            ["steps", "O-AUROC", "I-AUROC", "AUPRO", "validation loss", "O-AUROC gain of the next point"], out
+        )
+
+    return render_curve
+
+
+block("learning_curve/dinomaly")(_learning_curve("dinomaly"))
+block("learning_curve/pico")(_learning_curve("pico"))
+block("main_defaults/grid")(copy_csv("main_defaults/main_defaults.csv"))
+block("main_job/pico")(copy_md("main_job/metrics_per_class.md", 0, [0, 1, 2, 7]))
+block("main_job/pico_defect_types")(copy_md("main_job/metrics_per_class.md", 1, [0, 1, 2, 3, 4]))
+block("main_job/patchcore")(copy_md("patchcore_main/metrics_per_class.md", 0, [0, 1, 2, 7]))
+block("main_job/patchcore_defect_types")(copy_md("patchcore_main/metrics_per_class.md", 1, [0, 1, 2, 3, 4]))
+
+
+# ---------------------------------------------------------------- ours against anomalib
+
+
+@block("dinomaly_vs_anomalib/swaps")
+def dinomaly_swaps(root: Path) -> str:
+    """Seed-0 class means of anomalib's and our Dinomaly and of the one-swap-at-a-time runs of ours."""
+    runs = [
+        ("anomalib 2.7 Dinomaly", "dinomaly_vs_anomalib", "anomalib_dinomaly"),
+        ("ours, as in the three-seed table", "dinomaly_vs_anomalib", "dinomaly"),
+        ("ours with anomalib's hard-mining ramp", "dinomaly_vs_anomalib_ramp", "dinomaly"),
+        ("ours re-run with the official map geometry", "dinomaly_vs_anomalib_geometry", "dinomaly"),
+    ]
+    rows = []
+    for label, folder, method in runs:
+        values: dict[tuple[str, str], float] = {}
+        for row in read_csv(root, f"{folder}/dinomaly_vs_anomalib_long.csv"):
+            if row["method"] == method and row["seed"] == "0":
+                values[row["class"], row["metric"]] = float(row["value"])
+        classes = sorted({c for c, _ in values})
+        means = [pct(sum(values[c, m] for c in classes) / len(classes)) for m in ("O-AUROC", "I-AUROC", "AUPRO")]
+        rows.append([label, *means, *(pct(values[c, "AUPRO"]) for c in ("Car", "Holder"))])
+    return render(["seed 0, 800 steps", "O-AUROC", "I-AUROC", "AUPRO", "AUPRO Car", "AUPRO Holder"], rows)
+
+
+block("dinomaly_vs_anomalib/per_class")(copy_csv("dinomaly_vs_anomalib/dinomaly_vs_anomalib.csv"))
+block("patchcore_vs_anomalib/per_class")(copy_csv("patchcore_vs_anomalib/patchcore_vs_anomalib.csv"))
+
+
+# ---------------------------------------------------------------- performance
+
+BENCH_LATEST = ("full_2026-12-15b", "full_2026-12-19")
+BENCH_MEASUREMENTS: tuple[tuple[str, str], ...] = (
+    ("inference", "encoder full forward (12 blocks), 224 px, best of 3 interleaved rounds"),
+    ("inference", "pico pipeline, 224 px"),
+    ("inference", "pico / encoder"),
+    ("inference", "dinomaly / encoder"),
+    ("inference", "dinomaly pipeline / anomalib 2.7.0 Dinomaly"),
+    ("inference", "pico (LA3) at 448 px (1024 tokens)"),
+    ("inference", "softmax decoder at 448 px (1024 tokens)"),
+    ("training", "pico: no cache"),
+    ("training", "pico: cache, later epochs"),
+    ("training", "pico: bottleneck + decoder alone"),
+    ("training", "Dinomaly vs anomalib 2.7: ours, no cache / anomalib"),
+    ("training", "Dinomaly vs anomalib 2.7: ours, cache / anomalib"),
+    (
+        "training_scale",
+        "pico (LA3, linear attention): training time per sample 448 px / 224 px (4× tokens), "
+        "bottleneck + decoder alone",
+    ),
+    (
+        "training_scale",
+        "pico with softmax-attention decoder: training time per sample 448 px / 224 px (4× tokens), "
+        "bottleneck + decoder alone",
+    ),
+    ("memory", "peak RSS, default config, 60 training steps + test"),
+    ("patchcore", "fit: anomalib time / ours"),
+    ("patchcore", "inference: ours / anomalib img/s"),
+    ("metrics", "AUPRO exact (float32) time, best of 3"),
+    ("metrics", "AUPRO legacy time / exact time (float32)"),
+    ("data", "render + PNG write (steady)"),
+    ("data", "read: decode + resize 256->224, 2 workers"),
+    ("active", "sim_arm: seconds per case (reset + 4 views + 3 moves)"),
+)
+
+
+def bench_values(root: Path, run: str) -> dict[tuple[str, str], tuple[str, str]]:
+    """(suite, name) -> (value, unit) of a committed ``bench.md``; the first row wins where a name repeats."""
+    header, *rows = read_md_tables(root, f"bench/{run}/bench.md")[0]
+    at = {name: i for i, name in enumerate(header)}
+    values: dict[tuple[str, str], tuple[str, str]] = {}
+    for row in rows:
+        values.setdefault((row[at["suite"]], row[at["name"]]), (row[at["value"]], row[at["unit"]]))
+    return values
+
+
+@block("performance/latest")
+def performance_latest(root: Path) -> str:
+    runs = {run: bench_values(root, run) for run in BENCH_LATEST}
+    rows = []
+    for key in BENCH_MEASUREMENTS:
+        units = [runs[run][key][1] for run in BENCH_LATEST if key in runs[run]]
+        rows.append(
+            [
+                key[0],
+                key[1],
+                units[0] if units else "",
+                *(runs[run][key][0] if key in runs[run] else "–" for run in BENCH_LATEST),
+            ]
+        )
+    return render(["suite", "measurement", "unit", *(f"`{run}`" for run in BENCH_LATEST)], rows)
+
+
+# ---------------------------------------------------------------- pages
+
+
+def pages(root: Path) -> list[Path]:
+    """The documentation pages whose tables are generated, in a fixed order."""
+    found = {p for pattern in PAGE_GLOBS for p in root.glob(pattern) if p.is_file()}
+    return sorted(found)
+
+
+def fill(text: str, root: Path, page: str = "page") -> str:
+    """``text`` with every marked block re-rendered from the committed files under ``root``."""
+
+    def replace(match: re.Match) -> str:
+        name = match["name"]
+        if name not in BLOCKS:
+            raise ConfigError(f"{page}: unknown generated block {name!r}; known: {', '.join(sorted(BLOCKS))}")
+        return match.group(1) + BLOCKS[name](root) + match.group(4)
+
+    return BLOCK.sub(replace, text)
+
+
+def typed_tables(text: str) -> list[int]:
+    """Line numbers (1-based) of Markdown table rows outside generated blocks and code fences."""
+    inside_block = inside_fence = False
+    found = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if FENCE.match(line):
+            inside_fence = not inside_fence
+        elif line.startswith("<!-- generated: "):
+            inside_block = True
+        elif line.startswith("<!-- /generated -->"):
+            inside_block = False
+        elif TABLE_ROW.match(line) and not (inside_block or inside_fence):
+            found.append(number)
+    return found
+
+
+def write_pages(root: Path) -> list[Path]:
+    """Re-render every page's blocks in place; returns the pages that changed."""
+    changed = []
+    for path in pages(root):
+        text = path.read_text()
+        new = fill(text, root, str(path.relative_to(root)))
+        if new != text:
+            path.write_text(new)
+            changed.append(path)
+    return changed
