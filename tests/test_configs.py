@@ -95,7 +95,8 @@ def test_experiment_composes(option, tmp_path):
 
 def test_every_group_directory_is_known():
     known = set(PLUGIN_GROUPS) | set(PRIMARY_GROUPS) | {"paths", "hydra", "experiment", "ablation", "hparams_search",
-                                                         "schedule", "precision"}  # precision: tests/test_precision.py
+                                                         "schedule", "precision", "method"}
+    # precision: tests/test_precision.py; method: tests/test_light_shift_data.py
     unexpected = [g for g in _all_groups() if g not in known and g.split("/")[0] not in known]
     assert not unexpected, f"config groups nobody tests: {unexpected}"
 
