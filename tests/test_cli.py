@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from pico_lab.configs import group_options, load_option
 
@@ -16,9 +17,14 @@ def _single_run_experiments() -> list[str]:
     """Training experiments without a sweep of their own (grid experiments and other tasks, e.g.
     ``active``, have their own tests with tiny overrides)."""
     options = {o: load_option("experiment", o) for o in group_options("experiment")}
-    return [
-        o for o, c in options.items() if "sweeper" not in str(c.get("hydra", {})) and c.get("task", "train") == "train"
-    ]
+
+    def sweeps(option: str) -> bool:  # its own sweeper, or one from an experiment it extends (a defaults entry)
+        path = Path(__file__).resolve().parents[1] / "conf" / "experiment" / f"{option}.yaml"
+        defaults = OmegaConf.load(path).get("defaults", []) if path.is_file() else []
+        extends = [d for d in defaults if isinstance(d, str) and d in options]
+        return "sweeper" in str(options[option].get("hydra", {})) or any(sweeps(d) for d in extends)
+
+    return [o for o, c in options.items() if not sweeps(o) and c.get("task", "train") == "train"]
 
 
 def _run_dirs(root: Path, kind: str) -> list[Path]:
