@@ -18,7 +18,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from pico_lab import hardware
-from pico_lab.configs import compose_config
+from pico_lab.configs import compose_config, load_option
 from pico_lab.data.m2ad import M2ADDataModule
 from pico_lab.data.pico_sim import PicoSimDataModule
 from pico_lab.errors import ConfigError
@@ -159,6 +159,11 @@ def test_every_method_composes_in_fp32_on_a_cpu_with_native_bf16(monkeypatch, me
     assert not found, f"+method={method}: bf16 or auto left after resolution: {found}"
     model = {"pico_full": "pico", "pico_no_stage1": "pico"}.get(method, method)
     assert cfg.hydra.runtime.choices.model == model
+    # the model node itself, in both orders: a sweep job puts its swept `+method=` before `+experiment=`, so an
+    # experiment that also overrode /model built PiCo's pipeline for +method=patchcore there
+    for order in (["+experiment=light_shift", f"+method={method}"], [f"+method={method}", "+experiment=light_shift"]):
+        built = compose_config([*order, f"paths.root_dir={tmp_path}", f"paths.output_dir={tmp_path}"]).model._target_
+        assert built == load_option("model", model)["_target_"], f"{order}: built {built}"
     assert cfg.get("ablation_variant") == {"pico_full": "d_full", "pico_no_stage1": "f_no_stage1"}.get(method)
     if method.startswith("pico"):
         stage = "RetinexStage" if method == "pico_full" else "IdentityStage"

@@ -8,7 +8,6 @@
 defaults:
   - override /data: pico_sim
   - override /protocol: uniform   # the paper's protocol (§4.1): one schedule for every method
-  - override /model: pico
   - override /precision: fp32     # every job in fp32, also where bf16 is native (one numeric setting for all)
   - _self_
 
