@@ -10,6 +10,11 @@ unfinished run) gets its own files back: the record says what the job ran with, 
 re-run composed. A job whose config equals a finished job of the dirs in ``reuse.from`` copies that
 job's results instead of running (:mod:`pico_lab.reuse`). Which folder a run writes to, its lock and resuming in
 it: :mod:`pico_lab.runs`.
+
+A user's mistake ends as one ``error:`` line with nothing before it: ``cli`` composes the command line once before
+Hydra runs and checks the task name, the types of :data:`pico_lab.configs.CHECKED_TYPES` and the paths it names
+(:func:`pico_lab.configs.check_composed`) without importing torch, so no run folder is made and the answer comes in
+about a second. ``--help``: :func:`pico_lab.tasks.listing.project_help`; Hydra's own: ``--hydra-help``.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from pico_lab import CONF_DIR, registry, runs
+from pico_lab.configs import check_composed, check_types
 from pico_lab.data.errors import DataError
 from pico_lab.errors import CheckpointError, ConfigError, StorageError, instantiation_message, override_hints
 from pico_lab.reuse import copy_results, find_reusable
@@ -98,13 +104,10 @@ def _in_sweep() -> bool:
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     from pico_lab.hardware import log_precision
-    from pico_lab.progress import quiet_third_party
+    from pico_lab.progress import metric_summary, quiet_third_party
     from pico_lab.provenance import machine_line
-    from pico_lab.tasks.common import check_top_level_types
 
     quiet_third_party()
-    log.info("data in %s, outputs in %s (PICO_LAB_HOME or the checkout; paths.root_dir overrides)",
-             cfg.paths.data_dir, cfg.paths.outputs_dir)
     try:
         task = registry.get("task", cfg.task)
     except registry.RegistryError as err:
@@ -135,8 +138,10 @@ def main(cfg: DictConfig):
                 reused = json.loads((out / "metrics.json").read_text())
                 return _job_value(reused, cfg)
         (out / "error.txt").unlink(missing_ok=True)
-        check_top_level_types(cfg)
+        check_types(cfg)
         if getattr(task, "writes_outputs", True):  # the tasks that run models (not list, report)
+            log.info("data in %s, outputs in %s (PICO_LAB_HOME or the checkout; paths.root_dir overrides)",
+                     cfg.paths.data_dir, cfg.paths.outputs_dir)
             log.info("%s", machine_line())
             log_precision(cfg)
         result = task(cfg)
@@ -178,6 +183,8 @@ def main(cfg: DictConfig):
         _remove_unstarted_run(cfg)
     elif sweep and (out / "metrics.json").is_file():
         _keep_hydra_files(out)
+    if isinstance(result, dict) and result.get("mean"):
+        log.info("%s", metric_summary(result))  # the run log's last line: the numbers a run is read for
     return _job_value(result, cfg)
 
 
@@ -201,8 +208,10 @@ _SWEEP_SYNTAX = (",", "range(", "choice(", "glob(", "interval(", "shuffle(", "so
 
 def _refused_command_line(args: list[str]) -> str | None:
     """Compose the command line once before Hydra does: what Hydra would refuse (an unknown group option
-    or key) as one ``error:`` line with a did-you-mean, ``None`` if it composes. Hydra's own flags and
-    sweep syntax (values Hydra expands, not composes) are left to Hydra."""
+    or key) or a task would refuse before it starts (an unknown task, a value of the wrong type, a path that does
+    not exist: :func:`pico_lab.configs.check_composed`) as one ``error:`` line with a did-you-mean, ``None`` if it
+    passes. Neither imports torch. Hydra's own flags and sweep syntax (values Hydra expands, not composes) are left
+    to Hydra."""
     if any(a.startswith("-") for a in args) or any(
         token in a.split("=", 1)[-1] for a in args for token in _SWEEP_SYNTAX
     ):
@@ -210,10 +219,10 @@ def _refused_command_line(args: list[str]) -> str | None:
     from hydra.core.global_hydra import GlobalHydra
 
     from pico_lab.configs import compose_config
+    from pico_lab.tasks.listing import check_task
 
     try:
-        compose_config(args)
-        return None
+        cfg = compose_config(args)
     except Exception as err:  # noqa: BLE001 - any refusal of the command line becomes one line
         hints = override_hints(args)
         if hints:
@@ -222,6 +231,14 @@ def _refused_command_line(args: list[str]) -> str | None:
         return "error: " + (" ".join(lines) or type(err).__name__)
     finally:
         GlobalHydra.instance().clear()  # hydra.main initialises its own
+    try:
+        check_task(str(cfg.task))
+        check_composed(cfg)
+    except USER_ERRORS as err:
+        return f"error: {err}"
+    except Exception:  # noqa: BLE001 - a value these checks cannot read (an interpolation): main reports it
+        return None
+    return None
 
 
 def _failed_jobs_line() -> str:
@@ -229,10 +246,15 @@ def _failed_jobs_line() -> str:
 
 
 def cli() -> None:
-    """The console entry point: Hydra's ``main``; a command line Hydra would refuse ends as one ``error:`` line
-    with a did-you-mean (``HYDRA_FULL_ERROR=1``: Hydra's own report). ``resume`` picks the run's folder here,
-    before Hydra makes one (:func:`pico_lab.runs.resume_arguments`). A sweep with a failed job exits non-zero
-    after its last job."""
+    """The console entry point: Hydra's ``main``; a command line Hydra or a task would refuse ends as one ``error:``
+    line with a did-you-mean, before torch is imported (``HYDRA_FULL_ERROR=1``: Hydra's own report). ``--help``:
+    the project's help. ``resume`` picks the run's folder here, before Hydra makes one
+    (:func:`pico_lab.runs.resume_arguments`). A sweep with a failed job exits non-zero after its last job."""
+    if any(a in ("--help", "-h") for a in sys.argv[1:]):  # Hydra's own: --hydra-help
+        from pico_lab.tasks.listing import project_help
+
+        print(project_help())
+        return
     full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     if runs.is_first_process():  # DDP's other ranks re-run this command line into the first one's folder
         try:

@@ -2,9 +2,11 @@
 
 - :class:`TerminalProgressBar`: Lightning's rich bar when standard output is a terminal, nothing otherwise
   (a redirected rich bar reaches the log file only once, at the end).
-- :class:`ProgressLog`: plain log lines every ``every_n_steps`` training steps (step / max, loss, it/s from the
-  first step on, ETA), at the end of validation, and every ``every_n_batches`` test batches (images done / total).
-  What a run will cost before it starts: :mod:`pico_lab.phase_estimate`.
+- :class:`ProgressLog`: plain log lines every ``every_n_steps`` training steps (step / total, loss, it/s from the
+  first step on, ETA; the total of an epoch-bounded run is its epochs' steps), and every ``every_n_batches``
+  validation and test batches (images done / total, img/s from the first batch on, ETA), at the end of validation
+  and of testing. Lightning's "Test metric" table is not printed; a run's log ends with :func:`metric_summary`
+  instead. What a run will cost before it starts: :mod:`pico_lab.phase_estimate`.
 - :func:`quiet_third_party`: drops messages that say nothing about the run (Lightning's logger tip, its
   eval-mode module count, deprecation notices of dependencies, PyOpenGL's INFO lines); warnings about the run
   itself stay.
@@ -13,10 +15,10 @@
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import time
 import warnings
-from datetime import timedelta
 
 import lightning as L
 from lightning.pytorch.callbacks import RichProgressBar
@@ -63,8 +65,79 @@ class TerminalProgressBar(RichProgressBar):
             self.disable()
 
 
-def _eta(seconds: float) -> str:
-    return str(timedelta(seconds=int(max(0.0, seconds))))
+def duration(seconds: float) -> str:
+    """``45 s``, ``8 min 30 s``, ``1 h 05 min``: a time a person reads at a glance."""
+    seconds = int(round(max(0.0, seconds)))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60} s"
+    return f"{seconds // 3600} h {seconds % 3600 // 60:02d} min"
+
+
+def training_steps(trainer: L.Trainer) -> int | None:
+    """The optimiser steps the fit will take: ``max_steps``, or those of ``max_epochs`` epochs (the smaller);
+    None for an unbounded fit (``max_epochs=-1``, ``max_steps=-1``)."""
+    try:
+        total = trainer.max_steps if trainer.max_steps > 0 else trainer.estimated_stepping_batches
+    except Exception:  # noqa: BLE001 - Lightning cannot tell (e.g. accumulation that changes per epoch)
+        return None
+    return int(total) if math.isfinite(total) and total > 0 else None
+
+
+def evaluation_images(trainer: L.Trainer, stage: str) -> int | None:
+    """Images the ``validation`` or ``test`` pass reads (its loaders' data sets, cut at ``limit_*_batches``);
+    None when a loader's data set has no length."""
+    loaders = trainer.test_dataloaders if stage == "test" else trainer.val_dataloaders
+    batches = trainer.num_test_batches if stage == "test" else trainer.num_val_batches
+    if loaders is None:
+        return None
+    total = 0
+    for loader, count in zip(loaders if isinstance(loaders, list | tuple) else [loaders], batches):
+        try:
+            size = len(loader.dataset)
+        except (AttributeError, TypeError):
+            return None
+        batch_size = getattr(loader, "batch_size", None)
+        total += min(size, int(count) * batch_size) if batch_size and math.isfinite(count) else size
+    return total
+
+
+#: Metrics of a run's summary line, in this order (the paper's, §4.1); a data set without objects (and so without
+#: O-AUROC) shows the image- and pixel-level ones.
+SUMMARY_METRICS = ("O-AUROC", "I-AUROC", "AUPRO", "image-AUROC", "pixel-AUROC")
+
+
+def metric_summary(metrics: dict) -> str:
+    """``test, mean of 2 classes (%): O-AUROC 71.1  I-AUROC 70.5  AUPRO 67.9`` of a ``metrics.json``."""
+    mean = metrics.get("mean") or {}
+    shown = [name for name in SUMMARY_METRICS if mean.get(name) is not None][:3]
+    values = "  ".join(f"{name} {100 * float(mean[name]):.1f}" for name in shown) or "no metric defined"
+    classes = len(metrics.get("per_class") or {})
+    return f"test, mean of {classes} class{'es' if classes != 1 else ''} (%): {values}"
+
+
+class _EvaluationProgress:
+    """Images done of one validation or test pass; the rate counts from its first batch."""
+
+    def __init__(self, stage: str, total: int | None) -> None:
+        self.stage, self.total, self.images = stage, total, 0
+        self.started, self.first_batch = time.perf_counter(), None
+
+    def begin_batch(self) -> None:
+        if self.first_batch is None:
+            self.first_batch = time.perf_counter()
+
+    def add(self, batch) -> None:
+        self.images += len(batch["image"]) if isinstance(batch, dict) and "image" in batch else 0
+
+    def line(self) -> str:
+        """``test: 640/4320 images, 7.2 img/s, ETA 8 min 30 s``."""
+        elapsed = time.perf_counter() - (self.first_batch or self.started)
+        rate = self.images / elapsed if elapsed > 0 else float("nan")
+        done = f"{self.images}/{self.total}" if self.total else f"{self.images}"
+        eta = f", ETA {duration((self.total - self.images) / rate)}" if self.total and rate > 0 else ""
+        return f"{self.stage}: {done} images, {rate:.1f} img/s{eta}"
 
 
 class ProgressLog(L.Callback):
@@ -73,27 +146,42 @@ class ProgressLog(L.Callback):
     def __init__(self, every_n_steps: int = 25, every_n_batches: int = 20) -> None:
         self.every_n_steps, self.every_n_batches = max(1, int(every_n_steps)), max(1, int(every_n_batches))
         self._start: tuple[float, int] | None = None
-        self._test_images = 0
+        self._total: int | None = None
+        self._evaluation: _EvaluationProgress | None = None
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._start = None  # set at the first step: what runs before it (the phase estimate) is no part of the rate
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module, batch, batch_idx: int) -> None:
         if self._start is None:
-            self._start = (time.perf_counter(), trainer.global_step)
-            log.info("training: step %d of %s", trainer.global_step,
-                     trainer.max_steps if trainer.max_steps > 0 else "?")
+            self._start, self._total = (time.perf_counter(), trainer.global_step), training_steps(trainer)
+            log.info("training: step %d of %s", trainer.global_step, self._total or "?")
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx: int) -> None:
-        step, total = trainer.global_step, trainer.max_steps
+        step, total = trainer.global_step, self._total
         if self._start is None or (step % self.every_n_steps and step != total):
             return
         elapsed, done = time.perf_counter() - self._start[0], step - self._start[1]
         rate = done / elapsed if elapsed > 0 else float("nan")
         loss = trainer.callback_metrics.get("train/loss")
-        eta = f", ETA {_eta((total - step) / rate)}" if total > 0 and rate > 0 else ""
-        log.info("train step %d/%s, loss %s, %.2f it/s%s", step, total if total > 0 else "?",
+        eta = f", ETA {duration((total - step) / rate)}" if total and rate > 0 else ""
+        log.info("train step %d/%s, loss %s, %.2f it/s%s", step, total or "?",
                  f"{float(loss):.4f}" if loss is not None else "n/a", rate, eta)
+
+    def on_validation_start(self, trainer: L.Trainer, pl_module) -> None:
+        images = None if trainer.sanity_checking else evaluation_images(trainer, "validation")
+        self._evaluation = None if trainer.sanity_checking else _EvaluationProgress("validation", images)
+
+    def on_validation_batch_start(self, trainer: L.Trainer, pl_module, batch, batch_idx: int,
+                                  dataloader_idx: int = 0) -> None:
+        if self._evaluation is not None:
+            self._evaluation.begin_batch()
+
+    on_test_batch_start = on_validation_batch_start
+
+    def on_validation_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx: int,
+                                dataloader_idx: int = 0) -> None:
+        self._evaluation_batch(trainer, batch, batch_idx)
 
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module) -> None:
         if trainer.sanity_checking:
@@ -103,17 +191,24 @@ class ProgressLog(L.Callback):
                  f", val/loss {float(loss):.4f}" if loss is not None else "")
 
     def on_test_start(self, trainer: L.Trainer, pl_module) -> None:
-        self._test_images, self._test_start = 0, time.perf_counter()
+        trainer.test_loop.verbose = False  # Lightning's raw "Test metric" table: metric_summary ends the log instead
+        self._evaluation = _EvaluationProgress("test", evaluation_images(trainer, "test"))
         batches = trainer.num_test_batches
-        log.info("testing: %s batch(es)", sum(batches) if batches else "?")
+        log.info("testing: %s image(s) in %s batch(es)", self._evaluation.total or "?",
+                 sum(batches) if batches else "?")
 
     def on_test_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx: int,
                           dataloader_idx: int = 0) -> None:
-        self._test_images += len(batch["image"])
+        self._evaluation_batch(trainer, batch, batch_idx)
+
+    def _evaluation_batch(self, trainer: L.Trainer, batch, batch_idx: int) -> None:
+        if self._evaluation is None or trainer.sanity_checking:
+            return
+        self._evaluation.add(batch)
         if (batch_idx + 1) % self.every_n_batches == 0:
-            rate = self._test_images / max(time.perf_counter() - self._test_start, 1e-9)
-            log.info("test: %d image(s) done, %.1f img/s", self._test_images, rate)
+            log.info("%s", self._evaluation.line())
 
     def on_test_end(self, trainer: L.Trainer, pl_module) -> None:
-        log.info("test: %d image(s) in %s; computing metrics and figures", self._test_images,
-                 _eta(time.perf_counter() - self._test_start))
+        progress = self._evaluation or _EvaluationProgress("test", None)
+        log.info("test: %d image(s) in %s; computing metrics and figures", progress.images,
+                 duration(time.perf_counter() - progress.started))

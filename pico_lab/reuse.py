@@ -4,7 +4,8 @@ Two grids can hold the same job: the ablation's (d) is the comparison's PiCo job
 seed and budget). ``reuse.from`` lists sweep dirs to look in; a finished job there (one with ``metrics.json``) whose
 stored config (``.hydra/config.yaml``, unresolved) equals this job's — after dropping ``hydra``, ``paths`` (where
 files go, not what is computed), ``reuse`` itself, ``resume`` and the label keys of ``reuse.ignore``, a key added
-since at its default read as absent (:data:`ADDED_WITH_DEFAULT`) — has its results copied into this job's dir, which
+since at its default read as absent (:data:`ADDED_WITH_DEFAULT`), a moved ``_target_`` read as its new name
+(:data:`pico_lab.safe_config.MOVED_TARGETS`) — has its results copied into this job's dir, which
 also gets ``reused_from.txt`` naming the source. Its own ``.hydra/`` stays, so the tables read this grid's labels.
 Only the config is compared, not the code's commit: reuse across code versions is the caller's choice, made by
 listing the dir.
@@ -16,10 +17,13 @@ its passive rows the jobs of other models with the same seed (:func:`sweep_check
 
 from __future__ import annotations
 
+import copy
 import shutil
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
+
+from pico_lab.safe_config import moved_targets
 
 #: Always dropped before comparing: Hydra's own node, file locations, this feature's settings, ``resume`` (a
 #: resumed run ends with the same weights and metrics as an uninterrupted one), the settings of ``task=bench`` and
@@ -41,8 +45,8 @@ RECORD = "reused_from.txt"
 
 
 def comparable(config: dict, ignore: list[str] | tuple[str, ...] = ()) -> dict:
-    """``config`` without the keys that do not change what a job computes."""
-    kept = {k: v for k, v in config.items() if k not in NOT_COMPARED and k not in ignore}
+    """``config`` without the keys that do not change what a job computes, moved targets under their new names."""
+    kept = moved_targets(copy.deepcopy({k: v for k, v in config.items() if k not in NOT_COMPARED and k not in ignore}))
     for group, key in NOT_COMPARED_NESTED:
         if isinstance(kept.get(group), dict) and key in kept[group]:
             kept[group] = {k: v for k, v in kept[group].items() if k != key}

@@ -38,10 +38,18 @@ ALLOWED_TARGETS: tuple[str, ...] = (
     "pico_lab.models.schedules.warm_cosine",
     "pico_lab.models.schedules.warmup_stable_decay",
     "baselines.msflow.schedule.warmup_multistep",
-    "pico_lab.bench.anomalib_dinomaly.anomalib_warm_cosine",
+    "baselines.anomalib.dinomaly.anomalib_warm_cosine",
     "pico_lab.reports.sweep_table.SweepTable",
     "pico_lab.reports.comparison_table.ComparisonTable",
 )
+#: Plugins and schedules that moved after committed runs recorded them: the old dotted name -> the new one. A stored
+#: ``_target_`` that names an old path is rewritten to the new one before the check, so those runs still load and
+#: build the moved object (the anomalib adapters left ``pico_lab/bench/`` for ``baselines/anomalib/``).
+MOVED_TARGETS: dict[str, str] = {
+    "pico_lab.bench.anomalib_dinomaly.AnomalibDinomaly": "baselines.anomalib.dinomaly.AnomalibDinomaly",
+    "pico_lab.bench.anomalib_dinomaly.anomalib_warm_cosine": "baselines.anomalib.dinomaly.anomalib_warm_cosine",
+    "pico_lab.bench.anomalib_patchcore.AnomalibPatchCore": "baselines.anomalib.patchcore.AnomalibPatchCore",
+}
 
 
 def _walk(node: Any, key: str) -> Iterator[tuple[str, Any]]:
@@ -107,6 +115,14 @@ def _lookup(target: str) -> Any | None:
     return obj
 
 
+def moved_targets(node: Any) -> Any:
+    """``node`` with every ``_target_`` named in :data:`MOVED_TARGETS` replaced by its new name (in place)."""
+    for _, spec in _walk(node, ""):
+        if isinstance(spec, dict) and isinstance(spec.get("_target_"), str) and spec["_target_"] in MOVED_TARGETS:
+            spec["_target_"] = MOVED_TARGETS[spec["_target_"]]
+    return node
+
+
 def check_targets(node: Any, where: str, key: str = "", error: type[ValueError] = CheckpointError) -> None:
     """Raise ``error`` unless every ``_target_`` under ``node`` names an allowed object, and Hydra's other
     special keys have the types Hydra expects (a ``_partial_`` or ``_args_`` cannot smuggle a callable)."""
@@ -132,10 +148,12 @@ def check_targets(node: Any, where: str, key: str = "", error: type[ValueError] 
 
 
 def stored_config(node: Any, where: str, key: str = "", error: type[ValueError] = CheckpointError) -> Any:
-    """``node`` (read from a file) as a plain container that is safe to instantiate.
+    """``node`` (read from a file) as a plain container that is safe to instantiate, moved targets renamed
+    (:data:`MOVED_TARGETS`).
 
     ``where`` names the file in the one-line ``error``; ``key`` is where ``node`` sits in it."""
     plain = OmegaConf.to_container(node, resolve=False) if OmegaConf.is_config(node) else copy.deepcopy(node)
+    plain = moved_targets(plain)
     refuse_interpolations(plain, where, key, error)
     check_targets(plain, where, key, error)
     return plain

@@ -1,4 +1,4 @@
-"""The ``sim_arm`` environment with the real MuJoCo cell, mink IK and physics moves (issue #8, item 1)."""
+"""The ``sim_arm`` environment with the real MuJoCo cell, mink IK and physics moves."""
 
 from __future__ import annotations
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from baselines.anomalib import dinomaly as anomalib_dinomaly
 from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus, build_imgfocus_vit
-from pico_lab.bench import anomalib_dinomaly, inference_suite
+from pico_lab.bench import inference_suite
 
 
 @pytest.fixture(scope="module")

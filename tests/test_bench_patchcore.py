@@ -13,7 +13,7 @@ from pico_lab.bench.patchcore_suite import patchcore_side_by_side
 
 def test_anomalib_extractor_features_equal_ours():
     pytest.importorskip("anomalib")
-    from pico_lab.bench.anomalib_patchcore import build_anomalib_patchcore
+    from baselines.anomalib.patchcore import build_anomalib_patchcore
 
     theirs = build_anomalib_patchcore()
     ours = EfficientNetLite0(layers=[2, 3], precision="fp32", channels_last=False)

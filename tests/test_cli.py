@@ -93,7 +93,7 @@ def test_bad_input_exits_nonzero_with_clear_message_and_writes_nothing(cli, tmp_
     cases = {
         ("model=nope",): "error: model=nope: no such option; options: ",
         ("trainr.max_epochs=1",): "error: trainr is not a key of the config (did you mean 'trainer'?)",
-        ("task=trian",): "unknown task plugin 'trian'; known task plugins:",
+        ("task=trian",): "unknown task plugin 'trian' (did you mean 'train'?); known task plugins:",
         ("task=bench", "bench.suites=[nope]"): "unknown suite(s) ['nope']",
         ("task=test",): "task=test needs ckpt=PATH",
     }

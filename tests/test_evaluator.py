@@ -212,3 +212,51 @@ def test_npy_stream_round_trip(tmp_path):
 def test_incomplete_predictions_directory_names_the_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="predictions.csv is missing"):
         load_predictions(tmp_path)
+
+
+def test_settings_keys_are_checked_in_one_line():
+    """The evaluator's YAML keys are EvaluationSettings' fields: a typo or a wrong type names the key."""
+    from pico_lab.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^callbacks\.evaluator\.pixle is not an evaluation setting "
+                                          r"\(did you mean 'pixel'\?\)"):
+        Evaluator(output_dir="unused", pixle=False)
+    with pytest.raises(ConfigError, match=r"^callbacks\.evaluator\.fpr_limit='0.3' is a str; expected float$"):
+        Evaluator(output_dir="unused", fpr_limit="0.3")
+    assert Evaluator(output_dir="unused", fpr_limit=1, seed=3).settings == EvaluationSettings(fpr_limit=1, seed=3)
+
+
+def test_every_committed_evaluator_config_still_builds():
+    """The ``callbacks.evaluator`` node of every committed run builds the settings it recorded."""
+    from pathlib import Path
+
+    import yaml
+
+    configs = sorted((Path(__file__).resolve().parents[1] / "outputs" / "reference").rglob(".hydra/config.yaml"))
+    assert configs, "no committed run"
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    for path in configs:
+        node = yaml.load(path.read_text(), Loader=loader)["callbacks"]["evaluator"]
+        node.pop("_target_")
+        node["seed"] = 0  # ${seed}: the run's own seed, resolved against the whole config
+        evaluator = Evaluator(**node)
+        assert evaluator.settings == EvaluationSettings(**{k: node[k] for k in EvaluationSettings.__dataclass_fields__
+                                                           if k in node}), path
+
+
+def test_the_task_draws_the_run_figures_after_the_evaluator(tmp_path):
+    """build_trainer puts a RunFigures after each evaluator with figures on; it writes the figures task=report
+    draws, from the predictions the evaluator wrote."""
+    from pico_lab.reports.run_figures import RunFigures, with_run_figures
+
+    drawing, quiet = Evaluator(output_dir=str(tmp_path)), Evaluator(output_dir=str(tmp_path), figures=False)
+    callbacks = with_run_figures([quiet, drawing])
+    assert callbacks[:2] == [quiet, drawing] and len(callbacks) == 3 and isinstance(callbacks[2], RunFigures)
+    assert callbacks[2].evaluator is drawing
+    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False,
+                        callbacks=with_run_figures([Evaluator(output_dir=str(tmp_path), bootstrap_samples=0)]))
+    datamodule = SyntheticDataModule(test_objects=4, views=2, illuminations=2, batch_size=8)
+    trainer.test(make_module(), datamodule=datamodule, verbose=False)
+    assert (tmp_path / "metrics.json").is_file()
+    assert (tmp_path / "qualitative.png").stat().st_size > 1000 and (tmp_path / "roc.png").is_file()

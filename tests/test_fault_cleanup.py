@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from pico_lab.data import writer
+from pico_lab import atomic_files
 from pico_lab.data.errors import DataError
 from pico_lab.errors import StorageError
 from pico_lab.evaluation import npy_stream
@@ -105,8 +105,8 @@ def test_every_data_file_and_its_directory_is_fsynced_before_the_manifest_is_wri
         real_replace(src, dst)
         events.append(("replace", str(Path(dst).resolve())))
 
-    monkeypatch.setattr(writer.os, "fsync", fsync)
-    monkeypatch.setattr(writer.os, "replace", replace)
+    monkeypatch.setattr(atomic_files.os, "fsync", fsync)
+    monkeypatch.setattr(atomic_files.os, "replace", replace)
     root = (tmp_path / "set").resolve()
     cfg = SimDatasetConfig.from_dict({**FAST_SIM, "categories": ["Cube"], "good_objects": 2, "ng_objects": 0})
     manifest = generate(cfg, root)
@@ -114,7 +114,7 @@ def test_every_data_file_and_its_directory_is_fsynced_before_the_manifest_is_wri
     manifest_written = events.index(("replace", str(root / "manifest.json")))
     for rel in [*manifest["files"], "_contact_sheets/Cube.png"]:
         final = root / rel
-        data = events.index(("fsync", str(final) + writer.TMP_SUFFIX))
+        data = events.index(("fsync", str(final) + atomic_files.TMP_SUFFIX))
         renamed = events.index(("replace", str(final)))
         directory = events.index(("fsync", str(final.parent)), renamed)
         assert data < renamed < directory < manifest_written, rel

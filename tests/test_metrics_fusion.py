@@ -7,7 +7,7 @@ import pytest
 import torch
 from sklearn.metrics import roc_auc_score
 
-from pico_lab.metrics import MetricInputError, ObjectAUROC, ScoreMetric, ViewAUROC, m2ad_suite
+from pico_lab.metrics import EvaluationSettings, MetricInputError, ObjectAUROC, ScoreMetric, ViewAUROC, m2ad_suite
 
 # object -> view -> (label of the view's images, scores under illuminations I01..I03)
 HAND_SET = {
@@ -86,7 +86,7 @@ def test_view_scores_fuse_over_illuminations():
 def test_view_maps_mean_and_masks_max():
     batch = hand_batch()
     batch["mask"][1] = 0.0  # the mask of NG_02/A000 exists under I01 and I03 only
-    suite = m2ad_suite(bootstrap_samples=0, per_image=False)
+    suite = m2ad_suite(EvaluationSettings(bootstrap_samples=0, per_image=False))
     suite.update(batch)
     arrays = suite.arrays()
     views = arrays.views

@@ -13,7 +13,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from pico_lab.metrics import AUPRO, MetricInputError, PixelAUROC, m2ad_suite
+from pico_lab.metrics import AUPRO, EvaluationSettings, MetricInputError, PixelAUROC, m2ad_suite
 
 
 def m2ad_like(seed: int = 0, objects: int = 6, views: int = 4, illuminations: int = 3, size: int = 16) -> dict:
@@ -47,7 +47,7 @@ def split(batch: dict, index: np.ndarray) -> dict:
 
 
 def suite():
-    return m2ad_suite(bootstrap_samples=200, threshold=0.9)
+    return m2ad_suite(EvaluationSettings(bootstrap_samples=200), threshold=0.9)
 
 
 def compute_quietly(metric) -> dict:

@@ -78,3 +78,14 @@ def test_a_committed_job_still_equals_its_command_line_under_todays_defaults():
     assert OmegaConf.load(job / ".hydra" / "config.yaml").data.verify == "header"
     assert cfg.data.verify == "full"
     assert find_reusable(cfg, [str(sweep)], IGNORE) == job
+
+
+def test_a_job_recorded_under_a_moved_target_equals_todays(tmp_path):
+    """The anomalib adapters moved to baselines/anomalib/: a job recorded with the old ``_target_`` is still the
+    same job (pico_lab.safe_config.MOVED_TARGETS)."""
+    old = {"seed": 0, "model": {"_target_": "pico_lab.bench.anomalib_patchcore.AnomalibPatchCore", "k": 9}}
+    job = _job(tmp_path / "sweep", "old", old)
+    new = {"seed": 0, "model": {"_target_": "baselines.anomalib.patchcore.AnomalibPatchCore", "k": 9}}
+    assert find_reusable(OmegaConf.create(new), [str(tmp_path / "sweep")], []) == job
+    other = {"seed": 0, "model": {"_target_": "baselines.patchcore.model.PatchCore", "k": 9}}
+    assert find_reusable(OmegaConf.create(other), [str(tmp_path / "sweep")], []) is None

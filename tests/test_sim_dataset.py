@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 import pytest
 
+from pico_lab.atomic_files import sha256_file
 from pico_lab.data.m2ad import scan_m2ad
 from pico_lab.data.pico_sim import PicoSimDataModule
-from pico_lab.data.writer import sha256_file
 from pico_lab.sim.dataset import IncompleteDataset, SimDatasetConfig, generate
 
 TINY = {

@@ -199,3 +199,30 @@ def test_every_committed_run_config_and_sweep_table_passes_the_gate():
             except ConfigError as err:
                 refused.append(str(err))
     assert not refused, "\n".join(refused[:5])
+
+
+def test_committed_jobs_of_the_moved_anomalib_adapters_build_the_moved_classes():
+    """Runs recorded before the anomalib adapters moved to baselines/anomalib/ name pico_lab.bench.anomalib_*: the
+    gate passes them and what it returns names the moved objects, the registered plugins."""
+    from hydra.utils import get_object
+
+    from pico_lab import registry
+    from pico_lab.safe_config import MOVED_TARGETS
+
+    checked = 0
+    for path in sorted((REPO / "outputs" / "reference").rglob(".hydra/config.yaml")):
+        cfg = OmegaConf.load(path)
+        if cfg.model.get("_target_") not in MOVED_TARGETS:
+            continue
+        for part in ("model", "scheduler"):
+            node = cfg.get(part)
+            if node is None:
+                continue
+            recorded = node.get("_target_")
+            plain = stored_config(OmegaConf.to_container(node, resolve=True), str(path), part)
+            assert plain["_target_"] == MOVED_TARGETS.get(recorded, recorded), path
+            if part == "model":
+                built = get_object(plain["_target_"])
+                assert any(entry.obj is built for entry in registry.entries("model")), path
+            checked += 1
+    assert checked, "no committed run of an anomalib adapter: nothing was checked"

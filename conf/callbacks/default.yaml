@@ -27,4 +27,4 @@ evaluator:              # metrics.json, metrics_per_class.{csv,md}, predictions/
   bootstrap_samples: 1000  # 95 % intervals: objects for O-AUROC, views for I-AUROC (0: off)
   confidence: 0.95
   seed: ${seed}
-  figures: true
+  figures: true          # qualitative.png, roc.png from the predictions (pico_lab/reports/run_figures.py)

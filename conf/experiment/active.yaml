@@ -1,5 +1,5 @@
 # @package _global_
-# Closed-loop active canonicalization (paper §3.6 Algorithm 1, §4.4 Fig. 6; issue #8):
+# Closed-loop active canonicalization (paper §3.6 Algorithm 1, §4.4 Fig. 6):
 # every policy on every environment's hard cases with one trained model.
 #   python -m pico_lab +experiment=active ckpt=PATH          # a checkpoint of task=train (PiCo-Sim)
 #   python -m pico_lab +experiment=active                    # the detector and the passive rows are the
@@ -41,7 +41,8 @@ trainer:                   # only used when no ckpt is given (the default model 
   max_steps: 800           # the reference budget (README "Amendment (2026-12-15)"), as +experiment=baselines
 
 active:
-  num_cases: 200           # per environment; half defective, half normal (issue: >= 200)
+  num_cases: 200           # per environment; half defective, half normal; >= 200, 4x the paper's 50
+                           # hard cases: an accuracy's 95 % interval is then at most +-7 points
   case_seed: 0             # fixes the cases (objects, lights, starting views) before any model runs
   cases_dir: ${paths.data_dir}/active_cases   # cache of generated cases (ground truth only)
   max_moves: 3             # T of Algorithm 1

@@ -1,4 +1,4 @@
-"""Active canonicalization (paper §3.6, Algorithm 1, §4.4; DESIGN §7).
+"""Active canonicalization (paper §3.6, Algorithm 1, §4.4).
 
 - :mod:`~pico_lab.active.poses`       object poses (turntable angle + tilt) and the trained pose range
 - :mod:`~pico_lab.active.env`         the environment interface (reset to a case, observe, candidates, move)

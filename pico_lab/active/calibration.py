@@ -1,4 +1,4 @@
-"""tau, the U prior and every policy's decision thresholds — from normal trajectories only (issue #22, item 4).
+"""tau, the U prior and every policy's decision thresholds — from normal trajectories only (no test case tunes them).
 
 Calibration cases are normal objects that are not test objects (sim arm: new objects from a separate seed
 namespace; replay: the validation split), each at a starting pose under a light of the calibration rigs.

@@ -1,4 +1,4 @@
-"""Which part of the object's surface the robot has seen under reliable light (issue #22, item 3).
+"""Which part of the object's surface the robot has seen under reliable light (when evidence seeking stops).
 
 The evidence-seeking loop needs two things no ground truth enters into:
 

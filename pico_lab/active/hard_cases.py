@@ -1,4 +1,4 @@
-"""What makes a starting view hard, decided from ground truth only (issue #8, item 5).
+"""What makes a starting view hard, decided from ground truth only (no model picks its own test cases).
 
 Per view the generator measures, from the rendered (or recorded) RGB image and ground-truth masks:
 

@@ -2,7 +2,7 @@
 
 A pose is what M2AD's turntable and PiCo-Sim's arm vary: the turntable angle (view ``A030`` is
 30 degrees) and a small tilt about the object's x and y axes (degrees). Candidate poses of the
-active loop stay inside the trained range (issue #8, item 1): the capture views and the
+active loop stay inside the trained range (a model judges only poses it has seen): the capture views and the
 interpolations between neighbouring capture views, with tilts no larger than the training jitter.
 """
 

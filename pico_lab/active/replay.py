@@ -1,4 +1,4 @@
-"""``env=replay``: an M2AD-layout data set's recorded views as the discrete pose set (issue #8, item 2).
+"""``env=replay``: an M2AD-layout data set's recorded views as the discrete pose set (the same policies on real data).
 
 M2AD photographs every object at 12 turntable views (A000..A330) under 10 illuminations; PiCo-Sim
 writes the same layout. A case is a *test* object (never a training or validation object) under

@@ -1,5 +1,5 @@
 """One score scale across classes and lights: each view's anomaly score standardised by the normal
-calibration starts of the same class under the same light (issue #22).
+calibration starts of the same class under the same light.
 
 Why: one decision threshold serves every case of an environment, but a detector's score of a *normal* view
 moves with the light and the class. With PatchCore on the sim arm's hard-case rigs, normal views scored

@@ -1,4 +1,4 @@
-"""``env=sim_arm``: the PiCo-Sim robot cell in closed loop (issue #8, items 1–2).
+"""``env=sim_arm``: the PiCo-Sim robot cell in closed loop (paper §3.6, Algorithm 1).
 
 The cell (UR5e + Robotiq 2F-85, :mod:`pico_lab.sim.cell`) holds a *new* object — drawn with the
 data set's jitter settings but from another seed, so never a training object — under one of the

@@ -1,4 +1,5 @@
-"""Frozen pretrained encoders that work offline (issue #4, DESIGN.md §6).
+"""Frozen pretrained encoders that work offline: weights from installed wheels or local files, never a download
+(docs/design.md "Backbones and weights").
 
 Registered ``backbone`` plugins (configs in ``conf/backbone/``):
 

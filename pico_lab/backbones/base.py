@@ -5,7 +5,7 @@ runs its feature extractor (:class:`~pico_lab.backbones.vit.ViTTokens` or
 :class:`~pico_lab.backbones.cnn.CNNPyramid`) under bf16 autocast or in fp32, and returns a
 list of float32 features, one per requested layer. Its parameters never require grad and it
 stays in ``eval()`` even when a parent module calls ``.train()`` (dropout off, BatchNorm
-statistics fixed) — the "frozen pretrained encoder" of Dinomaly / RD++ / MSFlow (DESIGN.md §5).
+statistics fixed) — the "frozen pretrained encoder" of Dinomaly / RD++ / MSFlow (their papers' setting).
 Gradients still flow to the *input* when it requires grad (a trainable Stage I before it).
 """
 

@@ -3,7 +3,7 @@
 Dinomaly (Guo et al., 2025, official code ``ViTill``) feeds the *raw outputs* of encoder blocks
 2..9 (no final norm) with the class and register tokens removed to its bottleneck (anomalib 2.7's
 Dinomaly keeps the class token through bottleneck and decoder and drops it only for the maps; see
-``pico_lab/bench/anomalib_dinomaly.py``). We return exactly those: block ``i``'s output tokens for each
+``baselines/anomalib/dinomaly.py``). We return exactly those: block ``i``'s output tokens for each
 ``i`` in ``layers``, blocks after ``max(layers)`` are dropped after the strict weight load.
 
 Position embeddings are interpolated to the input's token grid with bicubic resampling,

@@ -1,7 +1,7 @@
 """Weight files: locate them inside installed wheels, verify sha256, load strictly, cache conversions.
 
 Our machines reach only package registries, so pretrained weights come from wheels
-(DESIGN.md §6) or from local files. Every load is strict (``load_state_dict(strict=True)``);
+(docs/design.md "Backbones and weights") or from local files. Every load is strict (``load_state_dict(strict=True)``);
 when keys do not match, the error lists the first missing and unexpected keys.
 """
 

@@ -1,4 +1,4 @@
-"""Suite ``active``: seconds per closed-loop case and per move on the sim arm (issue #8, performance).
+"""Suite ``active``: seconds per closed-loop case and per move on the sim arm.
 
 Every case runs the full budget (tau = -inf, so the loop never stops early): reset (object, defect,
 light, grasp), 4 observations and 3 physics moves chosen by ``uncertainty_greedy``. Per move the

@@ -7,7 +7,7 @@ Dinomaly pipelines (Stage I, encoder to block 9, bottleneck, 8 decoder blocks, m
 Gaussian, top-1 % score). The ratio pipeline / encoder is the target (anomalib: 0.53 here; ≥ 0.6).
 Side by side, same images and autocast: anomalib's own Dinomaly (``DinomalyModel``, eval: map and
 score) on the same weights, its encoder alone, their ratio and ours / anomalib's
-(:mod:`pico_lab.bench.anomalib_dinomaly`; optional extra ``bench``, else one row says it is missing).
+(:mod:`baselines.anomalib.dinomaly`; optional extra ``bench``, else one row says it is missing).
 Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3,
 Dinomaly) and softmax decoders. Every figure is the best of interleaved rounds that time the compared functions in
 turn (:func:`best_throughputs`; ``bench.calls_per_round`` calls each at 224 px, one at the other sizes), so the ratios
@@ -75,7 +75,7 @@ def anomalib_functions(cache_dir: str | None) -> tuple[str, dict[str, Callable]]
     """anomalib's Dinomaly (eval: map + score) and its encoder as functions of raw [0, 1] images; ``None``
     when anomalib is not installed. anomalib normalises in its PreProcessor, outside the torch model; our
     pipelines normalise inside, so the ImageNet normalisation is timed here too."""
-    from pico_lab.bench import anomalib_dinomaly as adapter
+    from baselines.anomalib import dinomaly as adapter
 
     if not adapter.anomalib_available():
         return None
@@ -165,7 +165,7 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
             },
         ]
     if anomalib is None:
-        from pico_lab.bench.anomalib_dinomaly import INSTALL_HINT
+        from baselines.anomalib.dinomaly import INSTALL_HINT
 
         rows.append({"suite": "inference", "name": f"anomalib not installed ({INSTALL_HINT})", "value": "-"})
     else:

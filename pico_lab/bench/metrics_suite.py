@@ -1,4 +1,4 @@
-"""Suite ``metrics``: exact vs legacy AUPRO on synthetic 256x256 maps (issue #5 performance).
+"""Suite ``metrics``: exact vs legacy AUPRO on synthetic 256x256 maps (their speed).
 
 The maps are smooth noise plus a blurred bump of random strength on elliptical defect blobs that
 cover about 1.5 % of all pixels (about 60 % of the maps have 1–3 blobs), the regime of M2AD.

@@ -18,8 +18,8 @@ import time
 import torch
 from omegaconf import DictConfig
 
+from baselines.anomalib.dinomaly import INSTALL_HINT, anomalib_available
 from pico_lab.bench import rate
-from pico_lab.bench.anomalib_dinomaly import INSTALL_HINT, anomalib_available
 from pico_lab.bench.timing import Repeats, timing_columns
 from pico_lab.registry import register
 
@@ -79,7 +79,7 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
     train, test = _images(int(settings.get("train_images", 32)), 0), _images(int(settings.get("test_images", 16)), 1)
     factories = {"ours": lambda: _model(cfg, [*OURS, "seed=0"])}
     if anomalib_available():
-        from pico_lab.bench.anomalib_patchcore import AnomalibPatchCore
+        from baselines.anomalib.patchcore import AnomalibPatchCore
 
         factories["anomalib 2.7"] = lambda: AnomalibPatchCore(categories=["bench"], seed=0)
     timings: dict[str, list[tuple[float, float]]] = {name: [] for name in factories}

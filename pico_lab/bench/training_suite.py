@@ -130,7 +130,7 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
 
 def anomalib_training_rows(cfg: DictConfig, n_batches: int, batch_size: int) -> list[dict]:
     """Ours (Dinomaly, without and with the feature cache) against anomalib's Dinomaly, interleaved rounds."""
-    from pico_lab.bench.anomalib_dinomaly import AnomalibDinomaly, anomalib_available
+    from baselines.anomalib.dinomaly import AnomalibDinomaly, anomalib_available
     from pico_lab.bench.inference_suite import _model
 
     if not anomalib_available():

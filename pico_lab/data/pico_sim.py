@@ -12,6 +12,7 @@ from pathlib import Path
 
 from pico_lab.data.m2ad import M2ADDataModule, check_known_lights
 from pico_lab.registry import register
+from pico_lab.sim.dataset import SimDatasetConfig, ensure_dataset
 
 
 @register("datamodule", "pico_sim")
@@ -22,8 +23,6 @@ class PicoSimDataModule(M2ADDataModule):
 
     def __init__(self, data_dir: str, sim: dict | None = None, render_processes: int = 2, **reader_kwargs) -> None:
         """``render_processes``: parallel render processes when the set must be made (bytes do not depend on it)."""
-        from pico_lab.sim.dataset import SimDatasetConfig
-
         self.sim_config = SimDatasetConfig.from_dict(sim)
         self.data_dir = Path(data_dir)
         self.render_processes = render_processes
@@ -35,8 +34,6 @@ class PicoSimDataModule(M2ADDataModule):
 
     def prepare_data(self) -> None:
         """Render the set unless a complete one with this config hash exists (rank 0 only in DDP)."""
-        from pico_lab.sim.dataset import ensure_dataset
-
         ensure_dataset(self.sim_config, self.data_dir, self.render_processes)
 
     def setup(self, stage: str | None = None) -> None:

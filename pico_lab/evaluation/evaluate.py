@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, replace
 
 import numpy as np
 
@@ -39,6 +39,7 @@ from pico_lab.evaluation.predictions import META, Predictions, PredictionsError
 from pico_lab.metrics.bootstrap import percentile_interval
 from pico_lab.metrics.errors import UndefinedMetricWarning
 from pico_lab.metrics.keys import stable_key
+from pico_lab.metrics.settings import EvaluationSettings
 from pico_lab.metrics.suite import m2ad_suite
 
 log = logging.getLogger(__name__)
@@ -50,22 +51,6 @@ PROTOCOL = (
 )
 #: The conditions of an illumination split: block name -> the split's list of lights it covers.
 CONDITIONS = {"in_distribution": "train", "shifted": "heldout"}
-
-
-@dataclass(frozen=True)
-class EvaluationSettings:
-    """Every choice of the evaluation protocol (defaults: DESIGN §4)."""
-
-    pixel: bool = True
-    legacy_aupro: bool = True
-    per_image: bool = True
-    fpr_limit: float = 0.3
-    legacy_steps: int = 200
-    connectivity: int = 2
-    object_reduction: str = "mean"
-    bootstrap_samples: int = 1000
-    confidence: float = 0.95
-    seed: int = 0
 
 
 def class_seed(seed: int, category: str) -> int:
@@ -119,9 +104,7 @@ def evaluate_rows(
     per_class, counts, replicates = {}, {}, {}
     for category in sorted(set(categories.tolist())):
         class_rows = rows[categories == category]
-        options = asdict(settings)
-        options["seed"] = class_seed(settings.seed, category)
-        suite = m2ad_suite(**options, threshold=threshold)
+        suite = m2ad_suite(replace(settings, seed=class_seed(settings.seed, category)), threshold=threshold)
         arrays = predictions.arrays(class_rows, settings.object_reduction, suite.fields)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UndefinedMetricWarning)
@@ -254,12 +237,8 @@ def evaluate_defect_types(
     kinds[~chosen] = ""
 
     def suite(name: str, pixel: bool):
-        return m2ad_suite(
-            pixel=pixel, legacy_aupro=False, per_image=False, fpr_limit=settings.fpr_limit,
-            connectivity=settings.connectivity, object_reduction=settings.object_reduction,
-            bootstrap_samples=settings.bootstrap_samples, confidence=settings.confidence,
-            seed=class_seed(settings.seed, name),
-        )
+        return m2ad_suite(replace(settings, pixel=pixel, legacy_aupro=False, per_image=False,
+                                  seed=class_seed(settings.seed, name)))
 
     def compute(rows: np.ndarray, name: str, pixel: bool = True):
         metrics = suite(name, pixel)

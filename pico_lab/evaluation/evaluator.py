@@ -34,11 +34,12 @@ import lightning as L
 import torch
 
 from pico_lab.errors import StorageError
-from pico_lab.evaluation.evaluate import EvaluationSettings, check_illumination_split, evaluate_predictions
+from pico_lab.evaluation.evaluate import check_illumination_split, evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionWriter, load_predictions, merge_shards
 from pico_lab.evaluation.smoothing import gaussian_smooth
 from pico_lab.evaluation.tables import write_tables
 from pico_lab.memory import return_freed_memory
+from pico_lab.metrics.settings import EvaluationSettings
 
 log = logging.getLogger(__name__)
 PREDICTIONS_DIR = "predictions"
@@ -48,9 +49,11 @@ class Evaluator(L.Callback):
     """Save test predictions and write ``metrics.json`` + per-class tables in ``output_dir``.
 
     ``sigma`` > 0 smooths maps with a Gaussian before scoring (off by default: models already
-    smooth); ``map_dtype`` is how maps are stored (float16 by default); the remaining arguments are
-    those of :class:`~pico_lab.evaluation.evaluate.EvaluationSettings`. ``figures``: also draw the
-    qualitative grid and ROC curves (:mod:`pico_lab.reports.figures`) and log them.
+    smooth); ``map_dtype`` is how maps are stored (float16 by default); every other keyword is a field of
+    :class:`~pico_lab.metrics.settings.EvaluationSettings` (an unknown key or a wrong type is one
+    :class:`~pico_lab.errors.ConfigError` line). ``figures``: whether the run's qualitative grid and ROC curves
+    are drawn from the predictions; the evaluator only scores, the task adds the callback that draws them
+    (:class:`~pico_lab.reports.run_figures.RunFigures`).
     """
 
     def __init__(
@@ -58,34 +61,14 @@ class Evaluator(L.Callback):
         output_dir: str,
         sigma: float = 0.0,
         map_dtype: str = "float16",
-        pixel: bool = True,
-        legacy_aupro: bool = True,
-        per_image: bool = True,
-        fpr_limit: float = 0.3,
-        legacy_steps: int = 200,
-        connectivity: int = 2,
-        object_reduction: str = "mean",
-        bootstrap_samples: int = 1000,
-        confidence: float = 0.95,
-        seed: int = 0,
         figures: bool = True,
+        **settings: object,
     ) -> None:
         self.output_dir = Path(output_dir)
         self.figures = figures
         self.sigma = float(sigma)
         self.map_dtype = map_dtype
-        self.settings = EvaluationSettings(
-            pixel=pixel,
-            legacy_aupro=legacy_aupro,
-            per_image=per_image,
-            fpr_limit=fpr_limit,
-            legacy_steps=legacy_steps,
-            connectivity=connectivity,
-            object_reduction=object_reduction,
-            bootstrap_samples=bootstrap_samples,
-            confidence=confidence,
-            seed=seed,
-        )
+        self.settings = EvaluationSettings.from_mapping(settings, "callbacks.evaluator")
         self.metrics: dict = {}
         self._writer: PredictionWriter | None = None
 
@@ -147,10 +130,6 @@ class Evaluator(L.Callback):
             if status == "error":
                 raise RuntimeError(f"evaluation failed on rank 0: {payload}")
             self.metrics = payload
-        if trainer.is_global_zero and self.figures:
-            from pico_lab.reports.figures import log_figures, write_run_figures
-
-            log_figures(trainer, write_run_figures(load_predictions(self.predictions_dir), self.output_dir))
         for key, value in self.metrics["mean"].items():
             if value is not None:
                 # identical on every rank (broadcast above), so the cross-rank mean changes nothing

@@ -1,4 +1,4 @@
-"""Decision metrics at a fixed threshold: accuracy, TPR, TNR (active evaluation, DESIGN §7).
+"""Decision metrics at a fixed threshold: accuracy, TPR, TNR (active evaluation, paper §4.4).
 
 The threshold comes from the validation split (``AnomalyModule.image_threshold``, a quantile of
 normal validation scores) and is never fitted on test data. A sample is called anomalous when

@@ -1,6 +1,6 @@
 """Input checks shared by every metric: clear errors for bad input, warnings for undefined values.
 
-Policy (issue #5, "Bad input"): NaN/inf scores or maps and map/mask size mismatches raise
+Policy (a wrong number must never look like a result): NaN/inf scores or maps and map/mask size mismatches raise
 :class:`MetricInputError` naming the field; a metric that is undefined on valid input (e.g. an
 AUROC where only one label value occurs) is recorded as ``None`` with an
 :class:`UndefinedMetricWarning` — never a silent 0.5.

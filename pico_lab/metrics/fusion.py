@@ -1,6 +1,6 @@
 """Grouping of per-image predictions: objects and views (M2AD "Synergy" protocol).
 
-DESIGN §4 / M2AD's official evaluation:
+M2AD's official evaluation:
 
 - object level: object score = mean (optionally geometric mean) of all its image scores; the object
   label is its ``object_label``.

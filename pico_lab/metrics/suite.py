@@ -3,7 +3,7 @@
 Every member is a :class:`~pico_lab.metrics.base.PredictionMetric`; the suite records the union of
 their fields once (maps are not stored per metric) and computes each member on the same
 :class:`~pico_lab.metrics.arrays.PredictionArrays`, so view fusion runs once.
-:func:`m2ad_suite` builds the set the evaluator reports (DESIGN §4).
+:func:`m2ad_suite` builds the set the evaluator reports (docs/design.md "Evaluation").
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from pico_lab.metrics.base import PredictionMetric
 from pico_lab.metrics.errors import MetricInputError
 from pico_lab.metrics.image import DecisionMetric, ObjectAUROC, ScoreMetric, ViewAUROC
 from pico_lab.metrics.pixel import AUPRO, PixelMetric
+from pico_lab.metrics.settings import EvaluationSettings
 
 
 class MetricSuite(PredictionMetric):
@@ -50,31 +51,23 @@ class MetricSuite(PredictionMetric):
 
 
 def m2ad_suite(
-    pixel: bool = True,
-    legacy_aupro: bool = True,
-    per_image: bool = True,
-    fpr_limit: float = 0.3,
-    legacy_steps: int = 200,
-    connectivity: int = 2,
-    object_reduction: str = "mean",
-    bootstrap_samples: int = 1000,
-    confidence: float = 0.95,
-    seed: int = 0,
-    threshold: float | None = None,
-    map_dtype: str = "float16",
+    settings: EvaluationSettings | None = None, threshold: float | None = None, map_dtype: str = "float16"
 ) -> MetricSuite:
-    """The evaluator's metrics: O-/I-AUROC (+ intervals), P-AUROC, AUPRO (exact, legacy), per-image
-    AUROC/AP/F1max and pixel AUROC/AP/F1max without fusion, and decision metrics at ``threshold``."""
-    boot = dict(bootstrap_samples=bootstrap_samples, confidence=confidence, seed=seed)
-    metrics: list[PredictionMetric] = [ObjectAUROC(object_reduction=object_reduction, **boot), ViewAUROC(**boot)]
-    if per_image:
-        metrics += [ScoreMetric("image", s) for s in ("auroc", "ap", "f1max")]
-    if pixel:
-        metrics += [PixelMetric("auroc", fuse_views=True), AUPRO(True, fpr_limit, connectivity=connectivity)]
-        if legacy_aupro:
-            metrics.append(AUPRO(True, fpr_limit, legacy=True, legacy_steps=legacy_steps, connectivity=connectivity))
-        if per_image:
-            metrics += [PixelMetric(s, fuse_views=False) for s in ("auroc", "ap", "f1max")]
+    """The evaluator's metrics under ``settings`` (defaults when None): O-/I-AUROC (+ intervals), P-AUROC, AUPRO
+    (exact, legacy), per-image AUROC/AP/F1max and pixel AUROC/AP/F1max without fusion, and decision metrics at
+    ``threshold``."""
+    s = settings or EvaluationSettings()
+    boot = dict(bootstrap_samples=s.bootstrap_samples, confidence=s.confidence, seed=s.seed)
+    metrics: list[PredictionMetric] = [ObjectAUROC(object_reduction=s.object_reduction, **boot), ViewAUROC(**boot)]
+    if s.per_image:
+        metrics += [ScoreMetric("image", name) for name in ("auroc", "ap", "f1max")]
+    if s.pixel:
+        metrics += [PixelMetric("auroc", fuse_views=True), AUPRO(True, s.fpr_limit, connectivity=s.connectivity)]
+        if s.legacy_aupro:
+            metrics.append(AUPRO(True, s.fpr_limit, legacy=True, legacy_steps=s.legacy_steps,
+                                 connectivity=s.connectivity))
+        if s.per_image:
+            metrics += [PixelMetric(name, fuse_views=False) for name in ("auroc", "ap", "f1max")]
     if threshold is not None and math.isfinite(threshold):
         metrics.append(DecisionMetric(threshold))
-    return MetricSuite(metrics, map_dtype=map_dtype, object_reduction=object_reduction)
+    return MetricSuite(metrics, map_dtype=map_dtype, object_reduction=s.object_reduction)

@@ -20,7 +20,7 @@ from typing import Any
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from pico_lab.data.writer import fsync_directory
+from pico_lab.atomic_files import fsync_directory
 from pico_lab.errors import StorageError
 
 

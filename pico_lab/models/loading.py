@@ -1,4 +1,4 @@
-"""Load a trained model from a checkpoint without trusting it (issue: untrusted files).
+"""Load a trained model from a checkpoint without trusting it (docs/reliability.md "Files that could carry code").
 
 Checkpoints are read with ``torch.load(weights_only=True)`` (no unpickling of code). That is not
 enough: a checkpoint of plain containers can still name any callable for Hydra to build. So the model

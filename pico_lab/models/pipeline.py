@@ -1,4 +1,4 @@
-"""The canonicalization pipeline shared by PiCo and Dinomaly (paper §3, Fig. 3; DESIGN §5).
+"""The canonicalization pipeline shared by PiCo and Dinomaly (paper §3, Fig. 3).
 
     image -> Stage I photometric -> frozen encoder (layers fused by mean) -> Stage II bottleneck
           -> Stage III decoder (8 blocks) -> scorer

@@ -1,4 +1,4 @@
-"""A Hydra callback that turns a finished sweep into the paper-style table (DESIGN §3).
+"""A Hydra callback that turns a finished sweep into the paper-style table (one command, one table).
 
 ``on_multirun_end`` reads every job's ``metrics.json`` and resolved config, groups jobs by
 ``row_key`` (e.g. ``ablation_variant`` or ``model_name``), and writes ``<name>.md``, ``.csv``

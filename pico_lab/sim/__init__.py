@@ -1,4 +1,4 @@
-"""PiCo-Sim: the MuJoCo robot cell shared by the data set (issue #3) and active evaluation (issue #8).
+"""PiCo-Sim: the MuJoCo robot cell shared by the data set and active evaluation.
 
 API in one place (each module holds one concept)::
 
@@ -15,7 +15,7 @@ API in one place (each module holds one concept)::
     cell.apply_object(template("Car").instance(rng)); renderer.upload_textures()
     apply_defects(cell, [DefectSampler(cell).sample(rng)])
     q = ik.solve_view(240, tilt_deg=(2.0, -1.0))    # turntable view A240, slightly tilted
-    drive_to(cell, q)                               # issue #8: position actuators until settled
+    drive_to(cell, q)                               # active loop: actuators until settled
     cell.set_arm_qpos(q)                            # data rendering: teleport (same settled pose)
     cell.set_rig("I07"); image = renderer.rgb(); mask = renderer.defect_mask()
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pico_lab.data.writer import write_png_atomic
+from pico_lab.atomic_files import write_png_atomic
 
 
 def _label(image: np.ndarray, text: str) -> None:

@@ -15,10 +15,10 @@ Determinism: every object draws from its own ``numpy`` generator seeded by (seed
 index), so objects do not depend on the order or on an interrupted earlier run; rendering and PNG
 encoding are deterministic on a given machine and MuJoCo/Mesa version (same bytes twice). Resume:
 an object counts as done only when its record exists (written after all its files); files are
-written atomically (:mod:`pico_lab.data.writer`).
+written atomically (:mod:`pico_lab.atomic_files`).
 
 Rendering teleports the arm to the IK solution of each view (see :mod:`pico_lab.sim.motion` for
-why that equals the settled physical pose and for the physics-driven move used by issue #8).
+why that equals the settled physical pose and for the physics-driven move of the active loop).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from pico_lab.data.writer import remove_stale_temp, write_json_atomic, write_png_atomic
+from pico_lab.atomic_files import remove_stale_temp, write_json_atomic, write_png_atomic
 
 log = logging.getLogger(__name__)
 

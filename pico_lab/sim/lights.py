@@ -7,8 +7,8 @@ a dim rig, and specular glare that can wash out part of the object. Positions ar
 the inspection point in world axes (x right, y away from the camera, z up); every light points at
 the inspection point. Each rig has at most one shadow-casting light (one shadow pass per render).
 
-X01 and X02 are never used to render a data set by default; they are the active cell's hard-case lights
-(issue #22), out of the training distribution by construction: X01 is I07's glare made harder (specular
+X01 and X02 are never used to render a data set by default; they are the active cell's hard-case lights,
+out of the training distribution by construction: X01 is I07's glare made harder (specular
 8 instead of 3 on a brighter spot beside the camera, a second specular spot from the upper right, no fill
 light), X02 is
 I04/I05's hard shadow made harder (a grazing spot from behind the object's side, no fill and no ambient

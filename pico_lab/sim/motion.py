@@ -3,8 +3,8 @@
 Data rendering teleports the arm to the IK solution (``InspectionCell.set_arm_qpos``): with gravity
 compensation on the links and servo targets equal to the IK angles, the settled physical pose is
 that same pose, and teleporting renders thousands of views in minutes. The active-evaluation loop
-(issue #8) must not teleport: :func:`drive_to` sets the actuator targets and steps ``mj_step``
-until joint speeds and tracking errors fall below tolerance, as a real move would.
+must not teleport (a move is part of what it evaluates): :func:`drive_to` sets the actuator targets and
+steps ``mj_step`` until joint speeds and tracking errors fall below tolerance, as a real move would.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``task=active`` (``python -m pico_lab +experiment=active``): the closed-loop evaluation of issue #8.
+"""``task=active`` (``python -m pico_lab +experiment=active``): the closed-loop evaluation (paper §4.4, Fig. 6).
 
 Order of work, so that nothing about the cases can depend on the model:
 

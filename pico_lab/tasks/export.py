@@ -2,12 +2,17 @@
 
 The exported graph takes a float32 batch (B, 3, S, S) in [0, 1] at the training image size and
 returns the anomaly map at the evaluation size, the score and the uncertainty. The encoder is
-exported in fp32 (bf16 autocast does not export); ``tests/test_export.py`` checks the ONNX Runtime
-map against PyTorch's to < 1e-3.
+exported in fp32 (bf16 autocast does not export); ``tests/test_predict_export.py`` checks the ONNX Runtime
+map against PyTorch's to < 1e-3. The tracer's ``TracerWarning`` lines (Python values read from tensors, fixed in
+the graph at the traced size) are not shown: the graph is meant for that size, and that test checks its output.
+``model.onnx`` goes to ``outputs/export/<time>/`` (``hydra.run.dir``: conf/hydra/default.yaml), named in the last
+log line.
 """
 
 from __future__ import annotations
 
+import logging
+import warnings
 from pathlib import Path
 
 import torch
@@ -17,6 +22,8 @@ from torch import Tensor, nn
 from pico_lab.models.loading import CheckpointError, load_module
 from pico_lab.registry import register
 from pico_lab.tasks.common import ConfigError, output_dir
+
+log = logging.getLogger(__name__)
 
 
 class ExportWrapper(nn.Module):
@@ -54,17 +61,19 @@ def export_onnx(
     wrapper = ExportWrapper(module, map_size, category).eval()
     example = torch.rand(1, 3, size, size, generator=torch.Generator().manual_seed(0))
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.onnx.export(
-        wrapper,
-        (example,),
-        str(path),
-        input_names=["image"],
-        output_names=["anomaly_map", "pred_score", "uncertainty"],
-        dynamic_axes={"image": {0: "batch"}, "anomaly_map": {0: "batch"}, "pred_score": {0: "batch"},
-                      "uncertainty": {0: "batch"}},
-        opset_version=opset,
-        dynamo=False,
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        torch.onnx.export(
+            wrapper,
+            (example,),
+            str(path),
+            input_names=["image"],
+            output_names=["anomaly_map", "pred_score", "uncertainty"],
+            dynamic_axes={"image": {0: "batch"}, "anomaly_map": {0: "batch"}, "pred_score": {0: "batch"},
+                          "uncertainty": {0: "batch"}},
+            opset_version=opset,
+            dynamo=False,
+        )
     describe_onnx(path, {
         "image_threshold": f"{float(module.image_threshold):.9g}",
         "input_range": "[0, 1]",
@@ -96,6 +105,7 @@ def describe_onnx(path: Path, metadata: dict[str, str]) -> None:
 
 @register("task", "export")
 def export(cfg: DictConfig) -> str:
+    """``model.onnx`` of the weights of ``ckpt`` (:func:`export_onnx`) in the run folder."""
     if not cfg.get("ckpt"):
         raise ConfigError("task=export needs ckpt=PATH (a checkpoint written by task=train)")
     target = output_dir(cfg) / "model.onnx"
@@ -103,5 +113,5 @@ def export(cfg: DictConfig) -> str:
         export_onnx(cfg.ckpt, target, category=cfg.get("category"))
     except CheckpointError as err:
         raise ConfigError(str(err)) from err
-    print(f"exported {cfg.ckpt} to {target}")
+    log.info("exported %s to %s", cfg.ckpt, target)
     return str(target)

@@ -6,7 +6,8 @@ uncertainty, threshold, decision), and per image ``maps/<name>.png`` (the map, c
 ``overlays/<name>.png`` (over the input at its size, with a colour bar and a caption: score, threshold,
 decision), ``<name>`` being the input's path under ``input`` with its suffix kept (``x.jpg`` -> ``x.jpg.png``),
 so outputs never collide. All maps share one colour scale with the threshold at its middle. The decision
-uses the threshold saved in the checkpoint (fixed on the validation split).
+uses the threshold saved in the checkpoint (fixed on the validation split). The outputs go to
+``outputs/predict/<time>/`` (``hydra.run.dir``: conf/hydra/default.yaml), named in the last log line.
 """
 
 from __future__ import annotations
@@ -115,6 +116,7 @@ def chosen_model(cfg: DictConfig) -> dict | None:
 
 @register("task", "predict")
 def predict(cfg: DictConfig) -> list[dict]:
+    """Maps, overlays and ``predictions.csv`` of the images of ``input`` under the weights of ``ckpt``."""
     if not cfg.get("ckpt") or not cfg.get("input"):
         raise ConfigError("task=predict needs ckpt=PATH (from task=train) and input=FOLDER_OR_IMAGE")
     try:
@@ -181,5 +183,6 @@ def predict(cfg: DictConfig) -> list[dict]:
         writer.writerows(rows)
     if skipped:
         (out / "skipped.txt").write_text("\n".join(skipped) + "\n")
-    print(f"predicted {len(rows)} image(s) in {batches} batch(es), skipped {len(skipped)}; outputs in {out}")
+    log.info("predicted %d image(s) in %d batch(es), skipped %d; outputs in %s", len(rows), batches, len(skipped),
+             out)
     return rows

@@ -8,7 +8,6 @@ callbacks named in its ``multirun.yaml``.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -45,19 +44,7 @@ def report_run(run: Path) -> list[Path]:
 
 def _stored_settings(meta: dict, path: Path) -> EvaluationSettings:
     """The evaluation settings ``meta.json`` records; an unknown key or a value of the wrong type is one line."""
-    stored = meta.get("settings") or {}
-    if not isinstance(stored, dict):
-        raise PredictionsError(f"{path}: settings is a {type(stored).__name__}; expected a mapping")
-    fields = {f.name: f for f in dataclasses.fields(EvaluationSettings)}
-    for key, value in stored.items():
-        if key not in fields:
-            raise PredictionsError(f"{path}: settings.{key} is not an evaluation setting; known: {sorted(fields)}")
-        kind = type(fields[key].default)
-        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
-            if not (kind is float and isinstance(value, int) and not isinstance(value, bool)):
-                raise PredictionsError(f"{path}: settings.{key}={value!r} is a {type(value).__name__}; "
-                                       f"expected {kind.__name__}")
-    return EvaluationSettings(**stored)
+    return EvaluationSettings.from_mapping(meta.get("settings") or {}, f"{path}: settings", PredictionsError)
 
 
 def report_sweep(sweep: Path) -> list[Path]:

@@ -1,1 +1,1 @@
-"""Active re-orientation policies (``policy`` plugins; paper §3.6, issue #8 item 3)."""
+"""Active re-orientation policies (``policy`` plugins: the paper's (§3.6) and baselines)."""

@@ -1,4 +1,4 @@
-"""``policy=evidence_seeking``: next-best-view for the reliably seen surface (issue #22, beyond the paper).
+"""``policy=evidence_seeking``: next-best-view for the reliably seen surface (beyond the paper).
 
 The loop (protocol ``evidence``) keeps gathering views until one scores above the decision threshold
 (positive evidence) or the reachable surface has been seen under reliable light; this policy picks each

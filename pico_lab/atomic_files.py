@@ -1,4 +1,4 @@
-"""Crash-safe file writing for generated data sets (PiCo-Sim) and their manifests.
+"""Crash-safe file writing: generated data sets (PiCo-Sim), their manifests and checkpoints.
 
 Every file is written to ``<name>.tmp`` in the same directory and then moved onto its final name
 with ``os.replace`` (atomic on POSIX), so an interrupted run never leaves a half-written PNG under
