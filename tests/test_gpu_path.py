@@ -22,20 +22,12 @@ from pico_lab.errors import ConfigError
 from pico_lab.reuse import find_reusable
 from pico_lab.runs import AS_RUN, RunChanged, check_unchanged, task_config
 from pico_lab.sim.dataset import SimDatasetConfig, generate, render_processes
+from tests.test_sim_dataset import TINY
 
 SCRIPTS = CONF_DIR.parent / "scripts" / "gpu"
 GPU = ["+experiment=baselines_official_gpu"]
 # tests/test_sim_dataset.py's tiny set (two classes of 5 objects), without shadow map or multisampling
-TINY_SIM = {
-    "name": "tiny",
-    "categories": ["Holder", "Cube"],
-    "good_objects": 3,
-    "ng_objects": 2,
-    "views": [0, 120, 240],
-    "illuminations": ["I01", "I07"],
-    "shadow_size": 256,
-    "cell": {"offsamples": 0},
-}
+TINY_SIM = {**TINY, "shadow_size": 256, "cell": {"offsamples": 0}}
 
 
 def _script(name: str):

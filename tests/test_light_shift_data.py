@@ -22,6 +22,7 @@ from pico_lab.configs import compose_config, load_option
 from pico_lab.data.m2ad import M2ADDataModule
 from pico_lab.data.pico_sim import PicoSimDataModule
 from pico_lab.errors import ConfigError
+from tests.test_precision import _values
 
 VIEWS = ("A000", "A030")
 LIGHTS = ("I01", "I04", "I07")
@@ -123,17 +124,6 @@ def _job_config(cfg) -> dict:
     return OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
 
 
-def _strings(node, prefix=""):
-    if isinstance(node, dict):
-        for key, value in node.items():
-            yield from _strings(value, f"{prefix}{key}.")
-    elif isinstance(node, list):
-        for index, value in enumerate(node):
-            yield from _strings(value, f"{prefix}{index}.")
-    else:
-        yield prefix.rstrip("."), node
-
-
 def test_the_sweep_is_the_pre_registered_one():
     cfg = compose_config(["+experiment=light_shift"])
     params = cfg.hydra.sweeper.params
@@ -155,7 +145,7 @@ def test_every_method_composes_in_fp32_on_a_cpu_with_native_bf16(monkeypatch, me
                           f"paths.output_dir={tmp_path}"])
     job = _job_config(cfg)
     assert OmegaConf.select(cfg, "model.backbone.precision") == "fp32" and cfg.trainer.precision == 32
-    found = [k for k, v in _strings(job) if str(v).startswith("bf16") or (v == "auto" and "precision" in k)]
+    found = [k for k, v in _values(job) if str(v).startswith("bf16") or (v == "auto" and "precision" in k)]
     assert not found, f"+method={method}: bf16 or auto left after resolution: {found}"
     model = {"pico_full": "pico", "pico_no_stage1": "pico"}.get(method, method)
     assert cfg.hydra.runtime.choices.model == model
