@@ -38,7 +38,12 @@ NOT_COMPARED_NESTED = (
 )
 #: Keys added after jobs were recorded, with the value that computes what those jobs computed: a config holding that
 #: value equals one recorded before the key existed (any other value is compared as usual).
-ADDED_WITH_DEFAULT = ((("data", "train_illuminations"), None), (("data", "heldout_illuminations"), None))
+ADDED_WITH_DEFAULT = (
+    (("data", "train_illuminations"), None), (("data", "heldout_illuminations"), None),
+    # a report of a run with an illumination split (pico_lab/reports/map_regions.py), as conf/callbacks/default.yaml
+    (("callbacks", "map_regions"), {"_target_": "pico_lab.reports.map_regions.MapRegions", "dark_luma": 20,
+                                    "saturated_luma": 250, "chunk": 64}),
+)
 #: Never copied from the source job: the source's own Hydra files and its bulky outputs.
 NOT_COPIED = (".hydra", "checkpoints", "predictions", "error.txt", "reused_from.txt")
 RECORD = "reused_from.txt"

@@ -41,6 +41,7 @@ ALLOWED_TARGETS: tuple[str, ...] = (
     "baselines.anomalib.dinomaly.anomalib_warm_cosine",
     "pico_lab.reports.sweep_table.SweepTable",
     "pico_lab.reports.comparison_table.ComparisonTable",
+    "pico_lab.reports.light_shift_figure.LightShiftFigure",
 )
 #: Plugins and schedules that moved after committed runs recorded them: the old dotted name -> the new one. A stored
 #: ``_target_`` that names an old path is rewritten to the new one before the check, so those runs still load and

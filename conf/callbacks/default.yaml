@@ -28,3 +28,8 @@ evaluator:              # metrics.json, metrics_per_class.{csv,md}, predictions/
   confidence: 0.95
   seed: ${seed}
   figures: true          # qualitative.png, roc.png from the predictions (pico_lab/reports/run_figures.py)
+map_regions:            # map_regions.csv where the run holds lights out: map by region (pico_lab/reports/map_regions.py)
+  _target_: pico_lab.reports.map_regions.MapRegions
+  dark_luma: 20          # dark: 8-bit luma (BT.601) below this, outside the defect mask
+  saturated_luma: 250    # saturated: luma at or above this, outside the mask
+  chunk: 64              # images read at a time

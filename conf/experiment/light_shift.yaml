@@ -30,7 +30,8 @@ hydra:
   # The sweep's tables (pico_lab/reports/comparison_table.py), from each job's metrics.json blocks
   # (pico_lab/evaluation/evaluate.py): light_shift.{md,csv,tex} (held-out lights) with light_shift_claims.*,
   # light_shift_in_distribution.* (training lights), light_shift_per_illumination.* (one row per light); each with
-  # its _long.csv. Labels and claims are fixed before any result is seen.
+  # its _long.csv; and the figure light_shift_maps.png (pico_lab/reports/light_shift_figure.py). Labels and claims
+  # are fixed before any result is seen.
   callbacks:
     shifted:
       _target_: pico_lab.reports.comparison_table.ComparisonTable
@@ -86,3 +87,13 @@ hydra:
       target: pico_full
       digits: 1
       caption: "Illumination shift per light: class-mean O-AUROC/I-AUROC/AUPRO in %, mean over seeds"
+    maps_figure:   # light_shift_maps.png: fixed NG views under every light, each method's maps (rule: its docstring)
+      _target_: pico_lab.reports.light_shift_figure.LightShiftFigure
+      name: light_shift_maps
+      method_group: method
+      method_order: [patchcore, dinomaly, msflow, pico_no_stage1, pico_full]
+      labels: *labels
+      example_light: I01           # the examples: per class the NG image with the largest defect under this light
+      image_lights: [I01, I04, I07]
+      map_lights: null             # null: every light of the split
+      max_bytes: 300000

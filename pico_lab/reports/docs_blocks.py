@@ -14,7 +14,10 @@ import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
 from pico_lab.errors import ConfigError
+from pico_lab.reports.sweep import read_sweep
 from pico_lab.reports.tables import interval_half_width
 
 REFERENCE = Path("outputs/reference")
@@ -387,6 +390,185 @@ def dinomaly_swaps(root: Path) -> str:
 
 block("dinomaly_vs_anomalib/per_class")(copy_csv("dinomaly_vs_anomalib/dinomaly_vs_anomalib.csv"))
 block("patchcore_vs_anomalib/per_class")(copy_csv("patchcore_vs_anomalib/patchcore_vs_anomalib.csv"))
+
+
+# ---------------------------------------------------------------- illumination shift
+
+LIGHT_SHIFT = "light_shift"
+#: The metrics of the light-shift tables (class means of each job's metrics.json blocks), in this order.
+LIGHT_SHIFT_METRICS = ("O-AUROC", "I-AUROC", "P-AUROC", "AUPRO")
+LIGHT_SHIFT_ROLES = {"train": "train", "heldout": "held out"}
+
+
+def _light_shift_jobs(root: Path) -> tuple[dict[str, dict[int, dict]], dict[str, str]]:
+    """(method -> seed -> the job's ``metrics.json``, method -> label) of the sweep's finished jobs, methods in the
+    order of ``conf/experiment/light_shift.yaml``; the tables read the jobs, so they do not wait for the grid."""
+    sweep = root / REFERENCE / LIGHT_SHIFT
+    jobs: dict[str, dict[int, dict]] = {}
+    for record in read_sweep(sweep):
+        if record.ok:
+            jobs.setdefault(record.choice("method"), {})[int(record.value("seed", 0))] = record.metrics
+    if not jobs:
+        raise ConfigError(f"{sweep}: no finished job (a folder with metrics.json); the light-shift tables read them")
+    spec = OmegaConf.load(root / "conf" / "experiment" / f"{LIGHT_SHIFT}.yaml").hydra.callbacks.shifted
+    order = [m for m in spec.method_order if m in jobs] + sorted(m for m in jobs if m not in spec.method_order)
+    return {m: dict(sorted(jobs[m].items())) for m in order}, {m: str(spec.labels.get(m, m)) for m in order}
+
+
+def _seeds(seeds: dict) -> str:
+    return f"{len(seeds)} ({', '.join(map(str, seeds))})"
+
+
+def _block_means(seeds: dict[int, dict], path: str) -> list[float | None]:
+    """Per metric, the mean over seeds of the class mean in the metrics block at dotted ``path``."""
+    out = []
+    for metric in LIGHT_SHIFT_METRICS:
+        values = []
+        for metrics in seeds.values():
+            node = metrics
+            for part in path.split("."):
+                node = node.get(part, {})
+            if node.get("mean", {}).get(metric) is not None:
+                values.append(node["mean"][metric])
+        out.append(sum(values) / len(values) if values else None)
+    return out
+
+
+def _slash(values: list[float | None], signed: bool = False) -> str:
+    return "/".join("–" if v is None else (f"{100 * v:+.1f}" if signed else pct(v)) for v in values)
+
+
+def _split_of(jobs: dict[str, dict[int, dict]]) -> dict[str, list[str]]:
+    return next(iter(next(iter(jobs.values())).values()))["illumination_split"]
+
+
+def _method_columns(jobs: dict[str, dict[int, dict]], labels: dict[str, str]) -> list[str]:
+    """One header per method: its label and the seeds behind the means (cells: LIGHT_SHIFT_METRICS in %)."""
+    return [f"{labels[m]}, seed{'s' * (len(s) > 1)} {', '.join(map(str, s))}" for m, s in jobs.items()]
+
+
+@block("light_shift/conditions")
+def light_shift_conditions(root: Path) -> str:
+    """Per method (a column): the in-distribution and the shifted block, mean over the finished seeds, and the
+    difference in points."""
+    jobs, labels = _light_shift_jobs(root)
+    split = _split_of(jobs)
+    ids = [_block_means(seeds, "in_distribution") for seeds in jobs.values()]
+    shifted = [_block_means(seeds, "shifted") for seeds in jobs.values()]
+    drop = [[None if a is None or b is None else b - a for a, b in zip(i, s)] for i, s in zip(ids, shifted)]
+    rows = [[f"in distribution ({', '.join(split['train'])})", *map(_slash, ids)],
+            [f"shifted ({', '.join(split['heldout'])})", *map(_slash, shifted)],
+            ["difference (points)", *(_slash(d, signed=True) for d in drop)]]
+    return render(["block", *_method_columns(jobs, labels)], rows)
+
+
+@block("light_shift/per_illumination")
+def light_shift_per_illumination(root: Path) -> str:
+    """One row per light: per method the class means under that light alone, mean over the finished seeds."""
+    jobs, labels = _light_shift_jobs(root)
+    split = _split_of(jobs)
+    role = {light: LIGHT_SHIFT_ROLES[part] for part in LIGHT_SHIFT_ROLES for light in split[part]}
+    lights = sorted({light for seeds in jobs.values() for m in seeds.values() for light in m["per_illumination"]})
+    rows = [[f"{light} ({role.get(light, 'neither')})",
+             *(_slash(_block_means(seeds, f"per_illumination.{light}")) for seeds in jobs.values())]
+            for light in lights]
+    return render(["light", *_method_columns(jobs, labels)], rows)
+
+
+@block("light_shift/claims")
+def light_shift_claims(root: Path) -> str:
+    """The grid's claims (``light_shift_claims.csv``, rebuilt at the end of each invocation): the claim's name (its
+    source up to the first space: C1 … C4, defined on the page), mean and verdict."""
+    rows = read_csv(root, f"{LIGHT_SHIFT}/light_shift_claims.csv")
+    return render(["claim", "mean [95 % t]", "verdict"],
+                  ([row["source"].split(" ")[0], row["mean [95 % t-interval]"], row["verdict"]] for row in rows))
+
+
+def _range(values: list[float], scale: float = 1.0, digits: int = 1) -> str:
+    """``low–high`` over classes (one value: just it)."""
+    low, high = f"{scale * min(values):.{digits}f}", f"{scale * max(values):.{digits}f}"
+    return low if low == high else f"{low}–{high}"
+
+
+def _map_region_files(root: Path) -> dict[str, dict[int, list[dict[str, str]]]]:
+    """Method -> seed -> the rows of the finished light-shift jobs' ``map_regions.csv``."""
+    sweep = root / REFERENCE / LIGHT_SHIFT
+    files: dict[str, dict[int, list[dict[str, str]]]] = {}
+    for record in read_sweep(sweep):
+        path = record.directory / "map_regions.csv"
+        if record.ok and path.is_file():
+            seed = int(record.value("seed", 0))
+            files.setdefault(record.choice("method"), {})[seed] = read_csv(root, path.relative_to(root / REFERENCE))
+    if not files:
+        raise ConfigError(f"{sweep}: no finished job has map_regions.csv (task=report run=JOB writes it)")
+    return {m: dict(sorted(seeds.items())) for m, seeds in files.items()}
+
+
+def _class_means(seeds: dict[int, list[dict[str, str]]], light: str, column: str) -> dict[str, float]:
+    """Class -> the mean over seeds of ``column`` of the NG-image row under ``light`` (empty cells left out)."""
+    values: dict[str, list[float]] = {}
+    for table in seeds.values():
+        for r in table:
+            if r["illumination"] == light and r["images"] == "anomalous" and r[column] != "":
+                values.setdefault(r["category"], []).append(float(r[column]))
+    return {c: sum(v) / len(v) for c, v in sorted(values.items())}
+
+
+#: The map-regions columns of the docs: header -> (map_regions.csv column, scale, digits).
+MAP_REGION_COLUMNS = {
+    "dark %": ("share_dark", 100, 1), "map: defect": ("map_defect", 1, 2), "map: dark": ("map_dark", 1, 2),
+    "> defect mean %": ("above_defect", 100, 1),
+}
+
+
+@block("light_shift/map_regions")
+def light_shift_map_regions(root: Path) -> str:
+    """Per method and light, NG images, from the finished jobs' ``map_regions.csv``
+    (pico_lab/reports/map_regions.py): the range over classes (each averaged over the seeds) of each column."""
+    jobs, labels = _light_shift_jobs(root)
+    files = _map_region_files(root)
+    rows = []
+    for method in [m for m in jobs if m in files]:
+        lights = sorted({(r["illumination"], r["role"]) for table in files[method].values() for r in table})
+        for light, role in lights:
+            cells = [_class_means(files[method], light, column) for column, _, _ in MAP_REGION_COLUMNS.values()]
+            rows.append([labels[method], f"{light} ({role})", *(
+                _range(list(c.values()), scale, digits) if c else "–"
+                for c, (_, scale, digits) in zip(cells, MAP_REGION_COLUMNS.values()))])
+    return render(["method", "light", *MAP_REGION_COLUMNS], rows)
+
+
+def _map_regions_per_class(light: str) -> Renderer:
+    def render_per_class(root: Path) -> str:
+        """Per class under ``light`` (NG images, mean over seeds): each method's mean map over defect and dark
+        pixels and its P-AUROC under that light (``per_illumination`` block)."""
+        jobs, labels = _light_shift_jobs(root)
+        files = _map_region_files(root)
+        methods = [m for m in jobs if m in files]
+        cells = {m: (_class_means(files[m], light, "map_defect"), _class_means(files[m], light, "map_dark"))
+                 for m in methods}
+        p_auroc = {m: {} for m in methods}
+        for m in methods:
+            for seed in files[m]:
+                for c, v in jobs[m].get(seed, {}).get("per_illumination", {}).get(light, {}).get(
+                        "per_class", {}).items():
+                    if v.get("P-AUROC") is not None:
+                        p_auroc[m].setdefault(c, []).append(v["P-AUROC"])
+        classes = sorted({c for m in methods for c in cells[m][0]})
+
+        def cell(m: str, c: str) -> str:
+            defect, dark, p = cells[m][0].get(c), cells[m][1].get(c), p_auroc[m].get(c)
+            text = ["–" if v is None else f"{v:.2f}" for v in (defect, dark)]
+            return " / ".join([*text, pct(sum(p) / len(p)) if p else "–"])
+
+        return render([f"{light} class", *(f"{labels[m]}: map defect / dark, P-AUROC" for m in methods)],
+                      ([c, *(cell(m, c) for m in methods)] for c in classes))
+
+    return render_per_class
+
+
+for _light in ("I04", "I07"):  # the held-out lights of conf/experiment/light_shift.yaml
+    block(f"light_shift/map_regions/{_light}")(_map_regions_per_class(_light))
 
 
 # ---------------------------------------------------------------- performance

@@ -1,7 +1,8 @@
 """``task=report run=DIR``: rebuild every table and figure of a run or sweep from saved predictions.
 
 A run dir (one with ``predictions/``) gets ``metrics.json``, ``metrics_per_class.{csv,md}``,
-``qualitative.png`` and ``roc.png`` recomputed — no model, no retraining. A sweep dir (one with
+``qualitative.png``, ``roc.png`` and, where it has an illumination split, ``map_regions.csv``
+(:mod:`pico_lab.reports.map_regions`) recomputed — no model, no retraining. A sweep dir (one with
 ``multirun.yaml``) gets that for every job, then the sweep's own tables, rebuilt by the table
 callbacks named in its ``multirun.yaml``.
 """
@@ -20,6 +21,7 @@ from pico_lab.evaluation.predictions import PredictionsError, load_predictions
 from pico_lab.evaluation.tables import write_tables
 from pico_lab.registry import register
 from pico_lab.reports.figures import run_figures, save_figures
+from pico_lab.reports.map_regions import map_regions, run_settings, save_map_regions
 from pico_lab.safe_config import stored_config
 from pico_lab.tasks.common import ConfigError
 
@@ -35,11 +37,13 @@ def report_run(run: Path) -> list[Path]:
     metrics["predictions"] = "predictions"
     metrics["evaluator_sigma"] = pred.meta.get("evaluator_sigma", 0.0)
     figures = run_figures(pred)  # first: a figure that cannot be drawn stops the report before it writes anything
+    regions = map_regions(pred, run_settings(run))  # likewise an image it cannot read (None: no split)
     for key in ("validation", "provenance"):  # the validation loss and threshold, what made the run: kept in meta
         if pred.meta.get(key):
             metrics[key] = pred.meta[key]
     (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return [run / "metrics.json", *write_tables(metrics, run), *save_figures(figures, run)]
+    written = [run / "metrics.json", *write_tables(metrics, run), *save_figures(figures, run)]
+    return written + ([save_map_regions(regions, run)] if regions is not None else [])
 
 
 def _stored_settings(meta: dict, path: Path) -> EvaluationSettings:
