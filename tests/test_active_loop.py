@@ -23,6 +23,7 @@ from pico_lab.active.env import EnvContext
 from pico_lab.active.loop import LoopSettings, decide, run_case
 from pico_lab.active.policy import Policy, PolicyContext, Seen
 from pico_lab.active.poses import Pose
+from pico_lab.active.prescan import prescan_case
 from pico_lab.active.replay import ReplayEnv
 from pico_lab.active.runner import run_policy
 from pico_lab.active.score_reference import ScoreReference
@@ -300,16 +301,37 @@ def test_a_policy_never_sees_an_observation_it_has_not_moved_to(trained, policy)
     env, scorer = trained["env"], trained["scorer"]
     spy = _Spy(policy())
     spy.setup(trained["calibration"])
-    settings = _settings(trained, tau=-math.inf, thresholds=(math.inf,) * 4)
-    for case in (_case(trained["goods"][0], 0, "I02", 0), _case("NG/101", 120, "I02", 1)):
+    cases = (_case(trained["goods"][0], 0, "I02", 0), _case("NG/101", 120, "I02", 1))
+    prescan = {c.case_id: prescan_case(env, scorer, c) for c in cases}  # the score oracle's privilege
+    settings = _settings(trained, tau=-math.inf, thresholds=(math.inf,) * 4, prescan=prescan)
+    for case in cases:
         spy.shown.clear()
         result = run_case(env, spy, policy.__name__, scorer, case, settings)
+        assert result.failure is None
         visited = [Pose.from_dict(s.pose) for s in result.steps]
         observed = [p for kind, p in env.log if kind == "observe"]
         assert observed == visited and not [k for k, _ in env.log if k != "observe"]  # no image of an unvisited pose
         for k, shown in enumerate(spy.shown):
             assert [h.pose for h in shown] == visited[: k + 1]  # the policy is told only about visited views
         assert (result.peeks > 0) == (policy is OraclePolicy) or result.moves == 0
+
+
+def test_the_score_oracle_moves_once_to_the_extreme_prescanned_view_and_decides_there(trained):
+    """Defective: the highest pre-scanned score (the defect's view A000); normal: the lowest; it decides at that
+    view, and the loop's score there is the pre-scan's (replay's images are fixed)."""
+    env, scorer = trained["env"], trained["scorer"]
+    for case in (_case("NG/101", 120, "I02", 1), _case(trained["goods"][0], 0, "I02", 0)):
+        scan = prescan_case(env, scorer, case)
+        scores = {Pose.from_dict(v.pose): v.score for v in [scan.start, *scan.poses]}
+        best = (max if case.label else min)(scores, key=scores.get)
+        result = run_case(env, OraclePolicy(), "oracle", scorer, case,
+                          _settings(trained, thresholds=(math.inf,) * 4, prescan={case.case_id: scan}))
+        assert result.protocol == "oracle" and result.moves == (best != case.initial_pose)
+        assert Pose.from_dict(result.steps[-1].pose) == best and result.steps[-1].score == scores[best]
+        assert result.decided_at == [0] + [len(result.steps) - 1] * 3
+        assert result.statistics[1:] == [scan.highest(3) if case.label else scan.lowest(3)] * 3
+    missing = run_case(env, OraclePolicy(), "oracle", scorer, _case("NG/101", 120, "I02", 1), _settings(trained))
+    assert "needs the case's pre-scan" in missing.failure
 
 
 def test_policies_see_no_ground_truth_and_corrupted_truth_changes_no_action(trained, monkeypatch):

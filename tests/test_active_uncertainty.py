@@ -40,21 +40,42 @@ def test_invariant_to_scaling_the_decoder_output_unlike_eq7(tmp_path):
     assert not torch.allclose(plain["uncertainty"], scaled["uncertainty"], rtol=0.1), "Eq. 7 follows the scale"
 
 
-def test_the_reduction_is_the_one_that_flags_the_calibration_nuisances():
+def test_the_reduction_is_fixed_and_no_calibration_truth_picks_it():
+    """The map U's reduction comes from the config alone (the former rule read the calibration objects' glare
+    truth); ``use_reduction`` then sets each start's ``map`` U to the chosen one."""
     from types import SimpleNamespace
 
-    from pico_lab.active.calibration import choose_reduction, use_reduction
+    from pico_lab.active import uncertainty
+    from pico_lab.active.calibration import REDUCTIONS, resolve_reduction, use_reduction
 
     def start(k, mean, top):
         step = SimpleNamespace(uncertainties={"map_mean": mean, "map_top": top, "map": top})
         return SimpleNamespace(case_id=f"c{k}", failure=None, steps=[step])
 
-    glare = [0.2, 0.0, 0.0, 0.1]  # cases 0 and 3 are under glare (their ground truth, non-test objects)
-    cases = [SimpleNamespace(case_id=f"c{k}", truth={"start": {"object_glare": g, "object_shadow": 0.0}})
-             for k, g in enumerate(glare)]
-    starts = [start(0, 0.1, 0.9), start(1, 0.3, 0.2), start(2, 0.2, 0.3), start(3, 0.4, 0.8)]
-    chosen = choose_reduction(starts, cases)
-    assert chosen["chosen"] == "top" and chosen["auroc_nuisance"] == {"mean": 0.5, "top": 1.0}
+    starts = [start(0, 0.9, 0.1), start(1, 0.2, 0.3), start(2, 0.3, 0.2), start(3, 0.8, 0.4)]
+    chosen = resolve_reduction("auto")  # a committed run's legacy value: the fixed default, no case is consulted
+    assert chosen["chosen"] == "top" and "no ground truth" in chosen["rule"]
+    assert resolve_reduction("mean") == {"chosen": "mean", "configured": "mean", "rule": "configured"}
+    with pytest.raises(ValueError, match="active.uncertainty.reduction='median'"):
+        resolve_reduction("median")
+    assert REDUCTIONS == uncertainty.REDUCTIONS
     use_reduction(starts, "mean")
-    assert [s.steps[0].uncertainties["map"] for s in starts] == [0.1, 0.3, 0.2, 0.4]
-    assert choose_reduction(starts, cases[1:3])["rule"].startswith("default")  # clean starts only: one class
+    assert [s.steps[0].uncertainties["map"] for s in starts] == [0.9, 0.2, 0.3, 0.8]
+
+
+def test_the_default_reduction_is_fixed_and_committed_auto_configs_still_read(tmp_path):
+    """A new run gets a fixed reduction; a committed run's ``auto`` reads as that default."""
+    from pathlib import Path
+
+    import yaml
+
+    from pico_lab.active.calibration import REDUCTION_DEFAULT, resolve_reduction
+
+    cfg = compose_config(["+experiment=active", f"paths.output_dir={tmp_path}"])
+    assert cfg.active.uncertainty.reduction == REDUCTION_DEFAULT == "top"
+    committed = Path(__file__).resolve().parents[1] / "outputs" / "reference" / "active"
+    runs = sorted(committed.glob("*/.hydra/config.yaml"))
+    configured = {yaml.safe_load(p.read_text())["active"]["uncertainty"]["reduction"] for p in runs}
+    assert "auto" in configured  # the committed runs were made with the former rule
+    assert {resolve_reduction(c)["chosen"] for c in configured} <= {"mean", "top"}
+    assert resolve_reduction("auto")["chosen"] == REDUCTION_DEFAULT

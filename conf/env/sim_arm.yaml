@@ -7,7 +7,19 @@ max_tilt_deg: null       # null: 3 x data.sim.view_tilt_deg (the training jitter
 rigs: [X01, X02]         # adversarial light per case: extreme glare, deep shadow (never trained on; "I01+I07": both on)
 categories: null         # null: every class the model was trained on
 object_seed: 1000        # seed namespace of the case objects (never the data set's seed)
-criteria: {}             # overrides of pico_lab.active.hard_cases.HardCaseCriteria
+criteria:                # pico_lab.active.hard_cases.HardCaseCriteria (fixed before any model runs; part of
+                         # the case cache key, so cached cases made under other criteria are never reused)
+  saturation_level: 250  # a pixel with any channel or its luma >= this is saturated (pico_lab/sim/well_lit.py)
+  brightness_floor: 10.0 # luma below this: too dark to carry the defect (absolute floor)
+  shadow_irradiance: 0.1 # in shadow: white-albedo direct irradiance < this share of the key light's
+                         # (orientation to the light and occluders, never the surface's colour)
+  well_lit_pixels: 200   # solvable: some candidate pose shows at least this many well-lit defect pixels
+  washed_out_fraction: 0.5  # washed out (kind washed_out): >= this share of the visible defect not well lit
+  hidden_pixels: 20      # fewer visible defect pixels: hidden (kind hidden)
+  object_glare_fraction: 0.03   # normal object (kind nuisance): this share of its pixels saturated ...
+  object_shadow_fraction: 0.3   # ... or this share dark or in shadow
+defect_type_shares: null # share per defect type of the defective cases; null: the data set's own proportions
+                         # (its manifest's NG objects of these classes; no manifest: the sampler's)
 max_objects_per_case: 20 # give up after surveying this many objects per wanted case
 move_seconds: 6.0        # physics budget of one move
 joint_tolerance: 2.0e-3  # rad: settled when every joint is this close to its target ...
@@ -17,4 +29,3 @@ position_tolerance_mm: 5.0
 hold_seconds: 0.2        # physics after the case set-up so the grasp settles
 sim: null                # null: the checkpoint's data.sim (same cell, objects and lights as training)
 surface_points: 1500     # points on the class's defect-free template: the evidence-seeking surface model
-reference_rig: I01        # neutral light the ground-truth survey compares with (attached shadow vs dark surface)

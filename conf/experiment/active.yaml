@@ -54,13 +54,19 @@ active:
     seed: 1                # must differ from case_seed
     rigs: null             # null: the hard-case rigs; e.g. [I01,I04,I07,I10] holds them out (training lights only)
   uncertainty:             # the scale-free U: the detector's map over the object's pixels
-    reduction: auto        # mean | top (mean of the top_fraction largest values) | auto: the one whose U best
-                           # flags glare/shadow among the calibration starts (their own ground truth; non-test)
+    reduction: top         # mean | top (mean of the top_fraction largest values); fixed, never fitted on ground
+                           # truth: top keeps a glare / shadow patch of a few % of the object at full weight
+                           # where the mean dilutes it (pico_lab/active/calibration.py resolve_reduction);
+                           # auto (configs of earlier runs) reads as top
     top_fraction: 0.1
   score_reference:         # every score standardised by the normal calibration starts of the same class and
     by: [category, rig]    # light (pico_lab/active/score_reference.py); a cell with < min_cases starts falls back
     min_cases: 5           # to fewer keys (class, then all); by: [] keeps the raw scores' decisions
   max_failed_moves: 3      # a case stops after this many failed (unreachable / unsettled) moves
+  ceiling:                 # the pre-scan ceiling (pico_lab/active/ceiling.py): found of findable per policy
+    tolerance: 1.0e-4      # a visited view above its pre-scan maximum by more than this (standardised units) is a violation
+    max_violation_rate: 0.02   # more defective cases than this share with a violation: the run is invalid
+    compare_with: [passive, random, coverage]   # exact McNemar p-values of every policy against these
   autocast: auto           # auto (as the model was trained) | bf16 | fp32
   batch_size: 16           # images per forward pass
   strip_cases: 4           # per-case strip images for the first cases of every policy

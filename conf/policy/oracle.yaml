@@ -1,5 +1,5 @@
-# UPPER BOUND: reads the ground truth of the candidates; moves to the view that best shows the defect
-# (largest visible area, not washed out), or the cleanest view of a normal object.
+# UPPER BOUND, the score oracle: reads the case's label and the pre-scanned score of every candidate pose
+# (each reached by the loop's own move from the start); moves to the highest-scoring one of a defective object,
+# the lowest-scoring one of a normal object, and decides there (protocol "oracle").
 _target_: plugins.policies.oracle.OraclePolicy
-protocol: evidence
-uncertainty: map
+uncertainty: map         # the U recorded with its views (the oracle does not read it)

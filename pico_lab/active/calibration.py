@@ -14,6 +14,10 @@ namespace; replay: the validation split), each at a starting pose under a light 
    moves. A max over k views has a different null distribution than one view, so each (policy, k) gets its
    own. Positive evidence only ends a trajectory early where it would already be decided anomalous, so the
    test-time false-positive rate on such normal objects is the calibrated one.
+
+Nothing here reads ground truth beyond the premise of one-class calibration (every calibration case is a
+normal object, checked): no mask, defect statistic or glare / shadow share of a calibration case enters tau,
+the prior, a threshold or the map U's reduction (:func:`resolve_reduction`: fixed in the config).
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ class Calibration:
     prior: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # kind -> light -> view -> mean U
     thresholds: dict[str, list[float]] = field(default_factory=dict)  # policy -> threshold per budget k
     uncertainty_quantiles: dict[str, dict[str, float]] = field(default_factory=dict)
-    reduction: dict = field(default_factory=dict)  # the map U's reduction and how it was chosen
+    reduction: dict = field(default_factory=dict)  # the map U's reduction and its rule (resolve_reduction)
     score_reference: dict = field(default_factory=dict)  # ScoreReference.to_dict(): scores per class and light
 
     def to_dict(self) -> dict:
@@ -116,35 +120,31 @@ def decision_thresholds(results: Sequence, max_moves: int, false_positive_rate: 
     return out
 
 
-def _auroc(scores: np.ndarray, labels: np.ndarray) -> float:
-    """Probability that a positive outranks a negative (ties count half): the Mann-Whitney AUROC."""
-    from scipy.stats import rankdata
-
-    pos, neg = int(labels.sum()), int((~labels).sum())
-    if not pos or not neg:
-        return math.nan
-    ranks = rankdata(scores)
-    return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+REDUCTIONS = ("mean", "top")  # as pico_lab.active.uncertainty.REDUCTIONS (that module imports torch)
+REDUCTION_DEFAULT = "top"
+LEGACY_AUTO = "auto"  # the former rule's value; configs of earlier runs still carry it
 
 
-def choose_reduction(starts: Sequence, cases: Sequence, glare_fraction: float = 0.03,
-                     shadow_fraction: float = 0.3, default: str = "top") -> dict:
-    """The map U's reduction (``mean`` | ``top``) that best flags the nuisance among the calibration cases'
-    starting views: AUROC of U for "the normal object is under glare (>= ``glare_fraction`` of its pixels) or
-    in shadow (>= ``shadow_fraction``)" per the calibration cases' own ground truth (non-test objects). With one
-    class only, ``default``."""
-    truth = {c.case_id: c.truth.get("start") or {} for c in cases}
-    done = [r for r in starts if r.failure is None and r.steps and r.case_id in truth]
-    flags = np.array([truth[r.case_id].get("object_glare", 0.0) >= glare_fraction
-                      or truth[r.case_id].get("object_shadow", 0.0) >= shadow_fraction for r in done])
-    aurocs = {}
-    for reduction in ("mean", "top"):
-        values = np.array([r.steps[0].uncertainties[f"map_{reduction}"] for r in done])
-        aurocs[reduction] = _auroc(values, flags) if len(done) else math.nan
-    known = {k: v for k, v in aurocs.items() if not math.isnan(v)}
-    chosen = max(known, key=known.get) if known else default
-    return {"chosen": chosen, "auroc_nuisance": aurocs, "nuisance_starts": int(flags.sum()), "starts": len(done),
-            "rule": "max AUROC of U for nuisance vs clean calibration starts" if known else "default (one class)"}
+def resolve_reduction(configured: str) -> dict:
+    """The map U's reduction (``active.uncertainty.reduction``): fixed in the config, never fitted.
+
+    Sec. 3.6 of the paper asks U to flag the environmental nuisances (specular glare, shadow) that hide a
+    defect; Eq. 7 sums the error over every pixel. Such a nuisance covers a few per cent of the object (a
+    normal view counts as hard from 3 % glare, :class:`~pico_lab.active.hard_cases.HardCaseCriteria`): in
+    the ``mean`` of the map it weighs by its share of the object's pixels, in ``top`` (the mean of the
+    ``top_fraction`` largest values, :func:`pico_lab.active.uncertainty.map_uncertainty`) by its share of
+    that top part, ten times more at ``top_fraction`` 0.1. So ``top`` is the default. No calibration
+    object's ground truth (glare or shadow shares, masks) decides it: a threshold fitted on normal objects
+    then depends on their images and the detector only. ``auto`` (configs written when the reduction was
+    picked by the calibration objects' glare/shadow truth) reads as ``top`` so those runs' configs still
+    compose; a new run given it does not consult any truth either."""
+    if configured == LEGACY_AUTO:
+        return {"chosen": REDUCTION_DEFAULT, "configured": LEGACY_AUTO,
+                "rule": f"fixed default {REDUCTION_DEFAULT!r} (legacy 'auto' maps to it; no ground truth read)"}
+    if configured not in REDUCTIONS:
+        raise ValueError(f"active.uncertainty.reduction={configured!r}; expected one of {REDUCTIONS} "
+                         f"(or the legacy {LEGACY_AUTO!r}, read as {REDUCTION_DEFAULT!r})")
+    return {"chosen": configured, "configured": configured, "rule": "configured"}
 
 
 def use_reduction(starts: Sequence, reduction: str) -> None:

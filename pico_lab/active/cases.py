@@ -26,6 +26,8 @@ class Case:
     shadow) or ``nuisance`` (normal object under glare or shadow); calibration cases: ``calibration``.
     ``truth``: ground-truth statistics of the starting view and of every candidate pose.
     ``recipe``: what the environment needs to rebuild the case (object seed, record paths, ...).
+    ``defect_type``: the defect's type (``scratch``, ``crack``, ``stain``, ``bump``, ``missing``) of a
+    defective object where the environment knows it; empty for normal objects and where it is unknown.
     """
 
     case_id: str
@@ -39,6 +41,7 @@ class Case:
     truth: dict = field(default_factory=dict)
     recipe: dict = field(default_factory=dict)
     kind: str = ""
+    defect_type: str = ""
 
     def to_dict(self) -> dict:
         return {
@@ -53,6 +56,7 @@ class Case:
             "truth": self.truth,
             "recipe": self.recipe,
             "kind": self.kind,
+            "defect_type": self.defect_type,
         }
 
     @classmethod
@@ -69,6 +73,7 @@ class Case:
             dict(values.get("truth") or {}),
             dict(values.get("recipe") or {}),
             values["kind"] if "kind" in values else kind_of(int(values["label"]), values["reason"]),  # older files
+            str(values.get("defect_type") or ""),  # older files: unknown
         )
 
 

@@ -1,6 +1,7 @@
 """What makes a starting view hard, decided from ground truth only (no model picks its own test cases).
 
-Per view the generator measures, from the rendered (or recorded) RGB image and ground-truth masks:
+Recorded views (:mod:`pico_lab.active.replay`) are measured by :func:`view_stats`, from the RGB image and
+ground-truth masks:
 
 - ``defect_pixels``: visible defect pixels (occlusion-aware segmentation; 0 when self-occluded),
 - ``defect_glare``: the fraction of those pixels washed out by glare (every channel >= ``glare_level``),
@@ -13,13 +14,22 @@ Per view the generator measures, from the rendered (or recorded) RGB image and g
   attached shadow when it is deep dark (luma at most ``shadow_level``) but not under the reference;
   without them (recorded data) when its luma is at most ``shadow_level``.
 
+Simulated views (:mod:`pico_lab.active.sim_arm`) are measured per pixel by :mod:`pico_lab.sim.well_lit`
+instead (saturated, below an absolute ``brightness_floor``, or in attached / cast shadow judged from the
+surface's orientation to the light, never from its colour); their statistics carry ``defect_well_lit`` (the
+defect pixels that are none of these) and ``defect_washed_out`` (the share that is).
+
 A defective object's view is hard when the defect is hidden (``defect_pixels < hidden_pixels``:
-``occluded``, kind ``hidden``) or in view (at least ``hidden_pixels``) but mostly washed out by the glare
-(``defect_glare >= defect_glare_fraction``: ``glare``) or lost in shadow (``defect_shadow >=
-defect_shadow_fraction``: ``shadow``) — kind ``washed_out``; it is *solvable* when some candidate pose shows
-the defect (at least ``visible_pixels``, neither under the glare nor in shadow). A normal object's view is hard
-(kind ``nuisance``) under strong glare (``object_glare >= object_glare_fraction``) or strong shadow
+``occluded``, kind ``hidden``) or in view (at least ``hidden_pixels``) but mostly washed out — kind
+``washed_out``, reason ``glare`` or ``shadow`` (whichever share is larger). Measured per pixel (simulator):
+``defect_washed_out >= washed_out_fraction``; recorded data: ``defect_glare >= defect_glare_fraction`` or
+``defect_shadow >= defect_shadow_fraction``. It is *solvable* when some candidate pose shows the defect
+clearly: at least ``well_lit_pixels`` well-lit defect pixels (simulator), or at least ``visible_pixels`` defect
+pixels neither under the glare nor in shadow (recorded data). A normal object's view is hard (kind
+``nuisance``) under strong glare (``object_glare >= object_glare_fraction``) or strong shadow
 (``object_shadow >= object_shadow_fraction``). No model is involved.
+
+Defective cases follow the data set's defect-type proportions (:func:`type_quotas`).
 """
 
 from __future__ import annotations
@@ -46,6 +56,18 @@ class HardCaseCriteria:
     object_glare_fraction: float = 0.03
     object_shadow_fraction: float = 0.3
     require_solvable: bool = True  # defective cases need a candidate pose where the defect is visible
+    # per-pixel lighting of simulated views (pico_lab.sim.well_lit)
+    saturation_level: int = 250  # any channel or the luma at least this: saturated
+    brightness_floor: float = 10.0  # luma below this: too dark to carry the defect's appearance
+    shadow_irradiance: float = 0.1  # white-albedo irradiance below this share of the key light's: in shadow
+    well_lit_pixels: int = 200  # solvable: some candidate pose shows this many well-lit defect pixels
+    washed_out_fraction: float = 0.5  # washed out: at least this share of the visible defect pixels is not well lit
+
+    def levels(self):
+        """The per-pixel thresholds as :class:`pico_lab.sim.well_lit.LightingLevels`."""
+        from pico_lab.sim.well_lit import LightingLevels
+
+        return LightingLevels(self.saturation_level, self.brightness_floor, self.shadow_irradiance)
 
     @classmethod
     def from_dict(cls, values: dict | None, where: str = "criteria") -> HardCaseCriteria:
@@ -106,7 +128,11 @@ def view_stats(
 
 
 def defect_visible(stats: dict, criteria: HardCaseCriteria) -> bool:
-    """The defect is in view and neither washed out by glare nor lost in shadow."""
+    """The defect is clearly in view: at least ``well_lit_pixels`` well-lit defect pixels when measured per
+    pixel (simulator), else at least ``visible_pixels`` defect pixels neither washed out by glare nor lost in
+    shadow (recorded data)."""
+    if "defect_well_lit" in stats:
+        return int(stats["defect_well_lit"]) >= criteria.well_lit_pixels
     return (
         stats.get("defect_pixels", 0) >= criteria.visible_pixels
         and stats.get("defect_glare", 0.0) < criteria.defect_glare_fraction
@@ -119,6 +145,10 @@ def hard_reason(stats: dict, label: int, criteria: HardCaseCriteria) -> str | No
     if label:
         if stats.get("defect_pixels", 0) < criteria.hidden_pixels:
             return "occluded"
+        if "defect_washed_out" in stats:
+            if stats["defect_washed_out"] < criteria.washed_out_fraction:
+                return None
+            return "glare" if stats.get("defect_glare", 0.0) >= stats.get("defect_shadow", 0.0) else "shadow"
         if stats.get("defect_glare", 0.0) >= criteria.defect_glare_fraction:
             return "glare"
         if stats.get("defect_shadow", 0.0) >= criteria.defect_shadow_fraction:
@@ -169,3 +199,40 @@ def lacking_kinds(quotas: dict[str, int], counts: dict[str, int], label: int) ->
     mine = ("hidden", "washed_out") if label else ("nuisance",)
     short = [k for k in mine if counts.get(k, 0) < quotas.get(k, 0)]
     return tuple(sorted(short, key=lambda k: counts.get(k, 0) - quotas[k]))
+
+
+def largest_remainder(total: int, shares: dict[str, float]) -> dict[str, int]:
+    """``total`` split in proportion to ``shares`` (Hamilton's largest-remainder method; ties by order)."""
+    weight = sum(max(float(v), 0.0) for v in shares.values())
+    if total < 0 or weight <= 0:
+        raise ValueError(f"largest_remainder: need total >= 0 and a positive share, got {total}, {shares}")
+    exact = {k: total * max(float(v), 0.0) / weight for k, v in shares.items()}
+    out = {k: int(np.floor(v)) for k, v in exact.items()}
+    order = sorted(exact, key=lambda k: -(exact[k] - out[k]))
+    for k in order[: total - sum(out.values())]:
+        out[k] += 1
+    return out
+
+
+def type_quotas(num_defective: int, shares: dict[str, float]) -> dict[str, int]:
+    """Defective cases wanted per defect type, in proportion to ``shares`` (the data set's type counts).
+
+    No type with a positive share is left out when there are at least as many cases as such types: each then
+    gets at least one (taken from the type with the most cases)."""
+    present = {k: v for k, v in shares.items() if v > 0}
+    if not present:
+        raise ValueError(f"type_quotas: no defect type has a positive share ({shares})")
+    quotas = largest_remainder(num_defective, present)
+    if num_defective >= len(present):
+        for kind in [k for k in present if quotas[k] == 0]:
+            donor = max(quotas, key=lambda k: (quotas[k], present[k]))
+            quotas[donor] -= 1
+            quotas[kind] = 1
+    return {k: quotas.get(k, 0) for k in shares}
+
+
+def lacking_types(quotas: dict[str, int], counts: dict[str, int], available: tuple[str, ...] | list[str]) -> list[str]:
+    """The defect types of ``available`` still short of their quota, the most lacking first (ties by quota order)."""
+    order = list(quotas)
+    short = [k for k in order if k in available and counts.get(k, 0) < quotas[k]]
+    return sorted(short, key=lambda k: (counts.get(k, 0) - quotas[k], order.index(k)))

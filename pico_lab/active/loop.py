@@ -13,7 +13,12 @@ the views visited within k moves with the policy's threshold for k (fixed on nor
   reachable surface has been seen under reliable light (``coverage_target`` of it,
   :class:`~pico_lab.active.coverage.CoverageTracker`); the statistic is the maximum score visited.
 
-Both also stop when T moves are made, the policy stops, or no candidate is left. The trajectory does not
+- ``oracle`` (the score oracle, an upper bound: ``plugins/policies/oracle.py``): no stop rule of its own; the
+  statistic is the score of the last view visited within k moves (the view the oracle chose: with the case's
+  pre-scan, :mod:`pico_lab.active.prescan`, the highest-scoring reachable view of a defective object and the
+  lowest of a normal one).
+
+All also stop when T moves are made, the policy stops, or no candidate is left. The trajectory does not
 depend on T (the stop rules only truncate it), so one run with T = 3 gives the decisions for k = 0..3.
 A move that fails (unreachable, not settled) is recorded, does not count against T, and makes the pose
 unavailable for the rest of the case.
@@ -24,8 +29,9 @@ from __future__ import annotations
 import math
 import time
 import zlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,15 +39,20 @@ from pico_lab.active.cases import Case
 from pico_lab.active.coverage import CoverageTracker
 from pico_lab.active.env import ActiveEnv, EnvError
 from pico_lab.active.policy import PROTOCOLS, Policy, PolicyContext, PolicyError, Seen
+from pico_lab.active.prescan import CasePrescan, defect_type_of
 from pico_lab.active.score_reference import ScoreReference
-from pico_lab.active.scorer import ModelScorer, Scored
+
+if TYPE_CHECKING:  # the scorer imports torch; the loop only calls it
+    from pico_lab.active.scorer import ModelScorer, Scored
 
 
 @dataclass(frozen=True)
 class LoopSettings:
     """``thresholds[k]``: the decision threshold with a budget of k moves (+inf while calibrating: the
     evidence stop never fires, so a normal trajectory runs its full course); ``tau``: per uncertainty kind;
-    ``reference``: standardises every score by the case's class and light (None: the model's raw score)."""
+    ``reference``: standardises every score by the case's class and light (None: the model's raw score);
+    ``prescan``: case id -> :class:`~pico_lab.active.prescan.CasePrescan`, the pre-scanned score of every
+    candidate pose (handed to a ``peeks`` policy only: the score oracle's privilege)."""
 
     tau: dict[str, float]
     thresholds: tuple[float, ...]
@@ -49,6 +60,7 @@ class LoopSettings:
     max_failed_moves: int = 3
     coverage_target: float = 0.9
     reference: ScoreReference | None = None
+    prescan: Mapping[str, CasePrescan] | None = None
 
     def __post_init__(self) -> None:
         if self.max_moves < 0:
@@ -97,6 +109,7 @@ class CaseResult:
     peeks: int = 0
     seconds: float = 0.0
     images: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)  # (view, map) if kept
+    defect_type: str = "unknown"  # the case's defect type (records written before it existed: unknown)
 
     @property
     def moves(self) -> int:
@@ -119,13 +132,19 @@ class CaseResult:
         return out
 
 
+ORACLE = "oracle"  # the score oracle's decision rule: the last view it visited (the one it chose)
+DECISION_RULES = (*PROTOCOLS, ORACLE)
+
+
 def decision_view(uncertainty: Sequence[float], scores: Sequence[float], budget: int, tau: float, protocol: str) -> int:
     """Index of the view whose score is the decision statistic with a budget of ``budget`` moves."""
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    if protocol not in DECISION_RULES:
+        raise ValueError(f"protocol must be one of {DECISION_RULES}, got {protocol!r}")
     n = min(budget + 1, len(scores))
     if n == 0:
         raise ValueError("a decision needs at least one observed view")
+    if protocol == ORACLE:
+        return n - 1
     if protocol == "evidence":
         return int(np.argmax(scores[:n]))
     for j in range(n):
@@ -161,7 +180,7 @@ def run_case(
     protocol, kind = policy.protocol, policy.uncertainty
     result = CaseResult(
         case.case_id, case.env, policy_name, case.category, case.label, case.reason, case.kind, protocol,
-        case.object, case.rig, kind,
+        case.object, case.rig, kind, defect_type=defect_type_of(case),
     )
     tau = float(settings.tau.get(kind, math.nan))
     if protocol == "paper" and math.isnan(tau):
@@ -206,10 +225,17 @@ def run_case(
         visited, unreachable = {observation.pose}, set()
         peeked: set = set()
 
+        scan = (settings.prescan or {}).get(case.case_id)
+
         def peek(pose) -> dict:
-            """The ground truth of a candidate pose (the oracle's privilege; counted)."""
+            """The ground truth of a candidate pose: the case's label, the pose's pre-scanned score (``prescan_score``,
+            NaN where not reached; absent without a pre-scan) and its ground-truth statistics (the oracle's
+            privilege; counted)."""
             peeked.add(pose)
-            return dict((case.truth.get("poses") or {}).get(pose.key) or {})
+            truth = {**((case.truth.get("poses") or {}).get(pose.key) or {}), "label": int(case.label)}
+            if scan is not None:
+                truth["prescan_score"] = scan.score_at(pose)
+            return truth
 
         while True:
             if protocol == "paper" and seen[-1].uncertainty < tau:

@@ -1,4 +1,6 @@
-"""The active evaluation's per-case records: ``results.jsonl`` (one :class:`CaseResult` dict per line).
+"""The active evaluation's per-case records: ``results.jsonl`` (one :class:`CaseResult` dict per line) and
+``prescan.jsonl`` (one :class:`~pico_lab.active.prescan.CasePrescan` per test and calibration case; runs made
+before the pre-scan have none).
 
 A run appends to the plain file as each case finishes (a stopped run keeps every finished case); committed
 reference runs keep it gzipped (``results.jsonl.gz``) to stay small. Readers go through :func:`read_records`,
@@ -12,24 +14,27 @@ import json
 from pathlib import Path
 
 from pico_lab.active.loop import CaseResult, StepRecord
+from pico_lab.active.prescan import CasePrescan
 from pico_lab.data.errors import DataError
 
 RESULTS_FILE = "results.jsonl"
+PRESCAN_FILE = "prescan.jsonl"
 COMPRESSED_SUFFIX = ".gz"
 
 
-def record_files(run_dir: Path) -> list[Path]:
-    """Both forms of a run's record file (plain and gzipped); a run writing anew removes both first."""
-    plain = Path(run_dir) / RESULTS_FILE
+def record_files(run_dir: Path, name: str = RESULTS_FILE) -> list[Path]:
+    """Both forms of a run's record file ``name`` (plain and gzipped); a run writing anew removes both first."""
+    plain = Path(run_dir) / name
     return [plain, plain.with_name(plain.name + COMPRESSED_SUFFIX)]
 
 
-def read_records(run_dir: Path) -> list[dict]:
-    """Every case record of the run in ``run_dir``: ``results.jsonl`` or, where that is absent, its ``.gz``."""
-    found = [path for path in record_files(run_dir) if path.is_file()]
+def read_records(run_dir: Path, name: str = RESULTS_FILE) -> list[dict]:
+    """Every record of the file ``name`` of the run in ``run_dir``: the plain file or, where that is absent,
+    its ``.gz``."""
+    found = [path for path in record_files(run_dir, name) if path.is_file()]
     if not found:
         raise DataError(
-            f"{Path(run_dir) / RESULTS_FILE}: no such file (nor its {COMPRESSED_SUFFIX}): expected the "
+            f"{Path(run_dir) / name}: no such file (nor its {COMPRESSED_SUFFIX}): expected the "
             "per-case records of an active run"
         )
     path = found[0]
@@ -52,3 +57,14 @@ def read_results(run_dir: Path) -> dict[str, dict[str, list[CaseResult]]]:
         result = case_result(record)
         results.setdefault(result.env, {}).setdefault(result.policy, []).append(result)
     return results
+
+
+def read_prescans(run_dir: Path) -> dict[str, dict[str, CasePrescan]]:
+    """The run's pre-scans, environment -> case id -> pre-scan; ``{}`` for a run made before the pre-scan."""
+    if not any(path.is_file() for path in record_files(run_dir, PRESCAN_FILE)):
+        return {}
+    out: dict[str, dict[str, CasePrescan]] = {}
+    for record in read_records(run_dir, PRESCAN_FILE):
+        scan = CasePrescan.from_dict(record)
+        out.setdefault(scan.env, {})[scan.case_id] = scan
+    return out

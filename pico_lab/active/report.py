@@ -6,20 +6,32 @@ per case; passive rows of other models (their threshold fixed the same way, on t
 starting views); notes under the table for environments that ran fewer cases than requested, or none.
 ``active_kinds.{md,csv,tex}``: accuracy after 0 and T moves per hard-case kind. ``active_tests.{md,csv,tex}``:
 exact McNemar tests after T moves. ``active_long.csv``: the numbers unformatted.
+With a pre-scan (:mod:`pico_lab.active.ceiling`): ``active_ceiling.{md,csv,tex}`` — per environment x policy
+after T moves accuracy, TPR, TNR, found / findable (efficiency), true negatives / clearable, the false-positive
+rate on the test's nuisance normals beside the calibration rate, pre-scan violations and the McNemar p-values
+against passive, random and coverage; ``active_ceiling_kinds.*`` and ``active_defect_types.*`` the same per
+hard-case kind and per defect type; ``metrics.json`` ``ceiling`` every budget, and ``invalid`` when too many
+defective cases have a visited view above their pre-scan maximum (also a loud log line).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import pandas as pd
 
+from pico_lab.active.ceiling import CeilingSettings, EnvCeiling, GroupCeiling, Outcomes, ceilings
 from pico_lab.active.figures import accuracy_figure, case_strip, uncertainty_figure
 from pico_lab.active.loop import CaseResult
+from pico_lab.active.prescan import CasePrescan
 from pico_lab.active.summary import compare, percent_with_interval, policy_summary, wilson_interval
 from pico_lab.reports.tables import write_table
+
+log = logging.getLogger(__name__)
 
 COMPARISONS = (
     ("evidence_seeking", "passive"),
@@ -134,6 +146,92 @@ def write_case_tables(
     return kinds, written
 
 
+def _pct(value: float | None) -> str:
+    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{100 * value:.1f}"
+
+
+def _ratio(part: int | None, whole: int | None) -> str:
+    return "–" if part is None or whole is None else f"{part} / {whole}"
+
+
+def _p(value: float | None) -> str:
+    return "–" if value is None else f"{value:.3g}"
+
+
+def _outcome_columns(o: Outcomes, max_moves: int) -> dict:
+    return {
+        "n": o.n,
+        f"Acc@{max_moves} %": _pct(o.accuracy),
+        "TPR %": _pct(o.tpr),
+        "TNR %": _pct(o.tnr),
+        "Found / findable": _ratio(o.found, o.findable),
+        "Efficiency %": _pct(o.efficiency),
+        "TN / clearable": _ratio(o.cleared, o.clearable),
+        "TN / clearable %": _pct(o.clear_efficiency),
+    }
+
+
+def _ceiling_rows(found: Mapping[str, EnvCeiling], max_moves: int, compare_with) -> pd.DataFrame:
+    rows = []
+    for env, ceiling in found.items():
+        for name, policy in ceiling.policies.items():
+            last = policy.at(max_moves)
+            rows.append({
+                "Env": env,
+                "Policy": name + (" (upper bound)" if policy.upper_bound else ""),
+                "Protocol": policy.protocol,
+                **_outcome_columns(last, max_moves),
+                "FPR nuisance % (calibration %)": f"{_pct(last.fpr_nuisance)} ({_pct(last.fpr_calibration)})",
+                "Violations": len(policy.violations),
+                **{f"McNemar p vs {other}": _p(policy.mcnemar_p.get(other)) for other in compare_with},
+            })
+    return pd.DataFrame(rows)
+
+
+def _group_rows(groups: list[GroupCeiling], max_moves: int, label: str) -> pd.DataFrame:
+    rows = [{"Env": g.env, "Policy": g.policy, label: g.group, **_outcome_columns(g.budgets[max_moves], max_moves)}
+            for g in groups]
+    return pd.DataFrame(rows)
+
+
+def write_ceiling_tables(
+    out: Path,
+    results: dict[str, dict[str, list[CaseResult]]],
+    calibrations: Mapping[str, Mapping],
+    prescans: Mapping[str, Mapping[str, CasePrescan]] | None,
+    max_moves: int,
+    settings: CeilingSettings | None = None,
+) -> tuple[dict[str, EnvCeiling], list[Path]]:
+    """``active_ceiling.*``, ``active_ceiling_kinds.*`` and ``active_defect_types.*`` from the per-case records,
+    the calibration thresholds and the pre-scans (None or empty: the pre-scan columns show –); returns the
+    ceiling per environment and the files written. Logs every environment whose violations invalidate the run."""
+    settings = settings or CeilingSettings()
+    found = ceilings(results, calibrations, prescans, max_moves, settings)
+    written: list[Path] = []
+    table = _ceiling_rows(found, max_moves, settings.compare_with)
+    if not table.empty:
+        written += write_table(table, out, "active_ceiling",
+                               f"What each policy found of what it could find after {max_moves} moves (pre-scan "
+                               "ceiling), with exact McNemar p-values")
+    kinds = _group_rows([g for c in found.values() for g in c.per_kind], max_moves, "Kind")
+    if not kinds.empty:
+        written += write_table(kinds, out, "active_ceiling_kinds", f"Per hard-case kind after {max_moves} moves")
+    types = _group_rows([g for c in found.values() for g in c.per_defect_type], max_moves, "Defect type")
+    if not types.empty:
+        written += write_table(types, out, "active_defect_types", f"Per defect type after {max_moves} moves")
+    for env, ceiling in found.items():
+        if ceiling.invalid:
+            message = (
+                f"INVALID RUN: {env}: {ceiling.defective_with_violation} of {ceiling.defective} defective cases "
+                f"({100 * ceiling.violation_rate:.1f} %) have a visited view scoring above their pre-scan maximum "
+                f"(more than {100 * ceiling.max_violation_rate:g} %): the pre-scan is no upper bound there "
+                f"(metrics.json ceiling.{env}.violations)"
+            )
+            log.error(message)
+            print(message, flush=True)
+    return found, written
+
+
 def write_report(
     out: Path,
     results: dict[str, dict[str, list[CaseResult]]],
@@ -143,12 +241,16 @@ def write_report(
     strip_cases: int,
     caption: str = "",
     notes: list[str] | None = None,
+    prescans: Mapping[str, Mapping[str, CasePrescan]] | None = None,
+    ceiling_settings: CeilingSettings | None = None,
 ) -> dict:
     """Write every table and figure into ``out``; returns the metrics dict (also ``metrics.json``).
 
     ``calibrations``: env -> :class:`~pico_lab.active.calibration.Calibration` as a dict (tau per uncertainty
     kind, thresholds per policy and budget). ``notes``: lines printed under the table of ``active.md``
-    (environments that ran fewer cases than requested, or none), kept in ``metrics["notes"]``."""
+    (environments that ran fewer cases than requested, or none), kept in ``metrics["notes"]``. ``prescans``:
+    env -> case id -> :class:`~pico_lab.active.prescan.CasePrescan` (None: no pre-scan; the ceiling's
+    findable / clearable columns stay empty)."""
     rows = _rows(results, extra, max_moves)
     written = write_table(_formatted(rows, max_moves), out, "active", caption)
     if notes:
@@ -156,6 +258,8 @@ def write_report(
             handle.write("\n" + "".join(f"- **Note** {note}\n" for note in notes))
     pd.DataFrame(rows).to_csv(out / "active_long.csv", index=False)
     kinds, tables = write_case_tables(out, results, max_moves)
+    written += tables
+    found, tables = write_ceiling_tables(out, results, calibrations, prescans, max_moves, ceiling_settings)
     written += tables
     taus = {}
     for env, by_policy in results.items():
@@ -182,6 +286,8 @@ def write_report(
         "kinds": kinds.to_dict(orient="records"),
         "files": sorted(str(p.relative_to(out)) for p in written),
         "notes": list(notes or []),
+        "ceiling": {env: ceiling.to_dict() for env, ceiling in found.items()},
+        "invalid": any(ceiling.invalid for ceiling in found.values()),
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics

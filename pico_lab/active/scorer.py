@@ -53,8 +53,9 @@ class ModelScorer:
         reduction: str = "top",
         top_fraction: float = 0.1,
     ) -> None:
-        """``reduction`` / ``top_fraction``: the map U's reduction over the object's pixels (mean | top; ``auto``:
-        top until the calibration chooses, :func:`pico_lab.active.calibration.choose_reduction`)."""
+        """``reduction`` / ``top_fraction``: the map U's reduction over the object's pixels (mean | top; the
+        legacy ``auto`` of committed configs reads as ``top``, as in
+        :func:`pico_lab.active.calibration.resolve_reduction`)."""
         if autocast not in AUTOCAST[1:]:
             raise ValueError(f"scorer autocast must be one of {AUTOCAST[1:]}, got {autocast!r}")
         self.module = module.eval()

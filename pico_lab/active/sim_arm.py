@@ -15,6 +15,12 @@ set renderer does.
 Candidate poses are the data set's capture views and the interpolations between neighbouring
 views, with tilts within three standard deviations of the training jitter.
 
+Hard cases are decided from ground truth per pixel (:mod:`pico_lab.sim.well_lit`: saturated, below an absolute
+brightness floor, or in attached / cast shadow judged from the surface's orientation to the light), and a
+defective case is kept only when some candidate pose shows at least ``criteria.well_lit_pixels`` well-lit defect
+pixels (:mod:`pico_lab.active.hard_cases`). Defective cases follow the data set's defect-type proportions
+(every type, missing parts included; :func:`defect_type_shares`), and each records its type.
+
 Public to policies: the image and the object's silhouette (``foreground``: its physical parts in the
 segmentation render, what background subtraction gives a real cell) and the surface model
 (:class:`~pico_lab.active.coverage.MeshCoverage` on the class's nominal, defect-free template at the
@@ -28,6 +34,7 @@ import logging
 import time
 import zlib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -41,13 +48,44 @@ from pico_lab.active.hard_cases import (
     defect_visible,
     kind_quotas,
     lacking_kinds,
+    lacking_types,
     pick_hard_start,
-    view_stats,
+    type_quotas,
 )
 from pico_lab.active.poses import Pose, candidate_poses
 from pico_lab.registry import register
 
 log = logging.getLogger(__name__)
+
+
+def defect_type_shares(sim, root, categories: list[str]) -> tuple[dict[str, float], str]:
+    """(share per defect type, where it came from) for defective cases of ``categories``.
+
+    The data set's own proportions: the defect types of its NG objects of those classes (``manifest.json``
+    under ``root``); without a manifest, the proportions its sampler draws (each type a category supports
+    equally likely, :meth:`pico_lab.sim.defects.DefectSampler.sample`, averaged over the categories)."""
+    import json
+
+    from pico_lab.sim.objects import template
+
+    types = list(sim.defect_config().types)
+    supported = {c: [t for t in types if t != "missing" or template(c).nominal().removal_groups()] for c in categories}
+    manifest = Path(root) / "manifest.json" if root else None
+    if manifest is not None and manifest.is_file():
+        objects = json.loads(manifest.read_text()).get("objects") or []
+        counts = dict.fromkeys(types, 0)
+        for record in objects:
+            defect = record.get("defect") or {}
+            if record.get("status") == "NG" and record.get("category") in supported and defect.get("type") in counts:
+                counts[defect["type"]] += 1
+        total = sum(counts.values())
+        if total:
+            return {t: round(n / total, 6) for t, n in counts.items()}, f"{manifest.parent.name}/manifest.json"
+    shares = dict.fromkeys(types, 0.0)
+    for kinds in supported.values():
+        for t in kinds:
+            shares[t] += 1.0 / len(kinds) / len(categories)
+    return {t: round(v, 6) for t, v in shares.items()}, "sampler"
 
 
 @dataclass
@@ -78,7 +116,9 @@ class SimArmEnv(ActiveEnv):
     ``orientation_tolerance_deg`` / ``position_tolerance_mm``: when a settled move counts as reached;
     ``hold_seconds``: physics after the case set-up so the grasp settles; ``sim``: a PiCo-Sim config to
     use instead of the checkpoint's ``data.sim``; ``surface_points``: points of the surface model;
-    ``reference_rig``: the neutral light the ground-truth survey compares with (attached shadow, glare).
+    ``defect_type_shares``: share per defect type of the defective cases (null: the data set's own,
+    :func:`defect_type_shares`); ``reference_rig``: accepted so that older configs compose, no longer used
+    (shadows are judged from the surface's orientation, :mod:`pico_lab.sim.well_lit`).
     """
 
     name = "sim_arm"
@@ -102,7 +142,8 @@ class SimArmEnv(ActiveEnv):
         hold_seconds: float = 0.2,
         sim: dict | None = None,
         surface_points: int = 1500,
-        reference_rig: str = "I01",
+        defect_type_shares: dict[str, float] | None = None,
+        reference_rig: str | None = None,
     ) -> None:
         super().__init__()
         self.angles = None if angles is None else [float(a) for a in angles]
@@ -124,7 +165,10 @@ class SimArmEnv(ActiveEnv):
         self.hold_seconds = float(hold_seconds)
         self.sim_override = dict(sim) if sim else None
         self.surface_points = int(surface_points)
-        self.reference_rig = str(reference_rig)
+        self.reference_rig = reference_rig
+        self._configured_shares = dict(defect_type_shares) if defect_type_shares else None
+        self.defect_type_shares: dict[str, float] | None = None  # set by setup()
+        self.type_source = ""
         self.sim = None
         self._stations: dict[str, _Station] = {}
         self._poses: list[Pose] = []
@@ -145,7 +189,7 @@ class SimArmEnv(ActiveEnv):
                 f"({context.data.get('_target_')}) has no 'sim' section; train on data=pico_sim or set env.sim"
             )
         self.sim = SimDatasetConfig.from_dict(sim)
-        for rig in [*self.rigs, self.reference_rig]:
+        for rig in self.rigs:
             unknown = [r for r in rig.split("+") if r not in LIGHT_RIGS]
             if unknown:
                 raise ValueError(f"env.rigs: {unknown} unknown; known rigs: {', '.join(LIGHT_RIGS)}")
@@ -168,6 +212,22 @@ class SimArmEnv(ActiveEnv):
             )
         max_tilt = self.max_tilt_deg if self.max_tilt_deg is not None else 3.0 * self.sim.view_tilt_deg
         self._poses = candidate_poses(self.sim.views, self.angles, self.tilts, self.per_gap, max_tilt, "env")
+        types = self.sim.defect_config().types
+        if self._configured_shares is None:
+            root = Path(str(context.data.get("data_dir") or context.data_dir)) / self.sim.directory_name()
+            self.defect_type_shares, self.type_source = defect_type_shares(self.sim, root, self.categories)
+        else:
+            shares = self._configured_shares
+            try:
+                values = {t: float(v) for t, v in shares.items()}
+            except (TypeError, ValueError):
+                values = {}
+            if not values or set(values) - set(types) or min(values.values()) < 0 or max(values.values()) <= 0:
+                raise ValueError(
+                    f"env.defect_type_shares {shares}: expected non-negative numbers for the data set's defect types "
+                    f"{list(types)}, at least one positive"
+                )
+            self.defect_type_shares, self.type_source = values, "env.defect_type_shares"
 
     def settings(self) -> dict:
         return {
@@ -177,9 +237,9 @@ class SimArmEnv(ActiveEnv):
             "categories": self.categories,
             "object_seed": self.object_seed,
             "criteria": dataclasses.asdict(self.criteria),
-            "reference_rig": self.reference_rig,
+            "defect_type_shares": self.defect_type_shares,
             "sim_hash": self.sim.config_hash() if self.sim else None,
-            "generator": 2,
+            "generator": 3,  # 3: per-pixel well-lit measure, defect-type quotas
         }
 
     def candidates(self) -> list[Pose]:
@@ -196,7 +256,7 @@ class SimArmEnv(ActiveEnv):
             if self.sim is None:
                 raise EnvError("sim_arm: call setup() before use")
             cell_cfg = self.sim.cell_config()
-            wanted = [r for rig in self.rigs for r in rig.split("+")] + [self.reference_rig]
+            wanted = [r for rig in self.rigs for r in rig.split("+")]
             extra = tuple(r for r in wanted if r not in cell_cfg.rigs)
             cell_cfg = dataclasses.replace(cell_cfg, rigs=tuple(dict.fromkeys(cell_cfg.rigs + extra)))
             try:
@@ -221,8 +281,11 @@ class SimArmEnv(ActiveEnv):
 
         return object_rng(self.object_seed + seed, category, status, index)
 
-    def _make_object(self, station: _Station, category: str, status: str, index: int, seed: int):
-        """Apply a deterministic new object (and its defect, for NG) to the station's cell."""
+    def _make_object(
+        self, station: _Station, category: str, status: str, index: int, seed: int, defect_type: str | None = None
+    ):
+        """Apply a deterministic new object (and its defect, for NG: of ``defect_type`` when given, else drawn as
+        the data set draws it) to the station's cell."""
         from pico_lab.sim.defects import DefectPlacementError, apply_defects
         from pico_lab.sim.objects import template
 
@@ -243,7 +306,7 @@ class SimArmEnv(ActiveEnv):
             cell.set_arm_qpos(station.ik.ready_pose())
             for _ in range(sim.defect_retries):
                 try:
-                    defect = station.sampler.sample(rng)
+                    defect = station.sampler.sample(rng, defect_type)
                     break
                 except DefectPlacementError:
                     continue
@@ -295,6 +358,20 @@ class SimArmEnv(ActiveEnv):
             defect[:] = False
         return defect, object_ids[ids]
 
+    def view_stats(self, station: _Station, label: int, split_shadows: bool = True) -> dict:
+        """Ground-truth statistics of the current view under the active lights (:mod:`pico_lab.sim.well_lit`;
+        a missing part's pixels count as well lit where the part itself would be)."""
+        from pico_lab.sim.cell import GROUP_GHOST
+        from pico_lab.sim.well_lit import lighting_stats, measure_view
+
+        defect, obj = self._masks(station)
+        m = station.cell.model
+        missing = label and any(m.geom_group[g] == GROUP_GHOST for g in station.cell.index.part_geoms)
+        _, lighting = measure_view(
+            station.renderer, self.criteria.levels(), defect if missing else None, split_shadows
+        )
+        return lighting_stats(lighting, defect if label else None, obj)
+
     def _survey(self, station: _Station, rig: str, label: int) -> dict[str, dict]:
         """Ground-truth statistics at every candidate pose (arm placed directly: this is not an episode)."""
         from pico_lab.sim.ik import IKError
@@ -307,35 +384,8 @@ class SimArmEnv(ActiveEnv):
             except (IKError, ValueError):
                 continue
             station.cell.set_arm_qpos(q)
-            defect, obj = self._masks(station)
-            per_pose[pose.key] = view_stats(
-                station.renderer.rgb(),
-                defect if label else None,
-                obj,
-                self.criteria,
-                shadowless=self._shadowless_rgb(station),
-                reference=self._reference_rgb(station, rig),
-            )
+            per_pose[pose.key] = self.view_stats(station, label)
         return per_pose
-
-    def _reference_rgb(self, station: _Station, rig: str) -> np.ndarray:
-        """The same view under the neutral reference rig (``reference_rig``), then the case light again."""
-        self._set_lights(station.cell, self.reference_rig)
-        try:
-            return station.renderer.rgb()
-        finally:
-            self._set_lights(station.cell, rig)
-
-    @staticmethod
-    def _shadowless_rgb(station: _Station) -> np.ndarray:
-        """The same view with no light casting shadows: where it is much brighter lies a cast shadow."""
-        model = station.cell.model
-        saved = model.light_castshadow.copy()
-        model.light_castshadow[:] = 0
-        try:
-            return station.renderer.rgb()
-        finally:
-            model.light_castshadow[:] = saved
 
     def _light(
         self, seed: int, category: str, label: int, index: int, rigs: list[str]
@@ -347,18 +397,37 @@ class SimArmEnv(ActiveEnv):
     def generate_cases(self, num_cases: int, seed: int) -> tuple[list[Case], dict]:
         """Survey new objects until ``num_cases`` hard cases are found, each kind to its quota
         (:func:`~pico_lab.active.hard_cases.kind_quotas`: half ``nuisance``, a quarter each ``hidden`` and
-        ``washed_out``); ground truth only."""
+        ``washed_out``) and the defective ones to the data set's defect-type proportions
+        (:func:`~pico_lab.active.hard_cases.type_quotas`: each object gets the most lacking type its class
+        supports); ground truth only."""
+        from pico_lab.sim.objects import template
+
         if self.sim is None:
             raise EnvError("sim_arm: call setup() before generating cases")
         quotas = kind_quotas(num_cases)
         wanted = {1: quotas["hidden"] + quotas["washed_out"], 0: quotas["nuisance"]}
+        types = type_quotas(wanted[1], self.defect_type_shares)
+        supported = {
+            c: [t for t in self.sim.defect_config().types if t != "missing" or template(c).nominal().removal_groups()]
+            for c in self.categories
+        }
+        unsupported = [t for t, n in types.items() if n and not any(t in kinds for kinds in supported.values())]
+        if unsupported:
+            raise EnvError(
+                f"sim_arm: env.defect_type_shares asks for {unsupported} defects, which none of the classes "
+                f"{self.categories} can have; give them a share of 0"
+            )
         found: dict[int, list[Case]] = {1: [], 0: []}
         counts: dict[str, int] = {}
-        stats = {"surveyed": 0, "no_hard_start": 0, "not_solvable": 0, "placement_failed": 0, "reasons": {}}
+        type_counts: dict[str, int] = {}
+        stats = {"surveyed": 0, "no_hard_start": 0, "not_solvable": 0, "placement_failed": 0, "reasons": {},
+                 "type_quotas": types, "type_source": self.type_source}
         start = time.perf_counter()
         budget = self.max_objects_per_case * max(num_cases, 1)
         i = 0
-        while (len(found[1]) < wanted[1] or len(found[0]) < wanted[0]) and stats["surveyed"] < budget:
+        while (len(found[1]) < wanted[1] or len(found[0]) < wanted[0]) and stats["surveyed"] < budget and (
+            i < 2 * budget * len(self.categories)  # objects skipped for their class (no wanted type) end too
+        ):
             category = self.categories[i % len(self.categories)]
             index = i // len(self.categories)
             i += 1
@@ -366,10 +435,16 @@ class SimArmEnv(ActiveEnv):
                 kinds = lacking_kinds(quotas, counts, label)
                 if not kinds:
                     continue
+                defect_type = None
+                if label:
+                    short = lacking_types(types, type_counts, supported[category])
+                    if not short:
+                        continue  # this class supports none of the types still wanted
+                    defect_type = short[0]
                 stats["surveyed"] += 1
                 station = self._station(category)
                 try:
-                    self._object, _ = self._make_object(station, category, status, index, seed)
+                    self._object, _ = self._make_object(station, category, status, index, seed, defect_type)
                 except EnvError:
                     stats["placement_failed"] += 1
                     continue
@@ -383,6 +458,8 @@ class SimArmEnv(ActiveEnv):
                 pose_key, reason = picked
                 kind = kind_of(label, reason)
                 counts[kind] = counts.get(kind, 0) + 1
+                if label:
+                    type_counts[defect_type] = type_counts.get(defect_type, 0) + 1
                 pose = next(p for p in self._poses if p.key == pose_key)
                 stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
                 visible = [k for k, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
@@ -397,11 +474,14 @@ class SimArmEnv(ActiveEnv):
                         rig=rig,
                         reason=reason,
                         truth={"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
-                        recipe={"status": status, "index": index, "seed": seed},
+                        recipe={"status": status, "index": index, "seed": seed,
+                                **({"defect_type": defect_type} if label else {})},
                         kind=kind,
+                        defect_type=defect_type or "",
                     )
                 )
         stats["kinds"] = counts
+        stats["types"] = type_counts
         stats["seconds"] = round(time.perf_counter() - start, 1)
         if any(len(found[k]) < wanted[k] for k in wanted):
             raise TooFewCases(
@@ -490,8 +570,9 @@ class SimArmEnv(ActiveEnv):
             raise EnvError("sim_arm: call setup() before reset")
         recipe = case.recipe
         station = self._station(case.category)
-        self._object, _ = self._make_object(
-            station, case.category, recipe["status"], int(recipe["index"]), int(recipe["seed"])
+        self._object, _ = self._make_object(  # older case files (no defect_type): the type drawn as then
+            station, case.category, recipe["status"], int(recipe["index"]), int(recipe["seed"]),
+            recipe.get("defect_type"),
         )
         cell = station.cell
         self._set_lights(cell, case.rig)

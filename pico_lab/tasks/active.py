@@ -13,12 +13,15 @@ Order of work, so that nothing about the cases can depend on the model:
    default trained first by ``task=train`` into ``<run>/train/``;
 4. calibration on the normal calibration cases only (:mod:`pico_lab.active.calibration`): a passive pass
    gives tau, the U prior and the score reference per class and light (and the passive baselines'
-   thresholds, each on its own reference), then every policy runs its own loop
-   on them and gets a threshold per budget at ``active.false_positive_rate`` -> ``calibration.json``;
+   thresholds, each on its own reference); the pre-scan (:mod:`pico_lab.active.prescan`) scores every
+   candidate pose of every calibration and test case, reached by the loop's own move from the start
+   (``prescan.jsonl``: the ceiling, and the score oracle's privilege); then every policy runs its own loop
+   on the calibration cases and gets a threshold per budget at ``active.false_positive_rate`` -> ``calibration.json``;
 5. every policy of ``active.policies`` on every environment's hard cases, the passive baselines of
    ``active.passive_models`` at the starting views;
-6. ``active.{md,csv,tex}``, ``active_kinds.*``, ``active_tests.*``, ``fig6a_uncertainty.png``,
-   ``fig6b_accuracy.png``, ``strips/``, ``results.jsonl``, ``metrics.json``.
+6. ``active.{md,csv,tex}``, ``active_kinds.*``, ``active_tests.*``, ``active_ceiling.*`` (found of findable,
+   per policy; ``active.ceiling``), ``active_ceiling_kinds.*``, ``active_defect_types.*``, ``fig6a_uncertainty.png``,
+   ``fig6b_accuracy.png``, ``strips/``, ``results.jsonl``, ``prescan.jsonl``, ``metrics.json``.
 """
 
 from __future__ import annotations
@@ -289,17 +292,31 @@ def _reference_settings(settings) -> tuple[list[str], int]:
         raise ConfigError(str(err)) from err
 
 
-def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, settings, cfg, results_file):
-    """Calibration (passive pass, then every policy's own normal trajectories) and the hard cases."""
+def _ceiling_settings(settings):
+    """``active.ceiling`` (:class:`~pico_lab.active.ceiling.CeilingSettings`; absent in older runs: defaults)."""
+    from pico_lab.active.ceiling import CeilingSettings
+
+    node = settings.get("ceiling")
+    try:
+        return CeilingSettings.from_dict(OmegaConf.to_container(node, resolve=True) if node is not None else None)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(str(err)) from err
+
+
+def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, settings, cfg, results_file,
+                       prescan_file=None):
+    """Calibration (passive pass, the pre-scan of every case, then every policy's own normal trajectories) and
+    the hard cases; returns the calibration, (results, passive baselines' outcomes) and the pre-scans."""
 
     from pico_lab.active.calibration import (
-        choose_reduction,
         decision_thresholds,
         normal_threshold,
+        resolve_reduction,
         start_calibration,
         use_reduction,
     )
     from pico_lab.active.loop import LoopSettings
+    from pico_lab.active.prescan import prescan_cases
     from pico_lab.active.score_reference import ScoreReference
     from plugins.policies.passive import PassivePolicy
 
@@ -323,11 +340,14 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
         step = r.steps[0]
         step.raw_score, step.score = step.score, reference.standardise(step.score, r.category, r.rig)
     common["reference"] = reference
-    configured = str((settings.get("uncertainty") or {}).get("reduction", "top"))
-    if configured == "auto":
-        reduction = choose_reduction(starts, calibration_cases)
-    else:
-        reduction = {"chosen": configured, "rule": "configured"}
+    print(f"active: {env.name}: pre-scan of every candidate pose of {len(calibration_cases)} calibration and "
+          f"{len(cases)} test cases", flush=True)
+    prescans = prescan_cases(env, scorer, [*calibration_cases, *cases], reference, prescan_file)
+    common["prescan"] = prescans
+    try:
+        reduction = resolve_reduction(str((settings.get("uncertainty") or {}).get("reduction", "top")))
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
     scorer.reduction = reduction["chosen"]
     use_reduction(starts, reduction["chosen"])
     calibration = start_calibration(starts, float(settings.tau_quantile), fpr, rigs)
@@ -363,14 +383,15 @@ def _calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases,
                 int(int(standardise(v, case.category, case.rig) > baseline_thresholds[other]) == case.label)
                 for v, case in zip(values, cases) if math.isfinite(v)
             ]
-    return calibration, (results, extra)
+    return calibration, (results, extra), prescans
 
 
 @register("task", "active")
 def active(cfg: DictConfig) -> dict:
     """Closed-loop evaluation of every policy on every environment's hard cases (see module docstring)."""
     from pico_lab.active.env import EnvContext, EnvError
-    from pico_lab.active.records import record_files
+    from pico_lab.active.prescan import prescan_cost
+    from pico_lab.active.records import PRESCAN_FILE, record_files
     from pico_lab.active.report import write_report
     from pico_lab.active.runner import prepare_calibration_cases, prepare_cases
 
@@ -394,6 +415,7 @@ def active(cfg: DictConfig) -> dict:
     requested = int(settings.num_cases)
     calibration_settings = settings.calibration
     _reference_settings(settings)  # a bad active.score_reference fails before cases or the model are made
+    ceiling_settings = _ceiling_settings(settings)  # and a bad active.ceiling
     if int(calibration_settings.seed) == int(settings.case_seed):
         raise ConfigError(
             f"active.calibration.seed={calibration_settings.seed} equals active.case_seed: the calibration objects "
@@ -450,15 +472,17 @@ def active(cfg: DictConfig) -> dict:
     extra: dict = {}
     calibrations: dict = {}
     results_file, *older_forms = record_files(out)  # the plain file this run appends to, then its .gz
-    for path in (results_file, *older_forms):
+    prescan_file, *older_prescans = record_files(out, PRESCAN_FILE)
+    for path in (results_file, *older_forms, prescan_file, *older_prescans):
         path.unlink(missing_ok=True)
     timings: dict = {}
+    prescans: dict = {}
     try:
         for env_name, env in envs.items():
             start = time.perf_counter()
-            calibration, outcomes = _calibrate_and_run(
+            calibration, outcomes, prescans[env_name] = _calibrate_and_run(
                 env, policies, scorer, passive, calibration_cases[env_name], cases[env_name], settings, cfg,
-                results_file,
+                results_file, prescan_file,
             )
             calibrations[env_name] = calibration.to_dict()
             results[env_name], extra[env_name] = outcomes
@@ -481,8 +505,11 @@ def active(cfg: DictConfig) -> dict:
         int(settings.strip_cases),
         caption=str(settings.caption),
         notes=notes,
+        prescans=prescans,
+        ceiling_settings=ceiling_settings,
     )
     metrics["envs"] = env_status
+    metrics["prescan"] = {name: prescan_cost(scans.values()).to_dict() for name, scans in prescans.items()}
     metrics["run"] = {
         "ckpt": _shown(ckpt, cfg),
         "passive_models": {name: _shown(path, cfg) for name, path in passive_paths.items()},
@@ -506,6 +533,10 @@ def active(cfg: DictConfig) -> dict:
         + "".join(f"- passive row {name}: {_shown(path, cfg)}\n" for name, path in passive_paths.items())
         + f"- calibration: {calibrations_line(calibrations)}\n"
         + "".join(f"- {line}\n" for line in _env_lines(env_status))
+        + "".join(f"- pre-scan {name}: {c['images']} images of {c['cases']} cases in {c['seconds']} s\n"
+                  for name, c in metrics["prescan"].items())
+        + ("- **INVALID**: visited views above their pre-scan maximum (metrics.json ceiling)\n"
+           if metrics["invalid"] else "")
     )
     failures = sum(r.failure is not None for by in results.values() for rs in by.values() for r in rs)
     print((out / "active.md").read_text())
@@ -514,5 +545,28 @@ def active(cfg: DictConfig) -> dict:
         f"active: {failures} failed case episode(s), {len(failed_envs)} environment(s) not run {failed_envs}, "
         f"{sum(bool(status.get('short')) for status in env_status.values())} with fewer cases than requested; "
         f"outputs in {out} ({metrics['run']['wall_seconds']} s)"
+        + ("; INVALID RUN: pre-scan violations (metrics.json ceiling)" if metrics["invalid"] else "")
     )
     return metrics
+
+
+@register("task", "active_survey")
+def active_survey(cfg: DictConfig) -> dict:
+    """The lighting survey of the active cell (:mod:`pico_lab.active.survey`), from ground truth before any model."""
+    from pico_lab.active.survey import SurveyError, run_survey
+
+    settings = cfg.get("survey")
+    if settings is None:
+        raise ConfigError(
+            "task=active_survey needs the survey.* settings: run python -m pico_lab +experiment=active_survey"
+        )
+    node = OmegaConf.to_container(settings, resolve=True)
+    data = OmegaConf.to_container(cfg.data, resolve=True)
+    try:
+        return run_survey(
+            data["sim"], data.get("data_dir") or cfg.paths.data_dir, node["env"], node["out_dir"], node.get("lights"),
+            node.get("categories"), node.get("objects_per_category"), node.get("rule"),
+            bool(node.get("split_shadows", True)), _command(), _git_commit()[0],
+        )
+    except (SurveyError, ValueError) as err:
+        raise ConfigError(str(err)) from err
