@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pandas as pd
+import pytest
 
 TINY_PICO = [
     "data=synthetic",
@@ -22,6 +23,7 @@ TINY_PICO = [
 ]
 
 
+@pytest.mark.slow
 def test_ablation_grid_writes_tables(cli, tmp_path):
     sweep = tmp_path / "sweep"
     result = cli(

@@ -67,6 +67,7 @@ def run(tmp_path_factory):
     return root, out, result
 
 
+@pytest.mark.slow
 def test_one_command_writes_the_table_both_figures_and_strips(run):
     _, out, result = run
     for name in (
@@ -140,6 +141,7 @@ def test_every_episode_records_poses_uncertainty_scores_and_decisions(run):
             assert record["peeks"] == 0
 
 
+@pytest.mark.slow
 def test_a_checkpoint_that_does_not_match_the_model_config_is_a_clear_error(run):
     from conftest import run_cli
 
@@ -151,6 +153,7 @@ def test_a_checkpoint_that_does_not_match_the_model_config_is_a_clear_error(run)
     assert "holds a model built from" in result.stdout + result.stderr
 
 
+@pytest.mark.slow
 def test_an_env_short_of_cases_runs_fewer_one_with_none_is_recorded_and_the_run_goes_on(run):
     """replay asked for more hard cases than the tiny test split holds runs the balanced part of them;
     an env that can make none (no normal view is hard under these criteria) is recorded as not run;
@@ -183,6 +186,7 @@ def test_an_env_short_of_cases_runs_fewer_one_with_none_is_recorded_and_the_run_
     assert not (short / "cases_strict.json").exists()
 
 
+@pytest.mark.slow
 def test_patchcore_is_a_passive_row_and_a_detector_of_the_loop(run):
     """A PatchCore checkpoint (per-class banks: the loop passes each case's class) decides a passive row."""
     from conftest import run_cli

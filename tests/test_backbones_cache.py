@@ -52,6 +52,7 @@ class CachedProbe(L.LightningModule):
         return torch.optim.SGD(self.head.parameters(), lr=0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:Found .* module\\(s\\) in eval mode:UserWarning")
 def test_memory_cache_encodes_each_training_image_once_over_two_epochs() -> None:
     backbone = Dinov2ViTS14ImgFocus(layers=[2, 3])

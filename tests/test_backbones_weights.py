@@ -36,6 +36,7 @@ def vit_all_blocks() -> Dinov2ViTS14ImgFocus:
     return Dinov2ViTS14ImgFocus(layers=list(range(12)), precision="fp32")
 
 
+@pytest.mark.slow
 def test_converted_vit_matches_the_onnx_graph(vit_all_blocks: Dinov2ViTS14ImgFocus) -> None:
     onnx = pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
@@ -110,6 +111,7 @@ def pretrained_and_random() -> tuple[FrozenBackbone, FrozenBackbone]:
     return pretrained, FrozenBackbone(ViTTokens(random_vit, pretrained.layers), "random", mean, std)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["chelsea", "astronaut"])
 def test_vit_patch_features_separate_foreground(name: str, pretrained_and_random) -> None:
     pretrained, random = pretrained_and_random

@@ -86,6 +86,7 @@ def fitted(request, tmp_path_factory):
     return name, model, losses, defect, outputs
 
 
+@pytest.mark.slow
 def test_training_reduces_the_loss(fitted):
     name, _, losses, _, _ = fitted
     first, last = sum(losses[:3]) / 3, sum(losses[-5:]) / 5

@@ -145,6 +145,7 @@ TINY = [
 ]
 
 
+@pytest.mark.slow
 def test_baselines_experiment_runs_the_grid_and_writes_table_1(cli, tmp_path):
     sweep = tmp_path / "sweep"
     result = cli(

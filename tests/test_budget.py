@@ -114,6 +114,7 @@ def paired_batch(tmp_path_factory) -> dict:
     return next(iter(dm.train_dataloader()))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(METHODS))
 def test_every_method_reads_16_distinct_images_per_step(name, paired_batch, tmp_path):
     assert len(paired_batch["image"]) == 8 and len(paired_batch["pair"]["image"]) == 8
@@ -160,6 +161,7 @@ def test_msflow_prepare_fits_on_training_batches_once(paired_batch, tmp_path):
 
 
 # --------------------------------------------------------------------------------- learning curve
+@pytest.mark.slow
 def test_learning_curve_runs_resumes_and_writes_its_table(cli, tmp_path):
     args = ["+experiment=learning_curve", "hydra.sweeper.params.model=toy", "data=synthetic", "~model.cache_storage",
             "~data.image_size", "learning_curve.budgets=[4,8]", "trainer.precision=32-true",
@@ -181,6 +183,7 @@ def test_learning_curve_runs_resumes_and_writes_its_table(cli, tmp_path):
     assert (job / "learning_curve.csv").read_text().splitlines() == table
 
 
+@pytest.mark.slow
 def test_learning_curve_refuses_a_horizon_dependent_schedule(cli, tmp_path):
     result = cli("+experiment=learning_curve", "hydra.sweeper.params.model=toy", "data=synthetic",
                  "~model.cache_storage", "~data.image_size", "scheduler._target_=pico_lab.models.schedules.warm_cosine",

@@ -49,6 +49,7 @@ def test_missing_checkpoint(tmp_path):
         read_checkpoint(tmp_path / "nope.ckpt")
 
 
+@pytest.mark.slow
 def test_task_test_with_a_damaged_checkpoint_is_one_error_line_and_leaves_no_run(cli, tmp_path):
     junk = tmp_path / "junk.ckpt"
     junk.write_bytes(b"\x00" * 64)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import torch
 from omegaconf import OmegaConf
 
@@ -31,6 +32,7 @@ def _run_dirs(root: Path, kind: str) -> list[Path]:
     return sorted(p.parent for p in (root / "outputs" / kind).rglob("metrics.json"))
 
 
+@pytest.mark.slow
 def test_smoke_experiment_writes_run_dir(cli, tmp_path):
     result = cli("+experiment=smoke", f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]
@@ -47,6 +49,7 @@ def test_smoke_experiment_writes_run_dir(cli, tmp_path):
     assert str(run) in result.stdout + result.stderr, "the run should print where its outputs went"
 
 
+@pytest.mark.slow
 def test_test_task_reloads_checkpoint(cli, tmp_path):
     assert cli("+experiment=smoke", f"paths.root_dir={tmp_path}").returncode == 0
     (run,) = _run_dirs(tmp_path, "runs")
@@ -59,6 +62,7 @@ def test_test_task_reloads_checkpoint(cli, tmp_path):
     assert json.loads((tested[0] / "metrics.json").read_text())["mean"] == trained["mean"]
 
 
+@pytest.mark.slow
 def test_multirun_job_dirs_are_named_by_overrides(cli, tmp_path):
     result = cli("-m", "+experiment=smoke", "seed=0,1", *TINY, f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]
@@ -68,6 +72,7 @@ def test_multirun_job_dirs_are_named_by_overrides(cli, tmp_path):
     assert {n.split("seed=")[1].split(",")[0] for n in names} == {"0", "1"}
 
 
+@pytest.mark.slow
 def test_every_single_run_experiment_smoke_runs(cli, tmp_path):
     experiments = _single_run_experiments()
     assert "smoke" in experiments
@@ -76,6 +81,7 @@ def test_every_single_run_experiment_smoke_runs(cli, tmp_path):
     assert len(_run_dirs(tmp_path, "multirun")) == len(experiments)
 
 
+@pytest.mark.slow
 def test_list_prints_every_plugin_with_its_config(cli, tmp_path):
     result = cli("task=list", f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]
@@ -83,6 +89,7 @@ def test_list_prints_every_plugin_with_its_config(cli, tmp_path):
     assert not (tmp_path / "outputs").exists() or not any((tmp_path / "outputs").rglob("*.yaml"))
 
 
+@pytest.mark.slow
 def test_bench_writes_json_and_markdown(cli, tmp_path):
     result = cli("task=bench", "bench.suites=[config]", "bench.repeats=1", f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]
@@ -95,6 +102,7 @@ def test_bench_writes_json_and_markdown(cli, tmp_path):
     assert (bench_json.parent / "bench.md").is_file()
 
 
+@pytest.mark.slow
 def test_bad_input_exits_nonzero_with_clear_message_and_writes_nothing(cli, tmp_path):
     cases = {
         ("model=nope",): "error: model=nope: no such option; options: ",

@@ -57,6 +57,7 @@ def _running(pid: int) -> bool:
     return fields is not None and fields[0] not in ("Z", "X")  # a zombie renders nothing
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_killed_make_data_takes_its_render_workers_along(tmp_path):
     args = ["task=make_data", "data=pico_sim", f"data.data_dir={tmp_path}", "data.render_processes=2",
@@ -224,6 +225,7 @@ torch.save = lambda obj, handle, *a, **k: real(obj, FullDisk(handle), *a, **k)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fault, victim", [(_PREDICTIONS_FULL, "predictions/masks.npy"),
                                            (_CHECKPOINT_FULL, "checkpoints/last.ckpt")])
 def test_disk_full_in_a_run_is_one_error_line_and_in_the_run_log(tmp_path, fault, victim):
@@ -276,6 +278,7 @@ def test_report_refuses_a_path_outside_data_root_before_opening_any_image(run_di
     assert opened == []
 
 
+@pytest.mark.slow
 def test_report_on_a_damaged_meta_json_is_one_line(run_dir, cli):
     meta = run_dir / "predictions" / "meta.json"
     meta.write_text(meta.read_text()[:40])

@@ -75,6 +75,7 @@ def plugin_env(tmp_path_factory) -> dict:
     return {"PYTHONPATH": str(root / "site")}
 
 
+@pytest.mark.slow
 def test_help_lists_tasks_groups_with_plugin_configs_and_precision(cli, tmp_path, plugin_env):
     result = cli("--help", f"paths.root_dir={tmp_path}", env=plugin_env)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -92,6 +93,7 @@ def test_help_lists_tasks_groups_with_plugin_configs_and_precision(cli, tmp_path
     assert hydra_help.returncode == 0 and "--multirun" in hydra_help.stdout, "Hydra's own help is still there"
 
 
+@pytest.mark.slow
 def test_group_option_typo_suggests_plugin_options(cli, tmp_path, plugin_env):
     result = cli(
         "+experiment=smoke", "stage/photometric@model.photometric=gama", f"paths.root_dir={tmp_path}", env=plugin_env
@@ -157,6 +159,7 @@ def smoke_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     return root, result
 
 
+@pytest.mark.slow
 def test_log_has_totals_and_ends_with_the_metric_summary(smoke_run):
     root, result = smoke_run
     (log_file,) = (root / "outputs" / "runs").rglob("__main__.log")
@@ -170,6 +173,7 @@ def test_log_has_totals_and_ends_with_the_metric_summary(smoke_run):
     assert "Test metric" not in result.stdout + result.stderr, "Lightning's raw table is not printed"
 
 
+@pytest.mark.slow
 def test_predict_and_export_write_to_their_own_folders_named_last(cli, smoke_run, tmp_path):
     root, _ = smoke_run
     (ckpt,) = root.rglob("last.ckpt")

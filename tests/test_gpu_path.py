@@ -42,6 +42,7 @@ def _compose(overrides, tmp_path):
     return compose_config([*overrides, f"paths.output_dir={tmp_path}", f"paths.root_dir={tmp_path}"])
 
 
+@pytest.mark.slow
 def test_the_gpu_experiment_composes_each_methods_official_recipe_and_budget(monkeypatch, tmp_path):
     monkeypatch.setattr(hardware, "cuda_capability", lambda: None)
     budgets = {
@@ -123,6 +124,7 @@ def test_render_processes_auto_is_the_core_count_and_bad_values_are_one_line():
             render_processes(bad)
 
 
+@pytest.mark.slow
 def test_more_processes_than_classes_split_a_class_and_give_the_same_bytes(tmp_path, caplog):
     cfg = SimDatasetConfig.from_dict(TINY_SIM)
     serial = generate(cfg, tmp_path / "serial", processes=1)

@@ -93,6 +93,7 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
         dist.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_states_sync_across_two_gloo_processes(tmp_path):
     out = tmp_path / "ddp.json"
     mp.spawn(_ddp_worker, args=(2, _free_port(), str(out)), nprocs=2, join=True)

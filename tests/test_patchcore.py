@@ -201,6 +201,7 @@ def patchcore_run(tmp_path_factory):
     return root, ckpt, args
 
 
+@pytest.mark.slow
 def test_patchcore_fits_without_optimiser_and_reports_defect_types(patchcore_run):
     import json
 
@@ -223,6 +224,7 @@ def test_patchcore_fits_without_optimiser_and_reports_defect_types(patchcore_run
     assert not any(state.get("optimizer_states") or [])  # no optimiser ran
 
 
+@pytest.mark.slow
 def test_patchcore_checkpoint_tests_predicts_and_exports(patchcore_run, tmp_path):
     import json
 

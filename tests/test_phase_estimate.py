@@ -43,6 +43,7 @@ def _same_run(on: Path, off: Path) -> None:
         assert torch.equal(value, weights_off[name]), name
 
 
+@pytest.mark.slow
 def test_estimate_is_logged_changes_nothing_and_switches_off(cli, tmp_path):
     run = ["+experiment=smoke", "seed=3", "trainer.max_epochs=3"]
     on, on_log = _run(cli, tmp_path / "on", *run)
@@ -59,6 +60,7 @@ def test_estimate_is_logged_changes_nothing_and_switches_off(cli, tmp_path):
     assert off_block["estimate_seconds"] is None and "estimate" not in off_block["phase_seconds"]
 
 
+@pytest.mark.slow
 def test_estimate_must_be_a_boolean(cli, tmp_path):
     done = cli("+experiment=smoke", "estimate=often", f"paths.root_dir={tmp_path}")
     assert done.returncode == 1

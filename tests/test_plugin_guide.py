@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from conftest import REPO
 
 FILE_BLOCK = re.compile(r"<!-- file: (?P<path>[^ ]+) -->\n```\w*\n(?P<body>.*?)```", re.S)
@@ -31,6 +32,7 @@ def _install_readme_plugin(source: Path, site: Path) -> None:
     assert (site / "pico_lab_gamma" / "conf" / "stage" / "photometric" / "gamma.yaml").is_file(), "YAML installed"
 
 
+@pytest.mark.slow
 def test_external_plugin_is_installed_discovered_listed_and_runs(cli, tmp_path):
     site = tmp_path / "site"
     _install_readme_plugin(tmp_path / "src", site)

@@ -25,6 +25,7 @@ def toy_checkpoint(tmp_path_factory):
     return ckpt
 
 
+@pytest.mark.slow
 def test_predict_folder_skips_corrupt_file(cli, tmp_path, toy_checkpoint):
     images = tmp_path / "images"
     images.mkdir()
@@ -45,6 +46,7 @@ def test_predict_folder_skips_corrupt_file(cli, tmp_path, toy_checkpoint):
     assert "broken.png" in (table.parent / "skipped.txt").read_text()
 
 
+@pytest.mark.slow
 def test_predict_bad_inputs_have_clear_messages(cli, tmp_path, toy_checkpoint):
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -78,6 +80,7 @@ def test_onnx_export_reproduces_the_anomaly_map(tmp_path, toy_checkpoint):
     assert np.abs(got - expected).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_predict_lists_every_skipped_file_and_never_collides_names(cli, tmp_path, toy_checkpoint):
     images = tmp_path / "mixed"
     images.mkdir()
@@ -100,6 +103,7 @@ def test_predict_lists_every_skipped_file_and_never_collides_names(cli, tmp_path
     assert overlays == ["x.jpg.png", "x.png.png", "y.png.png"], "x.jpg and x.png keep separate outputs"
 
 
+@pytest.mark.slow
 def test_predict_overlay_has_colour_bar_and_caption_on_one_scale(cli, tmp_path, toy_checkpoint):
     from pico_lab.tasks.predict import colour_scale
 

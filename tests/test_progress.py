@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 
+
+@pytest.mark.slow
 def test_log_file_follows_training_and_testing_without_noise(cli, tmp_path):
     result = cli("+experiment=smoke", "callbacks.progress_log.every_n_steps=2", f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]

@@ -8,6 +8,8 @@ import subprocess
 from datetime import datetime
 from pathlib import Path
 
+import pytest
+
 from pico_lab.provenance import RELEVANT_CPU_FLAGS, code_version, machine, machine_line
 
 
@@ -52,6 +54,7 @@ def test_cpu_flags_come_from_the_host_or_the_environment(monkeypatch):
     assert "CPU flags amx_bf16 avx2 (not avx512_bf16 avx512f fma)" in line and "cores usable" in line
 
 
+@pytest.mark.slow
 def test_a_run_records_its_provenance_and_report_keeps_it(cli, tmp_path):
     overrides = ["+experiment=smoke", "experiment_name=with space", f"paths.root_dir={tmp_path}"]
     done = cli(*overrides, env={"PICO_LAB_CPU_FLAGS": "avx512f fma"})

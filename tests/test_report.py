@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 TABLE = [
     "+hydra.callbacks.table._target_=pico_lab.reports.sweep_table.SweepTable",
     "+hydra.callbacks.table.name=seeds",
@@ -9,6 +11,7 @@ TABLE = [
 ]
 
 
+@pytest.mark.slow
 def test_report_rebuilds_run_and_sweep_without_retraining(cli, tmp_path):
     sweep = tmp_path / "sweep"
     assert (
@@ -31,12 +34,14 @@ def test_report_rebuilds_run_and_sweep_without_retraining(cli, tmp_path):
     assert "smoke" in (sweep / "seeds.md").read_text() and "2/2" in (sweep / "seeds.md").read_text()
 
 
+@pytest.mark.slow
 def test_report_on_a_dir_without_predictions_names_the_expected_files(cli, tmp_path):
     result = cli("task=report", f"run={tmp_path}", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0
     assert "predictions/{predictions.csv,maps.npy,masks.npy,meta.json}" in result.stderr
 
 
+@pytest.mark.slow
 def test_report_from_another_directory_rebuilds_identical_figures(cli, tmp_path):
     """Predictions v2 store image paths relative to the data root recorded in meta.json: a run started with a
     relative data.root is reported byte-identically from any working directory (and a v1 table still loads)."""

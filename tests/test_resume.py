@@ -6,6 +6,7 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 KILLER = '''
@@ -43,6 +44,7 @@ def _weights(run: Path) -> dict:
     return torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
 
 
+@pytest.mark.slow
 def test_sigkill_mid_epoch_then_resume_equals_uninterrupted(cli, tmp_path):
     reference_root, crash_root = tmp_path / "reference", tmp_path / "crash"
     assert cli(*RUN, f"paths.root_dir={reference_root}").returncode == 0
@@ -74,6 +76,7 @@ def test_sigkill_mid_epoch_then_resume_equals_uninterrupted(cli, tmp_path):
         assert torch.allclose(value.float(), res_w[name].float(), atol=1e-6, rtol=0), name
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_metrics(cli, tmp_path):
     for name in ("a", "b"):
         assert cli("+experiment=smoke", "seed=5", f"paths.root_dir={tmp_path / name}").returncode == 0
@@ -83,6 +86,7 @@ def test_same_seed_gives_identical_metrics(cli, tmp_path):
         assert torch.equal(value, _weights(b)[name]), name
 
 
+@pytest.mark.slow
 def test_killed_sweep_job_resumes_in_its_own_folder(cli, tmp_path):
     """A sweep into a fixed ``hydra.sweep.dir`` killed mid-job, twice: ``resume=true`` finds that job's folder (its
     name ignores ``resume``), continues from its own ``last.ckpt`` and ends as the uninterrupted sweep job does."""
@@ -130,6 +134,7 @@ PAIRED = [
 ]
 
 
+@pytest.mark.slow
 def test_paired_run_killed_mid_epoch_twice_resumes_to_the_uninterrupted_run(cli, tmp_path):
     """Killed in epoch 0 and again in epoch 1 (after resuming), a paired run ends as the uninterrupted one: every
     resumed epoch draws the anchors and partners of its own epoch, also after the epoch it was resumed in."""

@@ -103,6 +103,7 @@ def test_runs_started_in_the_same_second_get_their_own_folders(monkeypatch):
     assert sorted([second, first]) == [first, second], "names sort by start time"
 
 
+@pytest.mark.slow
 def test_a_folder_in_use_is_refused_with_one_line_and_left_as_it_is(cli, tmp_path):
     held = tmp_path / "held"
     (held / ".hydra" / "as_run").mkdir(parents=True)
@@ -118,6 +119,7 @@ def test_a_folder_in_use_is_refused_with_one_line_and_left_as_it_is(cli, tmp_pat
     assert (held / ".hydra" / "config.yaml").read_text() == "seed: 7\n"
 
 
+@pytest.mark.slow
 def test_a_sweep_job_whose_folder_is_in_use_fails_and_the_sweep_exits_non_zero(cli, tmp_path):
     sweep, job = tmp_path / "sweep", "job"
     (sweep / job / ".hydra").mkdir(parents=True)
@@ -130,6 +132,7 @@ def test_a_sweep_job_whose_folder_is_in_use_fails_and_the_sweep_exits_non_zero(c
     assert not (sweep / job / "error.txt").exists() and not (sweep / job / "checkpoints").exists()
 
 
+@pytest.mark.slow
 def test_a_plain_sweep_with_failed_jobs_exits_non_zero_after_all_ran(cli, tmp_path):
     sweep = tmp_path / "sweep"
     result = cli("-m", "+experiment=smoke", "model.width=abc,xyz", f"hydra.sweep.dir={sweep}",
@@ -165,6 +168,7 @@ def test_resume_candidate_is_the_newest_unfinished_run_of_an_equal_config(tmp_pa
     assert resume_candidate(tmp_path / "none", wanted) is None
 
 
+@pytest.mark.slow
 def test_resume_refuses_the_newest_unfinished_run_of_another_config(cli, tmp_path, killed):
     copy = _copy(killed, tmp_path)
     result = cli(*RUN, "seed=1", "optimizer.lr=0.05", "resume=true", f"paths.root_dir={tmp_path}")
@@ -175,6 +179,7 @@ def test_resume_refuses_the_newest_unfinished_run_of_another_config(cli, tmp_pat
     assert _runs(tmp_path) == [copy] and _step(copy) == 10, "nothing ran"
 
 
+@pytest.mark.slow
 def test_two_kills_in_a_row_resume_in_the_same_folder_to_the_uninterrupted_result(cli, tmp_path, reference, fault):
     # killed here, not copied: a checkpoint names its folder, and a moved run writes last-v1.ckpt beside last.ckpt
     first = cli(*RUN, *_kill_at(12), f"paths.root_dir={tmp_path}", env=fault)
@@ -194,6 +199,7 @@ def test_two_kills_in_a_row_resume_in_the_same_folder_to_the_uninterrupted_resul
     assert not (newer / "metrics.json").exists()
 
 
+@pytest.mark.slow
 def test_resume_dir_continues_that_run_with_its_saved_config(cli, tmp_path, killed, reference, fault):
     run = _copy(killed, tmp_path)
     # its saved overrides (RUN, the killer at step 12) are not repeated; only the fault is moved out of the way
@@ -215,6 +221,7 @@ def test_resume_dir_refuses_overrides_that_change_its_config_and_finished_runs(c
     assert _last_line(finished).startswith(f"error: resume={reference}: that run is finished")
 
 
+@pytest.mark.slow
 def test_a_sweep_job_folder_of_another_config_fails_with_error_txt_naming_the_keys(cli, tmp_path, killed):
     sweep = tmp_path / "sweep"
     job = sweep / "job"
@@ -230,6 +237,7 @@ def test_a_sweep_job_folder_of_another_config_fails_with_error_txt_naming_the_ke
     assert _step(job) == 10 and not (job / "metrics.json").exists()
 
 
+@pytest.mark.slow
 def test_a_run_that_fails_at_setup_leaves_no_folder(cli, tmp_path):
     data = tmp_path / "images"
     (data / "a").mkdir(parents=True)  # a class without train/good/: refused when the data are set up

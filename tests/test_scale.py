@@ -25,6 +25,7 @@ def _test_run(cli, root, ckpt, *extra):
     return result, metrics.parent
 
 
+@pytest.mark.slow
 def test_ddp_test_metrics_equal_single_process(cli, tmp_path, checkpoint):
     _, single = _test_run(cli, tmp_path / "single", checkpoint)
     result, ddp = _test_run(cli, tmp_path / "ddp", checkpoint, "trainer=ddp", "trainer.accelerator=cpu")
@@ -36,6 +37,7 @@ def test_ddp_test_metrics_equal_single_process(cli, tmp_path, checkpoint):
     assert (table_a["pred_score"].to_numpy() == table_b["pred_score"].to_numpy()).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "launcher",
     [

@@ -39,6 +39,7 @@ def reference(tmp_path_factory) -> tuple[Path, dict]:
     return root, json.loads((root / "manifest.json").read_text())
 
 
+@pytest.mark.slow
 def test_layout_and_manifest(reference):
     root, manifest = reference
     assert manifest["num_images"] == 2 * 5 * 3 * 2
@@ -83,6 +84,7 @@ def test_reader_on_the_rendered_set(reference):
             assert r.label == int(by_view[(r.category, r.object[3:], r.view)])
 
 
+@pytest.mark.slow
 def test_generation_is_deterministic_and_resumes_after_a_kill(reference, tmp_path):
     ref_root, ref = reference
     root = tmp_path / "killed"
@@ -114,6 +116,7 @@ def test_generation_is_deterministic_and_resumes_after_a_kill(reference, tmp_pat
     assert (root / "_contact_sheets/Cube.png").read_bytes() == (ref_root / "_contact_sheets/Cube.png").read_bytes()
 
 
+@pytest.mark.slow
 def test_parallel_render_processes_give_the_same_bytes(reference, tmp_path):
     _, ref = reference
     seen = []
@@ -140,6 +143,7 @@ def test_cached_set_is_reused_and_a_different_config_refused(reference):
         SimDatasetConfig.from_dict({"views": [0, 45]})
 
 
+@pytest.mark.slow
 def test_make_data_cli(cli, tmp_path, capsys):
     args = ["task=make_data", "data=pico_sim", f"data.data_dir={tmp_path}", "data.sim.categories=[Ring]",
             "data.sim.good_objects=1", "data.sim.ng_objects=1", "data.sim.views=[0,270]",

@@ -97,6 +97,7 @@ def live_payloads(tmp_path_factory) -> None:
         assert marker.exists(), f"the {name} payload no longer runs: the tests below would prove nothing"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["nested", "partial_args"])
 def test_a_prefix_walk_in_the_model_is_refused(smoke_ckpt, tmp_path, where):
     assert load_module(smoke_ckpt).model is not None  # the untampered checkpoint loads
@@ -151,6 +152,7 @@ def test_task_report_refuses_a_tampered_sweep_file(tmp_path, payload):
     assert_refused(str(info.value), "torch.load", sweep / "multirun.yaml", marker)
 
 
+@pytest.mark.slow
 def test_task_predict_refuses_a_tampered_checkpoint_in_one_line(cli, smoke_ckpt, tmp_path):
     marker, images = tmp_path / "marker", tmp_path / "images"
     images.mkdir()
@@ -175,6 +177,7 @@ def test_task_export_refuses_a_tampered_checkpoint(smoke_ckpt, tmp_path, payload
     assert not (out / "model.onnx").exists()
 
 
+@pytest.mark.slow
 def test_every_committed_run_config_and_sweep_table_passes_the_gate():
     """What a checkpoint of each reference run stores (its resolved model, data, optimizer and scheduler) and
     each reference sweep's table callbacks are accepted: every committed run still loads."""
@@ -201,6 +204,7 @@ def test_every_committed_run_config_and_sweep_table_passes_the_gate():
     assert not refused, "\n".join(refused[:5])
 
 
+@pytest.mark.slow
 def test_committed_jobs_of_the_moved_anomalib_adapters_build_the_moved_classes():
     """Runs recorded before the anomalib adapters moved to baselines/anomalib/ name pico_lab.bench.anomalib_*: the
     gate passes them and what it returns names the moved objects, the registered plugins."""

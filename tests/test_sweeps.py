@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pandas as pd
+import pytest
 
 TABLE = [
     "+hydra.callbacks.table._target_=pico_lab.reports.sweep_table.SweepTable",
@@ -14,6 +15,7 @@ TABLE = [
 ]
 
 
+@pytest.mark.slow
 def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
     sweep = tmp_path / "sweep"
     args = [
@@ -57,6 +59,7 @@ def test_failed_job_is_recorded_and_rerun_skips_finished_jobs(cli, tmp_path):
     assert not (reused / "checkpoints").exists()
 
 
+@pytest.mark.slow
 def test_main_defaults_grid_tables_the_validation_loss_per_grid_point(cli, tmp_path):
     sweep = tmp_path / "grid"
     result = cli("+experiment=main_defaults", "model=toy", "data=synthetic", "trainer.max_steps=3",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 
 def _runs(root):
     runs = root / "outputs" / "runs"
@@ -45,6 +47,7 @@ def test_mistyped_top_level_key_is_one_line_before_anything_runs(cli, tmp_path):
     assert _runs(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_unknown_constructor_keyword_names_the_key_and_suggests(cli, tmp_path):
     result = cli("+experiment=smoke", "+model.widht=3", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0 and "Traceback" not in result.stderr
@@ -54,12 +57,14 @@ def test_unknown_constructor_keyword_names_the_key_and_suggests(cli, tmp_path):
     assert _runs(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_wrong_type_names_the_key_and_the_expected_type(cli, tmp_path):
     result = cli("+experiment=smoke", "model.width=abc", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0
     assert result.stderr.strip().splitlines()[-1] == "error: model.width='abc' is a str; ToyAutoencoder expects int"
 
 
+@pytest.mark.slow
 def test_list_and_unknown_task_leave_no_empty_run_folders(cli, tmp_path):
     assert cli("task=list", f"paths.root_dir={tmp_path}").returncode == 0
     bad = cli("task=lsit", f"paths.root_dir={tmp_path}")
