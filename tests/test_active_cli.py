@@ -119,7 +119,7 @@ def test_cases_come_first_and_thresholds_from_normal_calibration_trajectories(ru
                 json.loads((out / f"cases_{env}.json").read_text())["cases"]}
         assert all(c["label"] == 0 for c in cases)
         assert not {(c["category"], c["object"], c["recipe"].get("seed")) for c in cases} & test
-    assert set(calibration["sim_arm"]["rigs"]) <= {"X01", "X02"}  # the hard-case rigs (the default)
+    assert set(calibration["sim_arm"]["rigs"]) <= {"I04", "I07"}  # the hard-case rigs (the default)
 
 
 def test_every_episode_records_poses_uncertainty_scores_and_decisions(run):

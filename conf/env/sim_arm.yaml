@@ -4,7 +4,9 @@ angles: null             # null: the data set's capture views + per_gap interpol
 per_gap: 1               # A000, A060, ... -> also A030, A090, ... (12 candidate poses)
 tilts: [[0.0, 0.0]]      # tilt offsets (deg) on top of the object's grasp tilt
 max_tilt_deg: null       # null: 3 x data.sim.view_tilt_deg (the training jitter)
-rigs: [X01, X02]         # adversarial light per case: extreme glare, deep shadow (never trained on; "I01+I07": both on)
+rigs: [I04, I07]         # the light per case: the data set's hard spotlight and glare rigs, which its detectors
+                         # were trained under (outputs/reference/active_survey: there turning the object helps);
+                         # X01 / X02 (never trained on) are the unseen-light study's; "I01+I07": both on
 categories: null         # null: every class the model was trained on
 object_seed: 1000        # seed namespace of the case objects (never the data set's seed)
 criteria:                # pico_lab.active.hard_cases.HardCaseCriteria (fixed before any model runs; part of

@@ -52,7 +52,7 @@ active:
   calibration:             # normal objects that are not test objects (sim arm: a separate seed; replay: validation)
     num_cases: 200
     seed: 1                # must differ from case_seed
-    rigs: null             # null: the hard-case rigs; e.g. [I01,I04,I07,I10] holds them out (training lights only)
+    rigs: null             # null: the hard-case rigs (env rigs); e.g. [I01,I10] calibrates under other lights
   uncertainty:             # the scale-free U: the detector's map over the object's pixels
     reduction: top         # mean | top (mean of the top_fraction largest values); fixed, never fitted on ground
                            # truth: top keeps a glare / shadow patch of a few % of the object at full weight
