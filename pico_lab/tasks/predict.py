@@ -83,21 +83,44 @@ def colourise(anomaly_map: np.ndarray, low: float, high: float) -> np.ndarray:
 
 
 def annotated_overlay(rgb: np.ndarray, colour: np.ndarray, low: float, high: float, caption: str) -> np.ndarray:
-    """The map over the image, a colour bar (low .. high) on the right and the caption below (BGR uint8)."""
+    """The map over the image (top left, at the input's size), a labelled colour bar (low .. high, its ticks at
+    the figures' one precision, :func:`~pico_lab.reports.figures.score_decimals`) on the right and the caption
+    below (BGR uint8). The canvas grows to hold every text whole, however small the image."""
+    from pico_lab.reports.figures import score_decimals
+
+    font, tick_scale, caption_scale, pad = cv2.FONT_HERSHEY_SIMPLEX, 0.35, 0.4, 3
     h, w = rgb.shape[:2]
     full = cv2.resize(colour, (w, h), interpolation=cv2.INTER_LINEAR)
     base = cv2.cvtColor((rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
     overlay = cv2.addWeighted(base, 0.55, full, 0.45, 0)
-    bar_w, text_w = max(6, w // 20), 70
-    ramp = np.linspace(1.0, 0.0, h, dtype=np.float32)[:, None].repeat(bar_w, axis=1)
-    bar = np.full((h, bar_w + text_w, 3), 255, np.uint8)
+    decimals = score_decimals([low, high])
+    ticks = [f"{v:.{decimals}f}" for v in (high, (low + high) / 2, low)]
+    tick_size = [cv2.getTextSize(t, font, tick_scale, 1) for t in ticks]
+    tick_w = max(size[0][0] for size in tick_size)
+    tick_h = max(size[0][1] + size[1] for size in tick_size)
+    (label_w, label_h), label_base = cv2.getTextSize("anomaly score", font, tick_scale, 1)
+    label = np.full((label_h + label_base + 2 * pad, label_w + 2 * pad, 3), 255, np.uint8)
+    cv2.putText(label, "anomaly score", (pad, pad + label_h), font, tick_scale, (0, 0, 0), 1, cv2.LINE_AA)
+    label = np.rot90(label)  # read bottom to top, beside the ticks
+    height = max(h, label.shape[0], 3 * (tick_h + 2 * pad))
+    bar_w = max(6, w // 20)
+    ramp = np.linspace(1.0, 0.0, height, dtype=np.float32)[:, None].repeat(bar_w, axis=1)
+    bar = np.full((height, bar_w + tick_w + 2 * pad + label.shape[1], 3), 255, np.uint8)
     bar[:, :bar_w] = cv2.applyColorMap((ramp * 255).astype(np.uint8), cv2.COLORMAP_JET)
-    for y, value in ((10, high), (h // 2 + 4, (low + high) / 2), (h - 3, low)):
-        cv2.putText(bar, f"{value:.3g}", (bar_w + 3, y), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
-    panel = np.concatenate([overlay, bar], axis=1)
-    strip = np.full((22, panel.shape[1], 3), 255, np.uint8)
-    cv2.putText(strip, caption, (3, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    return np.concatenate([panel, strip], axis=0)
+    top = tick_size[0][0][1] + pad
+    for text, y in zip(ticks, (top, height // 2 + tick_size[1][0][1] // 2, height - tick_size[2][1] - pad)):
+        cv2.putText(bar, text, (bar_w + pad, y), font, tick_scale, (0, 0, 0), 1, cv2.LINE_AA)
+    bar[: label.shape[0], -label.shape[1]:] = label
+    image = np.full((height, w, 3), 255, np.uint8)
+    image[:h] = overlay
+    panel = np.concatenate([image, bar], axis=1)
+    (text_w, text_h), text_base = cv2.getTextSize(caption, font, caption_scale, 1)
+    width = max(panel.shape[1], text_w + 2 * pad)
+    strip = np.full((text_h + text_base + 2 * pad + 4, width, 3), 255, np.uint8)
+    cv2.putText(strip, caption, (pad, pad + 2 + text_h), font, caption_scale, (0, 0, 0), 1, cv2.LINE_AA)
+    canvas = np.full((height, width, 3), 255, np.uint8)
+    canvas[:, : panel.shape[1]] = panel
+    return np.concatenate([canvas, strip], axis=0)
 
 
 def output_name(path: Path, source: Path) -> str:
@@ -160,7 +183,7 @@ def predict(cfg: DictConfig) -> list[dict]:
         name = output_name(path, source)
         decision = "n/a" if math.isnan(threshold) else ("anomalous" if score > threshold else "normal")
         relation = "" if math.isnan(threshold) else (" > " if score > threshold else " <= ")
-        caption = f"score {score:.4g}{relation}threshold {threshold:.4g}: {decision}"
+        caption = f"score {score:.3f}{relation}threshold {threshold:.3f}: {decision}"
         colour = colourise(anomaly_map, low, high)
         cv2.imwrite(str(out / "maps" / name), colour)
         cv2.imwrite(str(out / "overlays" / name), annotated_overlay(rgb, colour, low, high, caption))
