@@ -21,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from pico_lab import registry  # noqa: E402
+from pico_lab.active import experiment  # noqa: E402
 from pico_lab.active.cases import Case  # noqa: E402
 from pico_lab.active.coverage import reliable_pixels  # noqa: E402
 from pico_lab.active.env import EnvContext  # noqa: E402
@@ -28,7 +29,6 @@ from pico_lab.active.poses import Pose  # noqa: E402
 from pico_lab.active.records import read_records  # noqa: E402
 from pico_lab.configs import compose_config  # noqa: E402
 from pico_lab.data.records import resize_image  # noqa: E402
-from pico_lab.tasks import active as task  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = REPO / "outputs" / "reference" / "active" / "pico_seed2"
@@ -49,9 +49,9 @@ def at(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 def main() -> None:
     registry.discover()
     cfg = compose_config(["+experiment=active", f'ckpt="{CKPT}"', "seed=2"])
-    env = task._instantiate_plugins(cfg.active.envs, "env")["sim_arm"]
-    env.setup(EnvContext(data=task._data_config(cfg), data_dir=str(cfg.paths.data_dir)))
-    scorer = task._scorer(task._load(str(REPO / CKPT), None), cfg.active)
+    env = experiment.instantiate_plugins(cfg.active.envs, "env")["sim_arm"]
+    env.setup(EnvContext(data=experiment.data_config(cfg), data_dir=str(cfg.paths.data_dir)))
+    scorer = experiment.make_scorer(experiment.load_detector(str(REPO / CKPT), None), cfg.active)
     cases = {c["case_id"]: Case.from_dict(c) for c in json.loads((RUN / "cases_sim_arm.json").read_text())["cases"]}
     oracle = [r for r in read_records(RUN) if r["env"] == "sim_arm" and r["policy"] == "oracle"]
     picked = (

@@ -100,7 +100,7 @@ def test_no_case_at_all_is_an_env_error_with_the_counts(tmp_path):
 
 
 def test_the_recorded_commit_is_the_code_repository_and_says_when_it_is_dirty(tmp_path, monkeypatch):
-    from pico_lab.tasks.active import _git_commit
+    from pico_lab.active.experiment import git_commit
 
     def git(*args):
         return subprocess.run(
@@ -116,13 +116,13 @@ def test_the_recorded_commit_is_the_code_repository_and_says_when_it_is_dirty(tm
     git("commit", "-q", "-m", "one")
     head = git("rev-parse", "HEAD")
     monkeypatch.chdir(tmp_path.parent)  # the working directory does not matter
-    assert _git_commit(tmp_path) == (head, [])
+    assert git_commit(tmp_path) == (head, [])
     (tmp_path / "outputs" / "table.md").write_text("new\n")  # a run's outputs changed: still clean code
     (tmp_path / "outputs" / "new.png").write_text("")
-    assert _git_commit(tmp_path) == (head, [])
+    assert git_commit(tmp_path) == (head, [])
     (tmp_path / "code.py").write_text("x = 2\n")
     (tmp_path / "plugin.py").write_text("")
-    commit, dirty = _git_commit(tmp_path)
+    commit, dirty = git_commit(tmp_path)
     assert commit == f"{head}-dirty" and sorted(d.split()[-1] for d in dirty) == ["code.py", "plugin.py"]
 
 

@@ -1,7 +1,7 @@
 """The pre-scan ceiling: findable / clearable / efficiency, violations, and the score oracle as an upper bound.
 
 The hand-made record set fixes every count by hand. The tiny run is the active task's own calibration and loop
-(:func:`pico_lab.tasks.active._calibrate_and_run`) on the ``replay`` environment over a small M2AD-layout set
+(:func:`pico_lab.active.experiment.calibrate_and_run`) on the ``replay`` environment over a small M2AD-layout set
 (the striped plates of ``test_active_loop``), scored by a deterministic image function in place of a trained model,
 so it needs no training.
 """
@@ -146,12 +146,12 @@ def tiny_run(tmp_path_factory):
     from test_active_loop import SIZE, _write
 
     from pico_lab.active.env import EnvContext
+    from pico_lab.active.experiment import calibrate_and_run, instantiate_plugins
     from pico_lab.active.replay import ReplayEnv
     from pico_lab.active.report import write_report
     from pico_lab.active.runner import prepare_cases
     from pico_lab.configs import compose_config
     from pico_lab.data.m2ad import official_split
-    from pico_lab.tasks.active import _calibrate_and_run, _instantiate_plugins
 
     root = tmp_path_factory.mktemp("ceiling")
     data = root / "data"
@@ -172,11 +172,11 @@ def tiny_run(tmp_path_factory):
     cases, _ = prepare_cases(env, 12, 0, None)
     calibration_cases, _ = env.calibration_cases(200, 1, None)
     settings = cfg.active
-    policies = _instantiate_plugins(settings.policies, "policy")
+    policies = instantiate_plugins(settings.policies, "policy")
     scorer = ImageScorer()
     out = root / "run"
     out.mkdir()
-    calibration, (results, extra), prescans = _calibrate_and_run(
+    calibration, (results, extra), prescans = calibrate_and_run(
         env, policies, scorer, {}, calibration_cases, cases, settings, cfg, out / "results.jsonl",
         out / "prescan.jsonl",
     )

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from pico_lab.active.experiment import passive_checkpoints, sweep_detector
 from pico_lab.configs import compose_config
-from pico_lab.tasks.active import _passive_checkpoints, _sweep_detector
 
 
 def _active(tmp_path: Path, *overrides: str):
@@ -45,14 +45,14 @@ def _trained_with(cfg):
 def test_detector_is_the_finished_job_of_the_same_config(tmp_path):
     sweep = tmp_path / "outputs" / "reference" / "baselines"
     cfg = _active(tmp_path, "seed=2")
-    assert _sweep_detector(cfg) is None  # no sweep yet: the run trains its own
+    assert sweep_detector(cfg) is None  # no sweep yet: the run trains its own
     other = _trained_with(_active(tmp_path, "seed=1"))
     _job(sweep, "pico_seed1", other, ["model=pico", "seed=1"])
     _job(sweep, "pico_seed2_unfinished", _trained_with(cfg), ["model=pico", "seed=2"], finished=False)
-    assert _sweep_detector(cfg) is None  # another seed, and an unfinished job, are not this run's detector
+    assert sweep_detector(cfg) is None  # another seed, and an unfinished job, are not this run's detector
     job = _job(sweep, "pico_seed2", _trained_with(cfg), ["model=pico", "seed=2"])
-    assert _sweep_detector(cfg) == job / "checkpoints" / "last.ckpt"
-    assert _sweep_detector(_active(tmp_path, "seed=2", "active.detectors_from=[]")) is None
+    assert sweep_detector(cfg) == job / "checkpoints" / "last.ckpt"
+    assert sweep_detector(_active(tmp_path, "seed=2", "active.detectors_from=[]")) is None
 
 
 def test_passive_rows_are_the_jobs_of_this_seed_and_missing_ones_are_noted(tmp_path):
@@ -61,10 +61,10 @@ def test_passive_rows_are_the_jobs_of_this_seed_and_missing_ones_are_noted(tmp_p
     dinomaly = _job(sweep, "dinomaly_seed0", some, ["model=dinomaly", "seed=0"])
     _job(sweep, "rdpp_seed0_no_ckpt", some, ["model=rdpp", "seed=0"], ckpt=False)
     _job(sweep, "msflow_seed1", OmegaConf.create({"seed": 1}), ["model=msflow", "seed=1"])
-    paths, notes = _passive_checkpoints(_active(tmp_path, "seed=0", "+active.passive_models.inpformer=given.ckpt"))
+    paths, notes = passive_checkpoints(_active(tmp_path, "seed=0", "+active.passive_models.inpformer=given.ckpt"))
     assert paths == {"inpformer": "given.ckpt", "dinomaly": str(dinomaly / "checkpoints" / "last.ckpt")}
     missing = sorted(note.split(":")[0] for note in notes)
     assert missing == ["passive row msflow", "passive row patchcore", "passive row pico", "passive row rdpp"]
     assert all("(outputs/reference/baselines)" in note and str(tmp_path) not in note for note in notes)
-    paths, notes = _passive_checkpoints(_active(tmp_path, "active.passive_defaults=[]"))
+    paths, notes = passive_checkpoints(_active(tmp_path, "active.passive_defaults=[]"))
     assert paths == {} and notes == []

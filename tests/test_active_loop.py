@@ -421,8 +421,8 @@ def test_replay_short_of_cases_gives_the_balanced_part_it_can_make(trained):
 def test_a_baseline_checkpoint_gives_passive_rows(trained, tmp_path):
     """RD++ fitted for 2 steps by task=train, loaded as ``active.passive_models.rdpp`` would be: it
     scores every case's starting view with its own preprocessing and validation threshold."""
+    from pico_lab.active.experiment import load_detector, make_scorer
     from pico_lab.active.report import write_report
-    from pico_lab.tasks.active import _load, _scorer
     from pico_lab.tasks.train import train
 
     cfg = compose_config(
@@ -447,9 +447,9 @@ def test_a_baseline_checkpoint_gives_passive_rows(trained, tmp_path):
     with open_dict(cfg):
         del cfg["hydra"]
     train(cfg)
-    module = _load(str(tmp_path / "rdpp" / "checkpoints" / "last.ckpt"), None)
+    module = load_detector(str(tmp_path / "rdpp" / "checkpoints" / "last.ckpt"), None)
     assert type(module.model).__name__ == "RDPP" and math.isfinite(float(module.image_threshold))
-    other = _scorer(module, OmegaConf.create({"autocast": "auto", "batch_size": 4}))  # as active.* sets them
+    other = make_scorer(module, OmegaConf.create({"autocast": "auto", "batch_size": 4}))  # as active.* sets them
     cases = [_case(trained["goods"][0], 0, "I02", 0), _case("NG/101", 120, "I02", 1)]
     results, extra = run_policy(
         trained["env"],

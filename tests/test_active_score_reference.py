@@ -71,9 +71,9 @@ def test_too_few_scored_starts_are_refused():
 def test_a_bad_active_score_reference_is_a_config_error_that_names_the_key():
     from omegaconf import OmegaConf
 
-    from pico_lab.tasks.active import _reference_settings
+    from pico_lab.active.experiment import reference_settings
     from pico_lab.tasks.common import ConfigError
 
-    assert _reference_settings(OmegaConf.create({})) == (["category", "rig"], 5)
+    assert reference_settings(OmegaConf.create({})) == (["category", "rig"], 5)
     with pytest.raises(ConfigError, match="active.score_reference.by"):
-        _reference_settings(OmegaConf.create({"score_reference": {"by": "rig"}}))
+        reference_settings(OmegaConf.create({"score_reference": {"by": "rig"}}))

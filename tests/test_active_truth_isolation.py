@@ -2,7 +2,7 @@
 
 A tiny real ``sim_arm`` set (MuJoCo cell, mink IK, physics moves; one class, 96 px renders, the three capture
 views as poses) — one defective and one normal test object, four normal calibration objects — is run through the task's
-own calibration-and-run (:func:`pico_lab.tasks.active._calibrate_and_run`) twice: once as made, once with every
+own calibration-and-run (:func:`pico_lab.active.experiment.calibrate_and_run`) twice: once as made, once with every
 piece of truth the environment holds corrupted (test labels flipped, reasons / kinds / per-pose truth
 scrambled, the calibration starts' glare and shadow shares swapped between hard and clean, every defect mask
 replaced by noise). The detector is a fixed, training-free map of the image, so the two runs see the same
@@ -27,12 +27,12 @@ import torch
 from pico_lab import registry
 from pico_lab.active.cases import Case
 from pico_lab.active.env import EnvContext, EnvError
+from pico_lab.active.experiment import calibrate_and_run, instantiate_plugins
 from pico_lab.active.poses import Pose
 from pico_lab.active.scorer import ModelScorer
 from pico_lab.active.sim_arm import SimArmEnv
 from pico_lab.configs import compose_config
 from pico_lab.sim.dataset import SimDatasetConfig
-from pico_lab.tasks.active import _calibrate_and_run, _instantiate_plugins
 
 registry.discover()  # every plugin imported now: importing torchvision (triton) after an EGL context crashes
 
@@ -112,9 +112,9 @@ def _inverted_nuisance(truth: dict, criteria) -> dict:
 def _run(env, cases, calibration_cases):
     cfg = compose_config(["+experiment=active", "active.uncertainty.reduction=auto"])  # the value that read truth
     scorer = ModelScorer(_Module(), 96, 96, "fp32", 16, str(cfg.active.uncertainty.reduction))
-    policies = {name: policy for name, policy in _instantiate_plugins(cfg.active.policies, "policy").items()
+    policies = {name: policy for name, policy in instantiate_plugins(cfg.active.policies, "policy").items()
                 if not policy.peeks}  # the oracle reads the truth of candidate poses: its privilege
-    calibration, (results, _), *_ = _calibrate_and_run(env, policies, scorer, {}, calibration_cases, cases,
+    calibration, (results, _), *_ = calibrate_and_run(env, policies, scorer, {}, calibration_cases, cases,
                                                        cfg.active, cfg, None)
     return calibration, results
 

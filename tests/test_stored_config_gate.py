@@ -128,12 +128,12 @@ def test_a_target_that_is_not_a_string_is_refused(smoke_ckpt, tmp_path):
 @pytest.mark.parametrize("payload", sorted(PAYLOADS))
 def test_the_active_tasks_data_config_is_refused(smoke_ckpt, tmp_path, payload):
     """``+experiment=active ckpt=...`` builds the checkpoint's data config (and its environments read it)."""
-    from pico_lab.tasks import active
+    from pico_lab.active import experiment
 
     marker = tmp_path / "marker"
     evil = tampered(smoke_ckpt, tmp_path, "data", "augment", PAYLOADS[payload](marker))
     with pytest.raises(ConfigError) as info:
-        active._validation_records(active._data_config(OmegaConf.create({"ckpt": str(evil)})))
+        experiment.validation_records(experiment.data_config(OmegaConf.create({"ckpt": str(evil)})))
     assert_refused(str(info.value), "torch.load", evil, marker)
 
 

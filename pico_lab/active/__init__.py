@@ -9,6 +9,7 @@
 - :mod:`~pico_lab.active.calibration` tau, the decision threshold and the U prior from normal validation data
 - :mod:`~pico_lab.active.policy`      the policy interface (plugins live in ``plugins/policies``)
 - :mod:`~pico_lab.active.loop`        the closed loop of Algorithm 1 and its two decision rules
+- :mod:`~pico_lab.active.experiment`  ``task=active``'s orchestration: cases, model, calibration, policies, report
 - :mod:`~pico_lab.active.summary`     accuracy per step with intervals, paired tests
 - :mod:`~pico_lab.active.figures`     Fig. 6 (a)/(b) and per-case strips
 """
