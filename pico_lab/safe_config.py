@@ -45,11 +45,14 @@ ALLOWED_TARGETS: tuple[str, ...] = (
 )
 #: Plugins and schedules that moved after committed runs recorded them: the old dotted name -> the new one. A stored
 #: ``_target_`` that names an old path is rewritten to the new one before the check, so those runs still load and
-#: build the moved object (the anomalib adapters left ``pico_lab/bench/`` for ``baselines/anomalib/``).
+#: build the moved object (the anomalib adapters left ``pico_lab/bench/`` for ``baselines/anomalib/``; the active
+#: environments left ``pico_lab/active/`` for ``plugins/envs/``, beside the policies).
 MOVED_TARGETS: dict[str, str] = {
     "pico_lab.bench.anomalib_dinomaly.AnomalibDinomaly": "baselines.anomalib.dinomaly.AnomalibDinomaly",
     "pico_lab.bench.anomalib_dinomaly.anomalib_warm_cosine": "baselines.anomalib.dinomaly.anomalib_warm_cosine",
     "pico_lab.bench.anomalib_patchcore.AnomalibPatchCore": "baselines.anomalib.patchcore.AnomalibPatchCore",
+    "pico_lab.active.sim_arm.SimArmEnv": "plugins.envs.sim_arm.SimArmEnv",
+    "pico_lab.active.replay.ReplayEnv": "plugins.envs.replay.ReplayEnv",
 }
 
 

@@ -1,1 +1,1 @@
-"""PiCo's own plugins: canonicalization stages, losses and active policies."""
+"""PiCo's own plugins: canonicalization stages, losses, active policies and closed-loop environments."""

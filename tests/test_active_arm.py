@@ -8,9 +8,9 @@ import pytest
 from pico_lab.active.cases import Case
 from pico_lab.active.env import EnvContext, EnvError
 from pico_lab.active.poses import Pose
-from pico_lab.active.sim_arm import SimArmEnv, rotation_error_deg
 from pico_lab.sim.dataset import SimDatasetConfig
 from pico_lab.sim.ik import view_rotation
+from plugins.envs.sim_arm import SimArmEnv, rotation_error_deg
 
 # A cheaper render (smaller image, shadow map, no multisampling); the geometry and physics are the defaults.
 SIM = SimDatasetConfig(categories=("Car",), image_size=96, shadow_size=256, cell={"offsamples": 0}).to_dict()

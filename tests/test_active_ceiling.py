@@ -147,11 +147,11 @@ def tiny_run(tmp_path_factory):
 
     from pico_lab.active.env import EnvContext
     from pico_lab.active.experiment import calibrate_and_run, instantiate_plugins
-    from pico_lab.active.replay import ReplayEnv
     from pico_lab.active.report import write_report
     from pico_lab.active.runner import prepare_cases
     from pico_lab.configs import compose_config
     from pico_lab.data.m2ad import official_split
+    from plugins.envs.replay import ReplayEnv
 
     root = tmp_path_factory.mktemp("ceiling")
     data = root / "data"

@@ -14,8 +14,8 @@ from pico_lab.active.env import EnvContext, TooFewCases
 from pico_lab.active.hard_cases import HardCaseCriteria, defect_visible, hard_reason, pick_hard_start, type_quotas
 from pico_lab.active.poses import Pose
 from pico_lab.active.runner import case_settings
-from pico_lab.active.sim_arm import SimArmEnv, defect_type_shares
 from pico_lab.sim.dataset import SimDatasetConfig
+from plugins.envs.sim_arm import SimArmEnv, defect_type_shares
 
 # the defect types of PiCo-Sim small's 108 NG objects (data/pico_sim_small_d1ce515d79/manifest.json)
 DATASET_TYPES = {"scratch": 11, "crack": 27, "stain": 17, "bump": 21, "missing": 32}

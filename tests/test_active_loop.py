@@ -24,13 +24,13 @@ from pico_lab.active.loop import LoopSettings, decide, run_case
 from pico_lab.active.policy import Policy, PolicyContext, Seen
 from pico_lab.active.poses import Pose
 from pico_lab.active.prescan import prescan_case
-from pico_lab.active.replay import ReplayEnv
 from pico_lab.active.runner import run_policy
 from pico_lab.active.score_reference import ScoreReference
 from pico_lab.active.scorer import ModelScorer
 from pico_lab.configs import compose_config
 from pico_lab.data.m2ad import official_split
 from pico_lab.models.loading import load_module
+from plugins.envs.replay import ReplayEnv
 from plugins.policies.coverage import CoveragePolicy
 from plugins.policies.evidence_seeking import EvidenceSeekingPolicy
 from plugins.policies.oracle import OraclePolicy

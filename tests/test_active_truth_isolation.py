@@ -30,9 +30,9 @@ from pico_lab.active.env import EnvContext, EnvError
 from pico_lab.active.experiment import calibrate_and_run, instantiate_plugins
 from pico_lab.active.poses import Pose
 from pico_lab.active.scorer import ModelScorer
-from pico_lab.active.sim_arm import SimArmEnv
 from pico_lab.configs import compose_config
 from pico_lab.sim.dataset import SimDatasetConfig
+from plugins.envs.sim_arm import SimArmEnv
 
 registry.discover()  # every plugin imported now: importing torchvision (triton) after an EGL context crashes
 

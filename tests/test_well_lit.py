@@ -147,10 +147,10 @@ def test_a_missing_parts_pixels_are_well_lit_where_the_part_itself_would_be():
     """The mask of a missing part marks where the part would be seen; its pixels count as well lit where what
     the camera sees there or the part's own surface (drawn as a ghost) is well lit."""
     from pico_lab.active.env import EnvContext
-    from pico_lab.active.sim_arm import SimArmEnv
     from pico_lab.sim.dataset import SimDatasetConfig
     from pico_lab.sim.ik import IKError
     from pico_lab.sim.well_lit import _ghost_rgb, irradiance_render, measure_view
+    from plugins.envs.sim_arm import SimArmEnv
 
     sim = SimDatasetConfig(categories=("Car",), image_size=96, shadow_size=256, cell={"offsamples": 0}).to_dict()
     env = SimArmEnv(rigs=["I04"], defect_type_shares={"missing": 1.0})

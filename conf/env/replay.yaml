@@ -1,5 +1,5 @@
 # Recorded views of an M2AD-layout data set as the discrete pose set (the test split only).
-_target_: pico_lab.active.replay.ReplayEnv
+_target_: plugins.envs.replay.ReplayEnv
 root: null             # null: the data set the checkpoint was trained on; or /path/to/M2AD_256
 categories: null       # null: every class of the test split
 illuminations: null    # null: every illumination (one drawn per case); e.g. [I04, I07]

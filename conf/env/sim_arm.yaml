@@ -1,5 +1,5 @@
 # The PiCo-Sim robot cell in closed loop: mink IK + position actuators through physics, rendered live.
-_target_: pico_lab.active.sim_arm.SimArmEnv
+_target_: plugins.envs.sim_arm.SimArmEnv
 angles: null             # null: the data set's capture views + per_gap interpolations between them
 per_gap: 1               # A000, A060, ... -> also A030, A090, ... (12 candidate poses)
 tilts: [[0.0, 0.0]]      # tilt offsets (deg) on top of the object's grasp tilt

@@ -1,9 +1,9 @@
 """Active canonicalization (paper §3.6, Algorithm 1, §4.4).
 
 - :mod:`~pico_lab.active.poses`       object poses (turntable angle + tilt) and the trained pose range
-- :mod:`~pico_lab.active.env`         the environment interface (reset to a case, observe, candidates, move)
-- :mod:`~pico_lab.active.sim_arm`     ``sim_arm``: the PiCo-Sim cell, moves by IK + physics, rendered live
-- :mod:`~pico_lab.active.replay`      ``replay``: an M2AD-layout data set's recorded views as the pose set
+- :mod:`~pico_lab.active.env`         the environment interface (reset to a case, observe, candidates, move); the
+                                      ``env`` plugins live in ``plugins/envs``: ``sim_arm`` (the PiCo-Sim cell, moves
+                                      by IK + physics, rendered live), ``replay`` (an M2AD-layout data set's views)
 - :mod:`~pico_lab.active.hard_cases`  simulator/ground-truth criteria that make a starting view hard
 - :mod:`~pico_lab.active.scorer`      the trained model as a function image -> (U, score, map)
 - :mod:`~pico_lab.active.calibration` tau, the decision threshold and the U prior from normal validation data

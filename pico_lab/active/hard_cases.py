@@ -1,6 +1,6 @@
 """What makes a starting view hard, decided from ground truth only (no model picks its own test cases).
 
-Recorded views (:mod:`pico_lab.active.replay`) are measured by :func:`view_stats`, from the RGB image and
+Recorded views (:mod:`plugins.envs.replay`) are measured by :func:`view_stats`, from the RGB image and
 ground-truth masks:
 
 - ``defect_pixels``: visible defect pixels (occlusion-aware segmentation; 0 when self-occluded),
@@ -14,7 +14,7 @@ ground-truth masks:
   attached shadow when it is deep dark (luma at most ``shadow_level``) but not under the reference;
   without them (recorded data) when its luma is at most ``shadow_level``.
 
-Simulated views (:mod:`pico_lab.active.sim_arm`) are measured per pixel by :mod:`pico_lab.sim.well_lit`
+Simulated views (:mod:`plugins.envs.sim_arm`) are measured per pixel by :mod:`pico_lab.sim.well_lit`
 instead (saturated, below an absolute ``brightness_floor``, or in attached / cast shadow judged from the
 surface's orientation to the light, never from its colour); their statistics carry ``defect_well_lit`` (the
 defect pixels that are none of these) and ``defect_washed_out`` (the share that is).

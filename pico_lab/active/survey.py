@@ -2,7 +2,7 @@
 
 For every defective object of the PiCo-Sim data set (rebuilt exactly as the data set renderer made it:
 same generator, same defect; checked against the set's ``manifest.json``), under each of the data set's
-lights and at each reachable candidate pose of the arm (:class:`pico_lab.active.sim_arm.SimArmEnv`: the
+lights and at each reachable candidate pose of the arm (:class:`plugins.envs.sim_arm.SimArmEnv`: the
 capture views and the views between them), it counts the visible defect pixels and how many of them are
 well lit (:mod:`pico_lab.sim.well_lit`: neither saturated, nor below the brightness floor, nor in attached or
 cast shadow judged from the surface's orientation to the light). Poses at a capture angle are ``trained``
@@ -132,8 +132,8 @@ def survey_objects(
     on_object: Callable[[int, float], None] | None = None,
 ) -> list[dict]:
     """Per-pose rows (:data:`POSE_FIELDS`) for the data set's NG objects ``objects`` ((category, index)) under
-    ``lights``. ``env``: a set-up :class:`~pico_lab.active.sim_arm.SimArmEnv` whose ``rigs`` include ``lights``
-    (its cell, IK, candidate poses, criteria and :meth:`~pico_lab.active.sim_arm.SimArmEnv.view_stats` are used:
+    ``lights``. ``env``: a set-up :class:`~plugins.envs.sim_arm.SimArmEnv` whose ``rigs`` include ``lights``
+    (its cell, IK, candidate poses, criteria and :meth:`~plugins.envs.sim_arm.SimArmEnv.view_stats` are used:
     the survey measures as the hard-case gate does). Poses where the defect is not in view are not rendered
     (nothing of it can be lit). ``split_shadows``: also render the shadowless irradiance that tells attached
     from cast shadow (one more render per pose and light; the washed-out share is the same without it)."""
@@ -336,9 +336,9 @@ def run_survey(
     illuminations; ``objects_per_category``: null = every NG object, N = the first N of each class (a
     deterministic subset)."""
     from pico_lab.active.env import EnvContext
-    from pico_lab.active.sim_arm import SimArmEnv
     from pico_lab.sim.dataset import SimDatasetConfig
     from pico_lab.sim.lights import LIGHT_RIGS
+    from plugins.envs.sim_arm import SimArmEnv
 
     config = SimDatasetConfig.from_dict(sim)
     root = Path(data_dir) / config.directory_name()

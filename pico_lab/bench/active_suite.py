@@ -53,8 +53,8 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     from pico_lab.active.loop import LoopSettings, run_case
     from pico_lab.active.poses import Pose
     from pico_lab.active.scorer import ModelScorer
-    from pico_lab.active.sim_arm import SimArmEnv
     from pico_lab.sim.dataset import SimDatasetConfig
+    from plugins.envs.sim_arm import SimArmEnv
     from plugins.policies.uncertainty_greedy import UncertaintyGreedyPolicy
 
     n_cases = int(cfg.bench.get("active_cases", max(int(cfg.bench.repeats), 2)))
