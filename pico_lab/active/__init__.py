@@ -5,6 +5,7 @@
                                       ``env`` plugins live in ``plugins/envs``: ``sim_arm`` (the PiCo-Sim cell, moves
                                       by IK + physics, rendered live), ``replay`` (an M2AD-layout data set's views)
 - :mod:`~pico_lab.active.hard_cases`  simulator/ground-truth criteria that make a starting view hard
+- :mod:`~pico_lab.active.case_search` the hard-case search every environment runs (quotas, picks, its ending)
 - :mod:`~pico_lab.active.scorer`      the trained model as a function image -> (U, score, map)
 - :mod:`~pico_lab.active.calibration` tau, the decision threshold and the U prior from normal validation data
 - :mod:`~pico_lab.active.policy`      the policy interface (plugins live in ``plugins/policies``)

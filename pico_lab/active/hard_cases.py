@@ -29,7 +29,8 @@ pixels neither under the glare nor in shadow (recorded data). A normal object's 
 ``nuisance``) under strong glare (``object_glare >= object_glare_fraction``) or strong shadow
 (``object_shadow >= object_shadow_fraction``). No model is involved.
 
-Defective cases follow the data set's defect-type proportions (:func:`type_quotas`).
+Defective cases follow the data set's defect-type proportions (:func:`type_quotas`). The search that applies these
+rules, the same for every environment, is :class:`pico_lab.active.case_search.HardCaseSearch`.
 """
 
 from __future__ import annotations

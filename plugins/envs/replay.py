@@ -24,18 +24,11 @@ from collections import defaultdict
 
 import numpy as np
 
-from pico_lab.active.cases import Case, interleave, kind_of
+from pico_lab.active.case_search import HardCaseSearch
+from pico_lab.active.cases import Case
 from pico_lab.active.coverage import foreground_from_background
-from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation, TooFewCases
-from pico_lab.active.hard_cases import (
-    KINDS,
-    HardCaseCriteria,
-    defect_visible,
-    kind_quotas,
-    lacking_kinds,
-    pick_hard_start,
-    view_stats,
-)
+from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation
+from pico_lab.active.hard_cases import KINDS, HardCaseCriteria, view_stats
 from pico_lab.active.poses import Pose
 from pico_lab.data.records import SampleRecord, read_mask, read_rgb
 from pico_lab.registry import register
@@ -151,26 +144,21 @@ class ReplayEnv(ActiveEnv):
 
     # ------------------------------------------------------------------ cases
     def generate_cases(self, num_cases: int, seed: int) -> tuple[list[Case], dict]:
-        quotas = kind_quotas(num_cases)
-        wanted = {1: quotas["hidden"] + quotas["washed_out"], 0: quotas["nuisance"]}
-        found: dict[int, list[Case]] = {1: [], 0: []}
-        counts: dict[str, int] = {}
-        stats = {"surveyed": 0, "no_hard_start": 0, "not_solvable": 0, "reasons": {}}
-        start = time.perf_counter()
+        search = HardCaseSearch(self.name, num_cases, self.criteria)
         keys = sorted(self._objects)
         order = np.random.default_rng([seed, 11]).permutation(len(keys))
         for k in order:
-            if len(found[1]) >= wanted[1] and len(found[0]) >= wanted[0]:
+            if search.complete:
                 break
             category, obj = keys[k]
             images = self._objects[keys[k]]
             label = next(iter(images.values())).object_label
-            if len(found[label]) >= wanted[label]:
+            if not search.wants(label):
                 continue
             rng = np.random.default_rng([seed, zlib.crc32(f"{category}/{obj}".encode())])
             lights = sorted({i for _, i in images})
             light = lights[int(rng.integers(len(lights)))]
-            stats["surveyed"] += 1
+            search.stats["surveyed"] += 1
             per_pose, poses = {}, {}
             for pose in self._views(keys[k], light):
                 poses[pose.key] = pose
@@ -182,45 +170,18 @@ class ReplayEnv(ActiveEnv):
                     np.ascontiguousarray(read_rgb(record.path)), mask if label else None, None, self.criteria
                 )
             # recorded data may not hold every kind: the kinds short of their quota first, then the others
-            lacking = lacking_kinds(quotas, counts, label)
+            lacking = search.lacking(label)
             kinds = lacking + tuple(k for k in KINDS if k not in lacking and (k != "nuisance") == bool(label))
-            picked = pick_hard_start(per_pose, label, self.criteria, rng, kinds)
-            if picked is None:
-                solvable = any(defect_visible(s, self.criteria) for s in per_pose.values())
-                stats["not_solvable" if label and not solvable else "no_hard_start"] += 1
-                continue
-            pose_key, reason = picked
-            kind = kind_of(label, reason)
-            counts[kind] = counts.get(kind, 0) + 1
-            status = obj.split("/")[0]
-            stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
-            visible = [p for p, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
-            found[label].append(
-                Case(
-                    "",
-                    self.name,
-                    category,
-                    obj,
-                    int(label),
-                    poses[pose_key],
-                    light,
-                    reason,
-                    {"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
-                    {"illumination": light},
-                    kind,
-                )
+            hard = search.pick(per_pose, label, rng, kinds, obj.split("/")[0])
+            if hard is not None:
+                search.add(Case("", self.name, category, obj, int(label), poses[hard.pose_key], light, hard.reason,
+                                hard.truth, {"illumination": light}, hard.kind))
+        return search.finish(
+            lambda defective, normal, stats: (
+                f"replay: the test split of {self._source} yields only {defective} defective / {normal} normal hard "
+                f"cases ({num_cases} wanted; {stats}); relax env.criteria or lower active.num_cases"
             )
-        stats["kinds"] = counts
-        stats["seconds"] = round(time.perf_counter() - start, 1)
-        if any(len(found[k]) < wanted[k] for k in wanted):
-            raise TooFewCases(
-                f"replay: the test split of {self._source} yields only {len(found[1])} defective / {len(found[0])} "
-                f"normal hard cases ({num_cases} wanted; {stats}); relax env.criteria or lower active.num_cases",
-                found,
-                wanted,
-                stats,
-            )
-        return interleave(found, self.name), stats
+        )
 
     def calibration_cases(self, num_cases: int, seed: int, rigs: list[str] | None) -> tuple[list[Case], dict]:
         """The validation split's normal objects, each under every light of ``rigs`` (None: all recorded

@@ -40,18 +40,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from pico_lab.active.cases import Case, interleave, kind_of
+from pico_lab.active.case_search import HardCaseSearch
+from pico_lab.active.cases import Case
 from pico_lab.active.coverage import MeshCoverage, PinholeCamera, sample_parts
-from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation, TooFewCases
-from pico_lab.active.hard_cases import (
-    HardCaseCriteria,
-    defect_visible,
-    kind_quotas,
-    lacking_kinds,
-    lacking_types,
-    pick_hard_start,
-    type_quotas,
-)
+from pico_lab.active.env import ActiveEnv, EnvContext, EnvError, MoveReport, Observation
+from pico_lab.active.hard_cases import HardCaseCriteria, lacking_types, type_quotas
 from pico_lab.active.poses import Pose, candidate_poses
 from pico_lab.registry import register
 
@@ -404,9 +397,8 @@ class SimArmEnv(ActiveEnv):
 
         if self.sim is None:
             raise EnvError("sim_arm: call setup() before generating cases")
-        quotas = kind_quotas(num_cases)
-        wanted = {1: quotas["hidden"] + quotas["washed_out"], 0: quotas["nuisance"]}
-        types = type_quotas(wanted[1], self.defect_type_shares)
+        search = HardCaseSearch(self.name, num_cases, self.criteria, ("placement_failed",))
+        types = type_quotas(search.wanted[1], self.defect_type_shares)
         supported = {
             c: [t for t in self.sim.defect_config().types if t != "missing" or template(c).nominal().removal_groups()]
             for c in self.categories
@@ -417,22 +409,19 @@ class SimArmEnv(ActiveEnv):
                 f"sim_arm: env.defect_type_shares asks for {unsupported} defects, which none of the classes "
                 f"{self.categories} can have; give them a share of 0"
             )
-        found: dict[int, list[Case]] = {1: [], 0: []}
-        counts: dict[str, int] = {}
+        search.stats.update(type_quotas=types, type_source=self.type_source)
+        stats = search.stats
         type_counts: dict[str, int] = {}
-        stats = {"surveyed": 0, "no_hard_start": 0, "not_solvable": 0, "placement_failed": 0, "reasons": {},
-                 "type_quotas": types, "type_source": self.type_source}
-        start = time.perf_counter()
         budget = self.max_objects_per_case * max(num_cases, 1)
         i = 0
-        while (len(found[1]) < wanted[1] or len(found[0]) < wanted[0]) and stats["surveyed"] < budget and (
+        while not search.complete and stats["surveyed"] < budget and (
             i < 2 * budget * len(self.categories)  # objects skipped for their class (no wanted type) end too
         ):
             category = self.categories[i % len(self.categories)]
             index = i // len(self.categories)
             i += 1
             for label, status in ((1, "NG"), (0, "Good")):
-                kinds = lacking_kinds(quotas, counts, label)
+                kinds = search.lacking(label)
                 if not kinds:
                     continue
                 defect_type = None
@@ -450,48 +439,35 @@ class SimArmEnv(ActiveEnv):
                     continue
                 rig, rng = self._light(seed, category, label, index, self.rigs)
                 per_pose = self._survey(station, rig, label)
-                picked = pick_hard_start(per_pose, label, self.criteria, rng, kinds)
-                if picked is None:
-                    solvable = any(defect_visible(s, self.criteria) for s in per_pose.values())
-                    stats["not_solvable" if label and not solvable else "no_hard_start"] += 1
+                hard = search.pick(per_pose, label, rng, kinds, status)
+                if hard is None:
                     continue
-                pose_key, reason = picked
-                kind = kind_of(label, reason)
-                counts[kind] = counts.get(kind, 0) + 1
                 if label:
                     type_counts[defect_type] = type_counts.get(defect_type, 0) + 1
-                pose = next(p for p in self._poses if p.key == pose_key)
-                stats["reasons"][f"{status}:{reason}"] = stats["reasons"].get(f"{status}:{reason}", 0) + 1
-                visible = [k for k, s in per_pose.items() if defect_visible(s, self.criteria)] if label else []
-                found[label].append(
+                search.add(
                     Case(
                         case_id="",
                         env=self.name,
                         category=category,
                         object=f"{status}/{index:04d}",
                         label=label,
-                        initial_pose=pose,
+                        initial_pose=next(p for p in self._poses if p.key == hard.pose_key),
                         rig=rig,
-                        reason=reason,
-                        truth={"start": per_pose[pose_key], "poses": per_pose, "visible_poses": visible},
+                        reason=hard.reason,
+                        truth=hard.truth,
                         recipe={"status": status, "index": index, "seed": seed,
                                 **({"defect_type": defect_type} if label else {})},
-                        kind=kind,
+                        kind=hard.kind,
                         defect_type=defect_type or "",
                     )
                 )
-        stats["kinds"] = counts
-        stats["types"] = type_counts
-        stats["seconds"] = round(time.perf_counter() - start, 1)
-        if any(len(found[k]) < wanted[k] for k in wanted):
-            raise TooFewCases(
-                f"sim_arm: found only {len(found[1])} defective / {len(found[0])} normal hard cases after surveying "
-                f"{stats['surveyed']} objects ({num_cases} wanted; {stats}); relax env.criteria or add env.rigs",
-                found,
-                wanted,
-                stats,
-            )
-        return interleave(found, self.name), stats
+        return search.finish(
+            lambda defective, normal, stats: (
+                f"sim_arm: found only {defective} defective / {normal} normal hard cases after surveying "
+                f"{stats['surveyed']} objects ({num_cases} wanted; {stats}); relax env.criteria or add env.rigs"
+            ),
+            types=type_counts,
+        )
 
     def calibration_cases(self, num_cases: int, seed: int, rigs: list[str] | None) -> tuple[list[Case], dict]:
         """``num_cases`` new normal objects (seed namespace ``object_seed + seed``: pass a seed no test case
