@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from pico_lab.active.records import read_results
-from pico_lab.active.report import write_case_tables
+from pico_lab.reports.active_report import write_case_tables
 
 
 def main(argv: list[str]) -> int:

@@ -147,10 +147,10 @@ def tiny_run(tmp_path_factory):
 
     from pico_lab.active.env import EnvContext
     from pico_lab.active.experiment import calibrate_and_run, instantiate_plugins
-    from pico_lab.active.report import write_report
     from pico_lab.active.runner import prepare_cases
     from pico_lab.configs import compose_config
     from pico_lab.data.m2ad import official_split
+    from pico_lab.reports.active_report import write_report
     from plugins.envs.replay import ReplayEnv
 
     root = tmp_path_factory.mktemp("ceiling")
@@ -225,7 +225,7 @@ def test_replay_has_no_violations_and_the_metrics_hold_the_ceiling(tiny_run):
 
 
 def test_an_injected_view_in_a_tiny_run_is_counted_and_logged(tiny_run, tmp_path, capsys):
-    from pico_lab.active.report import write_ceiling_tables
+    from pico_lab.reports.active_report import write_ceiling_tables
 
     results = {name: list(cases) for name, cases in tiny_run["results"].items()}
     defective = next(r for r in results["random"] if r.label)
@@ -255,7 +255,7 @@ def test_a_committed_run_without_a_prescan_still_gives_its_ceiling_table(tmp_pat
     from conftest import REPO
 
     from pico_lab.active.records import read_prescans, read_results
-    from pico_lab.active.report import write_ceiling_tables
+    from pico_lab.reports.active_report import write_ceiling_tables
 
     run = REPO / "outputs" / "reference" / "active" / "pico_seed2"
     if not run.is_dir():

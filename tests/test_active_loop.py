@@ -422,7 +422,7 @@ def test_a_baseline_checkpoint_gives_passive_rows(trained, tmp_path):
     """RD++ fitted for 2 steps by task=train, loaded as ``active.passive_models.rdpp`` would be: it
     scores every case's starting view with its own preprocessing and validation threshold."""
     from pico_lab.active.experiment import load_detector, make_scorer
-    from pico_lab.active.report import write_report
+    from pico_lab.reports.active_report import write_report
     from pico_lab.tasks.train import train
 
     cfg = compose_config(

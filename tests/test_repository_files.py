@@ -113,7 +113,7 @@ def test_committed_case_tables_rebuild_from_the_gzipped_records(tmp_path):
     """``active_kinds.md`` and ``active_tests.md`` of each committed active run follow from its records alone,
     byte for byte: the gzipped records lost nothing the tables were made from."""
     from pico_lab.active.records import read_results
-    from pico_lab.active.report import write_case_tables
+    from pico_lab.reports.active_report import write_case_tables
 
     runs = _active_runs()
     if not runs:

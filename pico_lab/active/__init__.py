@@ -11,6 +11,8 @@
 - :mod:`~pico_lab.active.policy`      the policy interface (plugins live in ``plugins/policies``)
 - :mod:`~pico_lab.active.loop`        the closed loop of Algorithm 1 and its two decision rules
 - :mod:`~pico_lab.active.experiment`  ``task=active``'s orchestration: cases, model, calibration, policies, report
-- :mod:`~pico_lab.active.summary`     accuracy per step with intervals, paired tests
-- :mod:`~pico_lab.active.figures`     Fig. 6 (a)/(b) and per-case strips
+
+Its outputs live with the other reports: :mod:`pico_lab.reports.active_report` (tables, ``metrics.json``),
+:mod:`pico_lab.reports.active_figures` (Fig. 6 (a)/(b), per-case strips) and :mod:`pico_lab.metrics.closed_loop`
+(accuracy per step with Wilson intervals, paired exact McNemar tests).
 """

@@ -19,7 +19,8 @@ the calibration false-positive rate on its own normal calibration trajectories, 
   an environment's defective cases with one above the maximum invalidates the run.
 
 Paired comparisons: exact McNemar test (McNemar, Psychometrika 1947) of each policy against ``compare_with``
-(passive, random and coverage) after T moves, on the cases both completed (:func:`pico_lab.active.summary.compare`).
+(passive, random and coverage) after T moves, on the cases both completed
+(:func:`pico_lab.metrics.closed_loop.compare`).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from dataclasses import asdict, dataclass, field
 from pico_lab.active.loop import CaseResult
 from pico_lab.active.poses import Pose
 from pico_lab.active.prescan import CasePrescan
-from pico_lab.active.summary import compare
+from pico_lab.metrics.closed_loop import compare
 
 
 @dataclass(frozen=True)

@@ -390,8 +390,8 @@ def run_active(cfg: DictConfig) -> dict:
     from pico_lab.active.env import EnvContext, EnvError
     from pico_lab.active.prescan import prescan_cost
     from pico_lab.active.records import PRESCAN_FILE, record_files
-    from pico_lab.active.report import write_report
     from pico_lab.active.runner import prepare_calibration_cases, prepare_cases
+    from pico_lab.reports.active_report import write_report
 
     settings = cfg.get("active")
     if settings is None:

@@ -1,7 +1,8 @@
 """Anomaly-detection metrics: exact, tie-aware, raw scores in, ``None`` when undefined.
 
 Functional core (numpy): :mod:`.ranking` (AUROC, AP, max-F1), :mod:`.aupro` (exact and legacy),
-:mod:`.fusion` (object/view grouping), :mod:`.bootstrap`, :mod:`.decision`. ``torchmetrics``
+:mod:`.fusion` (object/view grouping), :mod:`.bootstrap`, :mod:`.decision`, :mod:`.closed_loop` (the active
+evaluation's accuracy per step with Wilson intervals, paired exact McNemar tests). ``torchmetrics``
 classes fed from named batch fields: :mod:`.image`, :mod:`.pixel`, :mod:`.suite` (built from :mod:`.settings`).
 """
 

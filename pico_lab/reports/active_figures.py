@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from pico_lab.active.loop import CaseResult  # noqa: E402
 from pico_lab.active.poses import Pose  # noqa: E402
-from pico_lab.active.summary import wilson_interval  # noqa: E402
+from pico_lab.metrics.closed_loop import wilson_interval  # noqa: E402
 
 COLOURS = {
     "paper": "tab:red",

@@ -1,4 +1,4 @@
-"""Accuracy per step with 95 % intervals, moves, U per step, and paired policy comparisons.
+"""The active evaluation's accuracy per step with 95 % intervals, moves, U per step, and paired policy comparisons.
 
 - Intervals: Wilson score interval for a binomial proportion (Wilson, JASA 1927; the interval
   recommended by Brown, Cai & DasGupta, Statistical Science 2001).
@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.stats import binomtest, norm
 
-from pico_lab.active.loop import CaseResult
+if TYPE_CHECKING:  # the records of pico_lab.active.loop; metrics import nothing of the loop at run time
+    from pico_lab.active.loop import CaseResult
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

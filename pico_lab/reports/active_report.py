@@ -25,10 +25,10 @@ from pathlib import Path
 import pandas as pd
 
 from pico_lab.active.ceiling import CeilingSettings, EnvCeiling, GroupCeiling, Outcomes, ceilings
-from pico_lab.active.figures import accuracy_figure, case_strip, uncertainty_figure
 from pico_lab.active.loop import CaseResult
 from pico_lab.active.prescan import CasePrescan
-from pico_lab.active.summary import compare, percent_with_interval, policy_summary, wilson_interval
+from pico_lab.metrics.closed_loop import compare, percent_with_interval, policy_summary, wilson_interval
+from pico_lab.reports.active_figures import accuracy_figure, case_strip, uncertainty_figure
 from pico_lab.reports.tables import write_table
 
 log = logging.getLogger(__name__)
