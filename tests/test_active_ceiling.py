@@ -176,10 +176,11 @@ def tiny_run(tmp_path_factory):
     scorer = ImageScorer()
     out = root / "run"
     out.mkdir()
-    calibration, (results, extra), prescans = calibrate_and_run(
+    run = calibrate_and_run(
         env, policies, scorer, {}, calibration_cases, cases, settings, cfg, out / "results.jsonl",
         out / "prescan.jsonl",
     )
+    calibration, results, extra, prescans = run.calibration, run.results, run.passive_outcomes, run.prescans
     metrics = write_report(out, {"replay": results}, {"replay": extra}, {"replay": calibration.to_dict()}, 3, 0,
                            prescans={"replay": prescans})
     return {"out": out, "metrics": metrics, "calibration": calibration, "results": results, "prescans": prescans,

@@ -114,9 +114,8 @@ def _run(env, cases, calibration_cases):
     scorer = ModelScorer(_Module(), 96, 96, "fp32", 16, str(cfg.active.uncertainty.reduction))
     policies = {name: policy for name, policy in instantiate_plugins(cfg.active.policies, "policy").items()
                 if not policy.peeks}  # the oracle reads the truth of candidate poses: its privilege
-    calibration, (results, _), *_ = calibrate_and_run(env, policies, scorer, {}, calibration_cases, cases,
-                                                       cfg.active, cfg, None)
-    return calibration, results
+    run = calibrate_and_run(env, policies, scorer, {}, calibration_cases, cases, cfg.active, cfg, None)
+    return run.calibration, run.results
 
 
 def _move(report: dict | None) -> dict | None:

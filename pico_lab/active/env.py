@@ -11,6 +11,7 @@ import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,6 +32,14 @@ class TooFewCases(EnvError):
     def __init__(self, message: str, found: dict[int, list[Case]], wanted: dict[int, int], stats: dict) -> None:
         super().__init__(message)
         self.found, self.wanted, self.stats = found, wanted, stats
+
+
+class Logged(NamedTuple):
+    """One entry of an environment's observation log: ``action`` ``observe`` (the loop's own capture at the pose
+    it moved to) or ``peek`` (an oracle's look at a pose it did not move to), and the pose."""
+
+    action: str
+    pose: Pose
 
 
 @dataclass
@@ -80,7 +89,7 @@ class ActiveEnv(ABC):
     name = "env"
 
     def __init__(self) -> None:
-        self.log: list[tuple[str, Pose]] = []  # ("observe" | "peek", pose) since the last reset
+        self.log: list[Logged] = []  # every capture since the last reset
         self.case: Case | None = None
         self.pose: Pose | None = None
 
@@ -109,13 +118,13 @@ class ActiveEnv(ABC):
         return self.observe()
 
     def observe(self) -> Observation:
-        self.log.append(("observe", self.pose))
+        self.log.append(Logged("observe", self.pose))
         return self._capture()
 
     def peek(self, pose: Pose) -> Observation:
         """The observation at ``pose`` without moving there (the oracle's privilege; logged)."""
         self._check_candidate(pose)
-        self.log.append(("peek", pose))
+        self.log.append(Logged("peek", pose))
         return self._capture_at(pose)
 
     def move(self, pose: Pose) -> tuple[MoveReport, Observation | None]:

@@ -33,7 +33,9 @@ import math
 import platform
 import subprocess
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
 
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -42,7 +44,38 @@ from pico_lab import registry
 from pico_lab.safe_config import stored_config
 from pico_lab.tasks.common import ConfigError, output_dir
 
+if TYPE_CHECKING:  # the records only; the modules are imported where the run needs them
+    from pico_lab.active.calibration import Calibration
+    from pico_lab.active.loop import CaseResult
+    from pico_lab.active.prescan import CasePrescan
+
 log = logging.getLogger(__name__)
+
+
+class PassiveRows(NamedTuple):
+    """The passive baselines' checkpoints (model name -> path) and a note for each default one not found."""
+
+    checkpoints: dict[str, str]
+    notes: list[str]
+
+
+class CodeVersion(NamedTuple):
+    """The code's commit (``-dirty`` when files differ from it) and those files (``git status --porcelain`` lines)."""
+
+    commit: str
+    dirty: list[str]
+
+
+@dataclass
+class EnvRun:
+    """One environment's calibration and hard cases (:func:`calibrate_and_run`): the calibration, each policy's
+    case results (policy -> cases, in the order run), each passive baseline's outcomes (name -> 1 where its
+    decision at the starting view was right, one per completed case) and the pre-scans (case id -> pre-scan)."""
+
+    calibration: Calibration
+    results: dict[str, list[CaseResult]]
+    passive_outcomes: dict[str, list[int]]
+    prescans: dict[str, CasePrescan]
 
 
 def _targets(node) -> list[str]:
@@ -127,7 +160,7 @@ def _shown(path, cfg: DictConfig) -> str:
     return path.relative_to(root).as_posix() if path.is_absolute() and path.is_relative_to(root) else str(path)
 
 
-def passive_checkpoints(cfg: DictConfig) -> tuple[dict[str, str], list[str]]:
+def passive_checkpoints(cfg: DictConfig) -> PassiveRows:
     """Passive rows: ``active.passive_models`` as given, then each ``active.passive_defaults`` model not named
     there from its finished job of this run's seed in ``active.detectors_from``; notes for those not found."""
     from pico_lab.reuse import sweep_checkpoints
@@ -147,7 +180,7 @@ def passive_checkpoints(cfg: DictConfig) -> tuple[dict[str, str], list[str]]:
                          f"checkpoint in active.detectors_from ({shown}); not run")
         else:
             paths[model] = str(ckpt)
-    return paths, notes
+    return PassiveRows(paths, notes)
 
 
 def _model_choice() -> str | None:
@@ -217,7 +250,7 @@ def torch_threads() -> int:
     return torch.get_num_threads()
 
 
-def git_commit(repo: Path | None = None) -> tuple[str, list[str]]:
+def git_commit(repo: Path | None = None) -> CodeVersion:
     """The code's commit (HEAD of the repository holding ``pico_lab``, whatever the working directory)
     with ``-dirty`` when files differ from it, and those files (``git status --porcelain`` lines).
 
@@ -236,9 +269,9 @@ def git_commit(repo: Path | None = None) -> tuple[str, list[str]]:
             timeout=10,
         ).stdout
     except (OSError, subprocess.SubprocessError):
-        return "unknown", []
+        return CodeVersion("unknown", [])
     dirty = [line for line in status.splitlines() if line.strip()]
-    return (head or "unknown") + ("-dirty" if head and dirty else ""), dirty
+    return CodeVersion((head or "unknown") + ("-dirty" if head and dirty else ""), dirty)
 
 
 def _env_lines(env_status: dict) -> list[str]:
@@ -303,9 +336,9 @@ def ceiling_settings(settings):
 
 
 def calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, settings, cfg, results_file,
-                       prescan_file=None):
+                      prescan_file=None) -> EnvRun:
     """Calibration (passive pass, the pre-scan of every case, then every policy's own normal trajectories) and
-    the hard cases; returns the calibration, (results, passive baselines' outcomes) and the pre-scans."""
+    the hard cases."""
 
     from pico_lab.active.calibration import (
         decision_thresholds,
@@ -382,7 +415,7 @@ def calibrate_and_run(env, policies, scorer, passive, calibration_cases, cases, 
                 int(int(standardise(v, case.category, case.rig) > baseline_thresholds[other]) == case.label)
                 for v, case in zip(values, cases) if math.isfinite(v)
             ]
-    return calibration, (results, extra), prescans
+    return EnvRun(calibration, results, extra, prescans)
 
 
 def run_active(cfg: DictConfig) -> dict:
@@ -469,21 +502,22 @@ def run_active(cfg: DictConfig) -> dict:
     results: dict = {}
     extra: dict = {}
     calibrations: dict = {}
-    results_file, *older_forms = record_files(out)  # the plain file this run appends to, then its .gz
-    prescan_file, *older_prescans = record_files(out, PRESCAN_FILE)
-    for path in (results_file, *older_forms, prescan_file, *older_prescans):
+    results_files, prescan_files = record_files(out), record_files(out, PRESCAN_FILE)
+    results_file, prescan_file = results_files.plain, prescan_files.plain  # this run appends to the plain files
+    for path in (*results_files, *prescan_files):
         path.unlink(missing_ok=True)
     timings: dict = {}
     prescans: dict = {}
     try:
         for env_name, env in envs.items():
             start = time.perf_counter()
-            calibration, outcomes, prescans[env_name] = calibrate_and_run(
+            run = calibrate_and_run(
                 env, policies, scorer, passive, calibration_cases[env_name], cases[env_name], settings, cfg,
                 results_file, prescan_file,
             )
+            calibration, prescans[env_name] = run.calibration, run.prescans
             calibrations[env_name] = calibration.to_dict()
-            results[env_name], extra[env_name] = outcomes
+            results[env_name], extra[env_name] = run.results, run.passive_outcomes
             timings[env_name] = round(time.perf_counter() - start, 1)
             tau = ", ".join(f"{k} {v:.4g}" for k, v in calibration.tau.items())
             print(f"active: {env_name}: tau {tau} (q{settings.tau_quantile} of {calibration.cases} calibration "

@@ -31,7 +31,7 @@ import time
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -86,6 +86,14 @@ class StepRecord:
     raw_score: float = math.nan  # the model's score before the score reference (= score without one)
 
 
+class KeptView(NamedTuple):
+    """A view a case kept for its strip (:func:`pico_lab.reports.active_figures.case_strip`): the camera image and
+    the model's anomaly map of it."""
+
+    image: np.ndarray
+    anomaly_map: np.ndarray
+
+
 @dataclass
 class CaseResult:
     case_id: str
@@ -108,7 +116,7 @@ class CaseResult:
     decided_at: list[int] = field(default_factory=list)  # index of the view whose score decides
     peeks: int = 0
     seconds: float = 0.0
-    images: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)  # (view, map) if kept
+    images: list[KeptView] = field(default_factory=list, repr=False)  # every view, when kept
     defect_type: str = "unknown"  # the case's defect type (records written before it existed: unknown)
 
     @property
@@ -211,7 +219,7 @@ def run_case(
             )
         )
         if keep_images:
-            result.images.append((observation.image, scored.anomaly_map))
+            result.images.append(KeptView(observation.image, scored.anomaly_map))
         return Seen(observation.pose, scored.uncertainties[kind], score)
 
     try:

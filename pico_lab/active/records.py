@@ -12,6 +12,7 @@ from __future__ import annotations
 import gzip
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 from pico_lab.active.loop import CaseResult, StepRecord
 from pico_lab.active.prescan import CasePrescan
@@ -22,10 +23,17 @@ PRESCAN_FILE = "prescan.jsonl"
 COMPRESSED_SUFFIX = ".gz"
 
 
-def record_files(run_dir: Path, name: str = RESULTS_FILE) -> list[Path]:
+class RecordFiles(NamedTuple):
+    """Both forms of a run's record file, in the order readers try them."""
+
+    plain: Path  # what a run appends to
+    gzipped: Path  # what a committed reference run keeps
+
+
+def record_files(run_dir: Path, name: str = RESULTS_FILE) -> RecordFiles:
     """Both forms of a run's record file ``name`` (plain and gzipped); a run writing anew removes both first."""
     plain = Path(run_dir) / name
-    return [plain, plain.with_name(plain.name + COMPRESSED_SUFFIX)]
+    return RecordFiles(plain, plain.with_name(plain.name + COMPRESSED_SUFFIX))
 
 
 def read_records(run_dir: Path, name: str = RESULTS_FILE) -> list[dict]:

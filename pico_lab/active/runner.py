@@ -13,6 +13,7 @@ import logging
 import math
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 from pico_lab.active.cases import Case, cases_payload, interleave, read_cases, settings_hash, write_cases
 from pico_lab.active.env import ActiveEnv, EnvError, TooFewCases
@@ -106,6 +107,14 @@ def prepare_calibration_cases(
     return cases, cases_payload(cases, settings, stats)
 
 
+class PolicyRun(NamedTuple):
+    """What :func:`run_policy` gives: each case's result, in the order run, and the passive baselines' starting-view
+    scores (baseline name -> one score per case, NaN where the case failed)."""
+
+    results: list[CaseResult]
+    passive_scores: dict[str, list[float]]
+
+
 def run_policy(
     env: ActiveEnv,
     policy: Policy,
@@ -117,7 +126,7 @@ def run_policy(
     keep_images: int = 0,
     passive_scorers: dict | None = None,
     results_file: Path | None = None,
-) -> tuple[list[CaseResult], dict[str, list[float]]]:
+) -> PolicyRun:
     """Every case with one policy. ``passive_scorers`` (name -> scorer): other models scoring each starting
     view (the passive baselines); returns their per-case scores too (NaN where the case failed)."""
     results, extra = [], {n: [] for n in (passive_scorers or {})}
@@ -126,7 +135,7 @@ def run_policy(
         keep = k < keep_images or bool(passive_scorers)
         result = run_case(env, policy, name, scorer, case, settings, seed, keep_images=keep)
         for other, other_scorer in (passive_scorers or {}).items():
-            first = result.images[0][0] if result.failure is None and result.images else None
+            first = result.images[0].image if result.failure is None and result.images else None
             extra[other].append(math.nan if first is None else other_scorer(first, case.category).score)
         if k >= keep_images:
             result.images = []
@@ -139,4 +148,4 @@ def run_policy(
         if (k + 1) % 25 == 0 or k + 1 == len(cases):
             rate = (time.perf_counter() - start) / (k + 1)
             print(f"  {env.name}/{name}: {k + 1}/{len(cases)} cases ({rate:.2f} s/case)", flush=True)
-    return results, extra
+    return PolicyRun(results, extra)

@@ -152,7 +152,7 @@ def case_strip(result: CaseResult, threshold: float, tau: float, path: Path) -> 
         return None
     n = len(result.images)
     fig, axes = plt.subplots(2, n, figsize=(2.4 * n, 5.6), squeeze=False)
-    vmax = max(threshold, max(float(m.max()) for _, m in result.images))
+    vmax = max(threshold, max(float(kept.anomaly_map.max()) for kept in result.images))
     decided = result.decided_at[-1] if result.decided_at else None
     for j, ((image, anomaly_map), step) in enumerate(zip(result.images, result.steps)):
         pose = Pose.from_dict(step.pose)

@@ -35,7 +35,7 @@ import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
@@ -95,6 +95,14 @@ def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
     """Angle of the rotation taking ``a`` to ``b`` (degrees)."""
     cos = (np.trace(a.T @ b) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+class PoseError(NamedTuple):
+    """How far the held object is from a pose: the rotation between them (degrees) and the offset of the object's
+    centre from the inspection point (mm)."""
+
+    orientation_deg: float
+    position_mm: float
 
 
 @register("env", "sim_arm")
@@ -573,15 +581,15 @@ class SimArmEnv(ActiveEnv):
                 f"grasp settled (orientation error {orientation:.2f} deg, position error {position:.1f} mm)"
             )
 
-    def _pose_error(self, pose: Pose) -> tuple[float, float]:
-        """(orientation error in degrees, position error in mm) of the held object vs ``pose``."""
+    def _pose_error(self, pose: Pose) -> PoseError:
+        """The held object's error vs ``pose``."""
         from pico_lab.sim.ik import view_rotation
 
         cell = self._station_now.cell
         position, rotation = cell.object_pose()
         target = view_rotation(pose.angle_deg, self._arm_tilt(pose))
         offset = np.linalg.norm(position - np.asarray(cell.cfg.inspection_point, float)) * 1e3
-        return rotation_error_deg(target, rotation), float(offset)
+        return PoseError(rotation_error_deg(target, rotation), float(offset))
 
     def _render(self) -> Observation:
         station = self._station_now
@@ -667,6 +675,6 @@ class SimArmEnv(ActiveEnv):
         """Current arm joint angles (for tests and reports)."""
         return self._station_now.cell.arm_qpos()
 
-    def held_pose_error(self) -> tuple[float, float]:
-        """(orientation deg, position mm) error of the held object vs the current pose."""
+    def held_pose_error(self) -> PoseError:
+        """The held object's error vs the current pose."""
         return self._pose_error(self.pose)
