@@ -65,17 +65,17 @@ def test_the_reduction_is_fixed_and_no_calibration_truth_picks_it():
 
 def test_the_default_reduction_is_fixed_and_committed_auto_configs_still_read(tmp_path):
     """A new run gets a fixed reduction; a committed run's ``auto`` reads as that default."""
+    import json
     from pathlib import Path
-
-    import yaml
 
     from pico_lab.active.calibration import REDUCTION_DEFAULT, resolve_reduction
 
     cfg = compose_config(["+experiment=active", f"paths.output_dir={tmp_path}"])
     assert cfg.active.uncertainty.reduction == REDUCTION_DEFAULT == "top"
+    # the committed runs (their calibration.json is tracked; their .hydra/ is not) were made with the former rule,
+    # their configs saying ``auto``: that value still resolves, to the fixed default
     committed = Path(__file__).resolve().parents[1] / "outputs" / "reference" / "active"
-    runs = sorted(committed.glob("*/.hydra/config.yaml"))
-    configured = {yaml.safe_load(p.read_text())["active"]["uncertainty"]["reduction"] for p in runs}
-    assert "auto" in configured  # the committed runs were made with the former rule
-    assert {resolve_reduction(c)["chosen"] for c in configured} <= {"mean", "top"}
+    rules = {env["reduction"]["rule"].split(" of ")[0] for p in sorted(committed.glob("*/calibration.json"))
+             for env in json.loads(p.read_text()).values()}
+    assert rules == {"max AUROC"}, rules
     assert resolve_reduction("auto")["chosen"] == REDUCTION_DEFAULT
