@@ -104,10 +104,11 @@ def _in_sweep() -> bool:
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     from pico_lab.hardware import log_precision
-    from pico_lab.progress import metric_summary, quiet_third_party
+    from pico_lab.progress import log_above_progress_bars, metric_summary, quiet_third_party
     from pico_lab.provenance import machine_line
 
     quiet_third_party()
+    log_above_progress_bars()
     try:
         task = registry.get("task", cfg.task)
     except registry.RegistryError as err:

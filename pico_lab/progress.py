@@ -9,7 +9,9 @@
   instead. What a run will cost before it starts: :mod:`pico_lab.phase_estimate`.
 - :func:`quiet_third_party`: drops messages that say nothing about the run (Lightning's logger tip, its
   eval-mode module count, deprecation notices of dependencies, PyOpenGL's INFO lines); warnings about the run
-  itself stay.
+  itself stay. Lightning's messages print once, through the run's own handlers (terminal and ``__main__.log``).
+- :func:`log_above_progress_bars`: the run's terminal handlers write to standard output as it is at each line, so
+  a line printed while the rich bar draws (the bar replaces ``sys.stdout`` then) lands above the bar, not on it.
 """
 
 from __future__ import annotations
@@ -45,6 +47,11 @@ class _DropTips(logging.Filter):
         return "💡 Tip:" not in record.getMessage()
 
 
+#: Lightning's loggers: ``lightning`` adds its own stderr handler at import ("INFO: ..." lines), and its two
+#: subpackages add one with ``propagate=False`` when imported before logging is configured.
+LIGHTNING_LOGGERS = ("lightning", "lightning.pytorch", "lightning.fabric")
+
+
 def quiet_third_party() -> None:
     for message, category in NOISE_WARNINGS:
         warnings.filterwarnings("ignore", message=message, category=category)
@@ -54,6 +61,48 @@ def quiet_third_party() -> None:
         logger = logging.getLogger(name)
         if not any(isinstance(f, _DropTips) for f in logger.filters):
             logger.addFilter(_DropTips())
+    _lightning_through_root()
+
+
+def _lightning_through_root() -> None:
+    """Lightning's messages reach the root's handlers only: each line once, and in the log file too. Left as they
+    are when nothing is configured at the root (Lightning's handlers are then the only way they print)."""
+    if not logging.getLogger().handlers:
+        return
+    for name in LIGHTNING_LOGGERS:
+        logger = logging.getLogger(name)
+        for handler in list(logger.handlers):
+            if type(handler) is logging.StreamHandler:  # Lightning's console handlers, not a file or a test's
+                logger.removeHandler(handler)
+        logger.propagate = True
+
+
+class _CurrentStream:
+    """``sys.stdout`` or ``sys.stderr`` as it is when a line is written, not as it was when the handler was made."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def write(self, text: str) -> int:
+        return getattr(sys, self.name).write(text)
+
+    def flush(self) -> None:
+        getattr(sys, self.name).flush()
+
+    def isatty(self) -> bool:
+        return getattr(sys, self.name).isatty()
+
+
+def log_above_progress_bars() -> None:
+    """Point the root's terminal handlers (Hydra's console handler: ``stream: ext://sys.stdout``) at the current
+    standard stream. Rich's live display, which Lightning's progress bar uses, swaps ``sys.stdout`` for a proxy
+    that prints above the bar; a handler holding the original stream would write onto the bar's line instead."""
+    standard = {id(sys.stdout): "stdout", id(sys.__stdout__): "stdout",
+                id(sys.stderr): "stderr", id(sys.__stderr__): "stderr"}
+    for handler in logging.getLogger().handlers:
+        name = standard.get(id(getattr(handler, "stream", None)))
+        if type(handler) is logging.StreamHandler and name:
+            handler.setStream(_CurrentStream(name))
 
 
 class TerminalProgressBar(RichProgressBar):

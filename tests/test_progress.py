@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from pico_lab import progress
+
 
 @pytest.mark.slow
 def test_log_file_follows_training_and_testing_without_noise(cli, tmp_path):
@@ -17,3 +19,65 @@ def test_log_file_follows_training_and_testing_without_noise(cli, tmp_path):
     assert "💡 Tip" not in everything and "module(s) in eval mode" not in everything
     assert "weights_only` was not set" not in everything
     assert "OpenGL_accelerate" not in everything  # PyOpenGL's INFO line at start-up (MuJoCo's EGL renderer)
+    terminal = result.stdout + result.stderr
+    assert terminal.count("GPU available:") == 1 and "INFO: " not in terminal  # Lightning's lines once, ours
+    assert text.count("GPU available:") == 1  # and in the log file
+
+
+@pytest.fixture
+def root_console(monkeypatch):
+    """A console handler on the root logger made the way Hydra makes its own (``stream: ext://sys.stdout``), and
+    Lightning's loggers as they were: both put back after the test."""
+    import logging
+    import sys
+
+    import lightning  # noqa: F401 - its import adds its console handler
+
+    saved = {name: (logging.getLogger(name).handlers[:], logging.getLogger(name).propagate)
+             for name in progress.LIGHTNING_LOGGERS}
+    handler = logging.StreamHandler(sys.stdout)
+    root = logging.getLogger()
+    root.addHandler(handler)
+    yield handler
+    root.removeHandler(handler)
+    for name, (handlers, propagate) in saved.items():
+        logging.getLogger(name).handlers[:] = handlers
+        logging.getLogger(name).propagate = propagate
+
+
+def _handlers_below_root(name: str) -> list:
+    import logging
+
+    logger, found = logging.getLogger(name), []
+    while logger is not None and logger is not logging.getLogger():
+        found += logger.handlers
+        if not logger.propagate:
+            return found + ["(stops before the root)"]
+        logger = logger.parent
+    return found
+
+
+def test_lightning_messages_reach_only_the_run_handlers(root_console):
+    """Lightning's own console handler printed each of its lines a second time ("INFO: Restoring states ..."
+    beside the run log's line of the same message)."""
+    progress.quiet_third_party()
+    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
+        assert _handlers_below_root(name) == [], name
+
+
+def test_log_lines_print_above_a_live_progress_bar(root_console):
+    """Rich's live display (Lightning's progress bar) swaps ``sys.stdout`` for a proxy that prints above the bar;
+    a handler that kept the stream of its start wrote onto the bar's line instead."""
+    import io
+    import logging
+
+    from rich.console import Console
+    from rich.live import Live
+
+    progress.log_above_progress_bars()
+    terminal = io.StringIO()
+    console = Console(file=terminal, force_terminal=True, width=60)
+    with Live("BAR", console=console, redirect_stdout=True, auto_refresh=False):
+        logging.getLogger("pico_lab.test").warning("a log line")
+    shown = terminal.getvalue()
+    assert "a log line" in shown and shown.index("a log line") < shown.rindex("BAR")
