@@ -94,14 +94,24 @@ def _values(node, prefix=""):
         yield prefix.rstrip("."), node
 
 
+def _bf16_or_auto_left(cfg) -> list[str]:
+    job = OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
+    return [k for k, v in _values(job) if str(v).startswith("bf16") or v == "auto" and "precision" in k]
+
+
 @pytest.mark.parametrize("model", group_options("model"))
-def test_no_bf16_anywhere_on_an_avx2_cpu(flags, model, tmp_path):
+def test_no_bf16_in_any_model_on_an_avx2_cpu(flags, model, tmp_path):
     flags(AVX2)
-    for experiment in group_options("experiment"):
-        cfg = _compose([f"+experiment={experiment}", f"model={model}"], tmp_path)
-        job = OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
-        found = [k for k, v in _values(job) if str(v).startswith("bf16") or v == "auto" and "precision" in k]
-        assert not found, f"+experiment={experiment}: bf16 or auto left after resolution: {found}"
+    assert not _bf16_or_auto_left(_compose([f"model={model}"], tmp_path)), f"model={model}"
+
+
+@pytest.mark.parametrize("experiment", group_options("experiment"))
+def test_no_bf16_in_any_experiment_on_an_avx2_cpu(flags, experiment, tmp_path):
+    """Each experiment with the model it names. A model's precision keys come from its own config and the run's
+    ``precision=`` group; an experiment changes them only through keys it writes, which this composition resolves
+    (so every model x experiment pair need not be composed)."""
+    flags(AVX2)
+    assert not _bf16_or_auto_left(_compose([f"+experiment={experiment}"], tmp_path)), f"+experiment={experiment}"
 
 
 def _cache_namespace(cfg) -> str:
