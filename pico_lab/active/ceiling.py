@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 
 from pico_lab.active.loop import CaseResult
 from pico_lab.active.poses import Pose
-from pico_lab.active.prescan import CasePrescan
+from pico_lab.active.prescan import CasePrescan, json_safe
 from pico_lab.metrics.closed_loop import compare
 
 
@@ -105,7 +105,7 @@ class Outcomes:
     fpr_calibration: float = math.nan  # the rate the threshold was calibrated at
 
     def to_dict(self) -> dict:
-        return _finite_or_none(asdict(self))
+        return json_safe(asdict(self))
 
 
 @dataclass
@@ -126,7 +126,7 @@ class PolicyCeiling:
     def to_dict(self) -> dict:
         """The headline numbers after T moves at the top level, every budget under ``budgets``."""
         last = self.budgets[-1].to_dict() if self.budgets else {}
-        return _finite_or_none({
+        return json_safe({
             "env": self.env,
             "policy": self.policy,
             "protocol": self.protocol,
@@ -173,7 +173,7 @@ class EnvCeiling:
         return [v for p in self.policies.values() for v in p.violations]
 
     def to_dict(self) -> dict:
-        return _finite_or_none({
+        return json_safe({
             "env": self.env,
             "prescanned": self.prescanned,
             "defective": self.defective,
@@ -186,17 +186,6 @@ class EnvCeiling:
             "per_defect_type": [g.to_dict() for g in self.per_defect_type],
             "violations": [asdict(v) for v in self.violations()],
         })
-
-
-def _finite_or_none(node):
-    """NaN and infinities as None (JSON has neither)."""
-    if isinstance(node, float) and not math.isfinite(node):
-        return None
-    if isinstance(node, dict):
-        return {k: _finite_or_none(v) for k, v in node.items()}
-    if isinstance(node, list):
-        return [_finite_or_none(v) for v in node]
-    return node
 
 
 def _share(part: int, whole: int) -> float:

@@ -92,7 +92,7 @@ class CasePrescan:
 
     def to_dict(self) -> dict:
         out = asdict(self)
-        return _no_nan(out)
+        return json_safe(out)
 
     @classmethod
     def from_dict(cls, values: dict) -> CasePrescan:
@@ -113,14 +113,15 @@ def _pose_score(values: dict) -> PoseScore:
     return PoseScore(**values)
 
 
-def _no_nan(node):
-    """JSON has no NaN: written as null (read back as NaN by :meth:`CasePrescan.from_dict`)."""
-    if isinstance(node, float) and math.isnan(node):
+def json_safe(node):
+    """NaN and infinities as None, in nested dicts and lists: JSON has neither (a pre-scan's missing score is read
+    back as NaN by :meth:`CasePrescan.from_dict`)."""
+    if isinstance(node, float) and not math.isfinite(node):
         return None
     if isinstance(node, dict):
-        return {k: _no_nan(v) for k, v in node.items()}
+        return {k: json_safe(v) for k, v in node.items()}
     if isinstance(node, list):
-        return [_no_nan(v) for v in node]
+        return [json_safe(v) for v in node]
     return node
 
 
@@ -203,7 +204,7 @@ class PrescanCost:
     seconds_per_image: float
 
     def to_dict(self) -> dict:
-        return _no_nan(asdict(self))
+        return json_safe(asdict(self))
 
 
 def prescan_cost(scans: Iterable[CasePrescan]) -> PrescanCost:

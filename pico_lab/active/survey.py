@@ -31,8 +31,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from pico_lab.active.hard_cases import HardCaseCriteria
 
 log = logging.getLogger(__name__)
@@ -75,38 +73,15 @@ class SurveyRule:
 
 def rebuild_ng_object(env, station, category: str, index: int) -> tuple[object, object, list[int]]:
     """The data set's NG object ``index`` of ``category`` applied to ``station``'s cell, with its defect:
-    (object, defect, mask pixels per capture view). The draws follow
-    :func:`pico_lab.sim.dataset._render_object` one for one (object, view tilts, defect tries)."""
-    from pico_lab.sim.dataset import object_rng
-    from pico_lab.sim.defects import DefectPlacementError, apply_defects
-    from pico_lab.sim.objects import template
+    (object, defect, mask pixels per capture view), placed by the data set's own
+    :func:`pico_lab.sim.dataset.place_object`."""
+    from pico_lab.sim.dataset import NoVisibleDefect, place_object
 
-    sim, cell = env.sim, station.cell
-    rng = object_rng(sim.seed, category, "NG", index)
-    obj = template(category).instance(
-        rng, sim.scale_jitter, sim.color_jitter, sim.grasp_yaw_deg, sim.grasp_tilt_deg, cell.cfg.texture_size,
-        sim.color_variants,
-    )
-    cell.apply_object(obj)
-    station.renderer.upload_textures()
-    base_tilt = np.degrees(obj.grasp_tilt)
-    tilts = [tuple(float(t) for t in base_tilt + rng.normal(0.0, sim.view_tilt_deg, size=2)) for _ in sim.views]
-    qs = [station.ik.solve_view(angle, tilt) for angle, tilt in zip(sim.views, tilts)]
-    for _attempt in range(sim.defect_retries):
-        cell.set_arm_qpos(qs[0])
-        try:
-            defect = station.sampler.sample(rng)
-        except DefectPlacementError:
-            continue
-        apply_defects(cell, [defect])
-        pixels = []
-        for q in qs:
-            cell.set_arm_qpos(q)
-            n = int(station.renderer.defect_mask().sum())
-            pixels.append(n if n >= sim.min_mask_pixels else 0)
-        if max(pixels) >= sim.min_visible_pixels:
-            return obj, defect, pixels
-    raise SurveyError(f"{category}/NG/{index}: no visible defect after {sim.defect_retries} tries")
+    try:
+        placed = place_object(station, env.sim, category, "NG", index, f"{index} (NG index)")
+    except NoVisibleDefect as err:
+        raise SurveyError(str(err)) from None
+    return placed.obj, placed.defect, [int(m.sum()) for m in placed.masks]
 
 
 def _check_against_manifest(record: dict | None, defect, pixels: list[int], where: str) -> None:

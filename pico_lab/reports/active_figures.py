@@ -38,15 +38,20 @@ def _colour(name: str, k: int) -> str:
     return COLOURS.get(name.split(" ")[0], f"C{k % 10}")
 
 
+def _env_panels(results: dict, max_moves: int):
+    """One panel per environment: the figure, (axes, environment) pairs and the steps 0..max_moves."""
+    envs = list(results)
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False)
+    return fig, list(zip(axes[0], envs)), np.arange(max_moves + 1)
+
+
 def uncertainty_figure(
     results: dict[str, dict[str, list[CaseResult]]], taus: dict[str, dict[str, float]], max_moves: int, path: Path
 ) -> Path:
     """(a) U of the deciding view per step (budget of k moves) for each environment (one panel each); only
     policies under the paper's protocol, whose decisions U drives; ``taus``: env -> policy -> its tau."""
-    envs = list(results)
-    fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False)
-    steps = np.arange(max_moves + 1)
-    for ax, env in zip(axes[0], envs):
+    fig, panels, steps = _env_panels(results, max_moves)
+    for ax, env in panels:
         for k, (policy, cases) in enumerate(results[env].items()):
             done = [r for r in cases if r.failure is None]
             if not done or policy.startswith("passive") or done[0].protocol != "paper":
@@ -95,10 +100,8 @@ def accuracy_figure(
     passive_extra: dict[str, dict[str, list[int]]] | None = None,
 ) -> Path:
     """(b) accuracy per step vs the passive baselines, one panel per environment."""
-    envs = list(results)
-    fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False)
-    steps = np.arange(max_moves + 1)
-    for ax, env in zip(axes[0], envs):
+    fig, panels, steps = _env_panels(results, max_moves)
+    for ax, env in panels:
         for k, (policy, cases) in enumerate(results[env].items()):
             done = [r for r in cases if r.failure is None]
             if not done:

@@ -34,7 +34,7 @@ from collections.abc import Callable, Collection
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -196,12 +196,24 @@ def _open_category(category: str, cfg: SimDatasetConfig, gl) -> _ClassRenderer:
     return _ClassRenderer(cell, renderer, ArmIK(cell, cfg.ik_config()), DefectSampler(cell, cfg.defect_config()))
 
 
-def _render_object(
-    cr: _ClassRenderer, cfg: SimDatasetConfig, root: Path, category: str, name: str, status: str, index: int,
-    pool: ThreadPoolExecutor,
-) -> dict:
+class NoVisibleDefect(RuntimeError):
+    """No defect the sampler placed showed ``min_visible_pixels`` in any capture view within ``defect_retries``."""
+
+
+class PlacedObject(NamedTuple):
+    obj: Any
+    qs: list  # the arm's joint positions of each capture view
+    tilts: list[tuple[float, float]]  # each view's tilt (degrees)
+    defect: Any  # None for a Good object
+    masks: list[np.ndarray]  # the defect's mask per view (empty below min_mask_pixels); [] for a Good object
+
+
+def place_object(cr, cfg: SimDatasetConfig, category: str, status: str, index: int, name: str) -> PlacedObject:
+    """Object ``index`` of ``category``/``status`` in ``cr``'s cell (``cell``, ``renderer``, ``ik``, ``sampler``),
+    with its views and, for an NG object, its defect: the draws of its own generator (:func:`object_rng`) in this
+    fixed order — object, view tilts, defect tries — so a later reader (the active cell's survey) rebuilds the
+    same object and defect the data set rendered."""
     from pico_lab.sim.defects import DefectPlacementError, apply_defects
-    from pico_lab.sim.lights import LIGHT_RIGS
     from pico_lab.sim.objects import template
 
     rng = object_rng(cfg.seed, category, status, index)
@@ -215,31 +227,38 @@ def _render_object(
     base_tilt = np.degrees(obj.grasp_tilt)
     tilts = [tuple(float(t) for t in base_tilt + rng.normal(0.0, cfg.view_tilt_deg, size=2)) for _ in cfg.views]
     qs = [cr.ik.solve_view(angle, tilt) for angle, tilt in zip(cfg.views, tilts)]
+    if status != "NG":
+        return PlacedObject(obj, qs, tilts, None, [])
+    for _attempt in range(cfg.defect_retries):
+        cell.set_arm_qpos(qs[0])
+        try:
+            defect = cr.sampler.sample(rng)
+        except DefectPlacementError:
+            continue
+        apply_defects(cell, [defect])
+        masks = []
+        for q in qs:
+            cell.set_arm_qpos(q)
+            mask = renderer.defect_mask()
+            if mask.sum() < cfg.min_mask_pixels:
+                mask[:] = False
+            masks.append(mask)
+        if max(int(m.sum()) for m in masks) >= cfg.min_visible_pixels:
+            return PlacedObject(obj, qs, tilts, defect, masks)
+    raise NoVisibleDefect(
+        f"{category}/NG/{name}: no visible defect after {cfg.defect_retries} tries "
+        f"(min_visible_pixels={cfg.min_visible_pixels})"
+    )
 
-    masks: list[np.ndarray] = []
-    defect = None
-    if status == "NG":
-        for _attempt in range(cfg.defect_retries):
-            cell.set_arm_qpos(qs[0])
-            try:
-                defect = cr.sampler.sample(rng)
-            except DefectPlacementError:
-                continue
-            apply_defects(cell, [defect])
-            masks = []
-            for q in qs:
-                cell.set_arm_qpos(q)
-                mask = renderer.defect_mask()
-                if mask.sum() < cfg.min_mask_pixels:
-                    mask[:] = False
-                masks.append(mask)
-            if max(int(m.sum()) for m in masks) >= cfg.min_visible_pixels:
-                break
-        else:
-            raise RuntimeError(
-                f"{category}/NG/{name}: no visible defect after {cfg.defect_retries} tries "
-                f"(min_visible_pixels={cfg.min_visible_pixels})"
-            )
+
+def _render_object(
+    cr: _ClassRenderer, cfg: SimDatasetConfig, root: Path, category: str, name: str, status: str, index: int,
+    pool: ThreadPoolExecutor,
+) -> dict:
+    from pico_lab.sim.lights import LIGHT_RIGS
+
+    obj, qs, tilts, defect, masks = place_object(cr, cfg, category, status, index, name)
+    cell, renderer = cr.cell, cr.renderer
 
     status_dir = root / category / status / name
     futures: dict[str, Any] = {}
