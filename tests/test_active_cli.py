@@ -98,6 +98,7 @@ def test_one_command_writes_the_table_both_figures_and_strips(run):
     assert "no ckpt given" in result.stdout  # the default model was trained first
 
 
+@pytest.mark.slow
 def test_cases_come_first_and_thresholds_from_normal_calibration_trajectories(run):
     _, out, _ = run
     ckpt = out / "train" / "checkpoints" / "last.ckpt"
@@ -122,6 +123,7 @@ def test_cases_come_first_and_thresholds_from_normal_calibration_trajectories(ru
     assert set(calibration["sim_arm"]["rigs"]) <= {"I04", "I07"}  # the hard-case rigs (the default)
 
 
+@pytest.mark.slow
 def test_every_episode_records_poses_uncertainty_scores_and_decisions(run):
     _, out, _ = run
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]

@@ -165,6 +165,7 @@ def test_backbone_stays_frozen_and_in_eval_mode_inside_trainer_fit(cnn) -> None:
         assert torch.equal(value, before[key]), key
 
 
+@pytest.mark.slow
 def test_gradients_reach_the_input_but_not_the_weights(vit) -> None:
     x = images(1).requires_grad_(True)
     vit(x)[-1].square().mean().backward()

@@ -94,6 +94,7 @@ def test_training_reduces_the_loss(fitted):
     assert last < 0.8 * first, f"{name}: loss {first:.4g} -> {last:.4g}"
 
 
+@pytest.mark.slow
 def test_map_is_higher_on_the_planted_defect(fitted):
     name, _, _, batch, outputs = fitted
     amap, mask = outputs["anomaly_map"], batch["mask"]
@@ -103,6 +104,7 @@ def test_map_is_higher_on_the_planted_defect(fitted):
     assert inside > outside and auroc > 0.8, f"{name}: inside {inside:.4g}, outside {outside:.4g}, AUROC {auroc:.3f}"
 
 
+@pytest.mark.slow
 def test_predict_contract(fitted):
     name, model, _, batch, outputs = fitted
     b = batch["image"].shape[0]
@@ -115,6 +117,7 @@ def test_predict_contract(fitted):
     assert big["anomaly_map"].shape == (b, 1, 80, 80)
 
 
+@pytest.mark.slow
 def test_backward_reaches_only_trainable_parts(fitted):
     name, model, _, batch, _ = fitted
     model.train()

@@ -5,6 +5,7 @@ Tiny settings (28 / 56 px: 4 / 16 tokens, batches of 2); speed is reported by ta
 
 from __future__ import annotations
 
+import pytest
 from omegaconf import OmegaConf
 
 from pico_lab import registry
@@ -26,6 +27,7 @@ def _consistent(ratio: float, top: float, bottom: float, half_step: float) -> bo
     return low - 0.005 <= ratio <= high + 0.005
 
 
+@pytest.mark.slow
 def test_training_scale_rows(tmp_path):
     tiny = {
         "base_batches": 1,

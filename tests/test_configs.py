@@ -18,6 +18,13 @@ PRIMARY_GROUPS = ("data", "model", "protocol", "trainer", "logger", "callbacks")
 PLUGIN_GROUPS = tuple(g for groups in registry.CONFIG_GROUPS.values() for g in groups)
 
 
+@pytest.fixture(autouse=True)
+def no_weight_init(monkeypatch):
+    """Building is what these tests check, not the random init values of the models' trainable parts (the
+    truncated-normal init of PiCo's decoders takes seconds per model on a 2-core CPU; the models' own tests keep it)."""
+    monkeypatch.setattr(torch.nn.init, "trunc_normal_", lambda tensor, *args, **kwargs: tensor)
+
+
 def _all_groups() -> list[str]:
     return sorted(str(p.relative_to(CONF_DIR)) for p in CONF_DIR.rglob("*") if p.is_dir() and any(p.glob("*.yaml")))
 

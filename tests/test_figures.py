@@ -189,6 +189,7 @@ def test_the_title_names_model_run_and_threshold_and_scores_share_one_precision(
     assert "image threshold none" in qualitative_figure(pred).get_suptitle()
 
 
+@pytest.mark.slow
 def test_saved_figures_fit_300_kb(tmp_path, caplog):
     """Six rows of 64 px noise images (less compressible than renders) fit at full resolution; twelve fit too,
     at a lower one."""

@@ -210,6 +210,7 @@ def test_resume_dir_continues_that_run_with_its_saved_config(cli, tmp_path, kill
     assert f"resume={run}" in (run / ".hydra" / "overrides.yaml").read_text()
 
 
+@pytest.mark.slow
 def test_resume_dir_refuses_overrides_that_change_its_config_and_finished_runs(cli, tmp_path, killed, reference):
     run = _copy(killed, tmp_path)
     result = cli(f"resume={run}", "seed=1", "trainer.max_epochs=3", f"paths.root_dir={tmp_path}")
