@@ -41,3 +41,24 @@ def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeou
 @pytest.fixture
 def cli():
     return run_cli
+
+
+@pytest.fixture(scope="session")
+def smoke_checkpoint(tmp_path_factory) -> Path:
+    """The ``last.ckpt`` of one ``+experiment=smoke`` run, trained once per test session: the xdist workers share it
+    through their common temporary folder (the first to ask trains it under a file lock, the others wait and read).
+    Tests read it; one that changes a checkpoint changes a copy."""
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    root = shared / "smoke_checkpoint"
+    with open(shared / "smoke_checkpoint.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        found = sorted(root.rglob("last.ckpt"))
+        if not found:
+            result = run_cli("+experiment=smoke", f"paths.root_dir={root}")
+            assert result.returncode == 0, result.stderr[-2000:]
+            found = sorted(root.rglob("last.ckpt"))
+    (ckpt,) = found
+    return ckpt

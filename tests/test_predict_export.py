@@ -14,15 +14,9 @@ from pico_lab.models.loading import CheckpointError, load_module, read_checkpoin
 from pico_lab.tasks.export import export_onnx
 
 
-@pytest.fixture(scope="module")
-def toy_checkpoint(tmp_path_factory):
-    from conftest import run_cli
-
-    root = tmp_path_factory.mktemp("trained")
-    result = run_cli("+experiment=smoke", f"paths.root_dir={root}")
-    assert result.returncode == 0, result.stderr[-2000:]
-    (ckpt,) = root.rglob("last.ckpt")
-    return ckpt
+@pytest.fixture
+def toy_checkpoint(smoke_checkpoint):
+    return smoke_checkpoint  # one smoke run for the test session (tests/conftest.py)
 
 
 @pytest.mark.slow

@@ -8,14 +8,9 @@ import pandas as pd
 import pytest
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    from conftest import run_cli
-
-    root = tmp_path_factory.mktemp("ddp_train")
-    assert run_cli("+experiment=smoke", f"paths.root_dir={root}").returncode == 0
-    (ckpt,) = root.rglob("last.ckpt")
-    return ckpt
+@pytest.fixture
+def checkpoint(smoke_checkpoint):
+    return smoke_checkpoint  # one smoke run for the test session (tests/conftest.py)
 
 
 def _test_run(cli, root, ckpt, *extra):

@@ -60,15 +60,9 @@ def interpolation_payload(marker: Path) -> str:
 PAYLOADS = {"walk": walk_payload, "interpolation": interpolation_payload}
 
 
-@pytest.fixture(scope="module")
-def smoke_ckpt(tmp_path_factory) -> Path:
-    from conftest import run_cli
-
-    root = tmp_path_factory.mktemp("smoke")
-    result = run_cli("+experiment=smoke", f"paths.root_dir={root}")
-    assert result.returncode == 0, result.stderr[-2000:]
-    (ckpt,) = root.rglob("last.ckpt")
-    return ckpt
+@pytest.fixture
+def smoke_ckpt(smoke_checkpoint: Path) -> Path:
+    return smoke_checkpoint  # one smoke run for the test session (tests/conftest.py)
 
 
 def tampered(smoke_ckpt: Path, tmp_path: Path, part: str, key: str, value) -> Path:
