@@ -109,9 +109,23 @@ def test_no_bf16_in_any_model_on_an_avx2_cpu(flags, model, tmp_path):
 def test_no_bf16_in_any_experiment_on_an_avx2_cpu(flags, experiment, tmp_path):
     """Each experiment with the model it names. A model's precision keys come from its own config and the run's
     ``precision=`` group; an experiment changes them only through keys it writes, which this composition resolves
-    (so every model x experiment pair need not be composed)."""
+    (every model x experiment pair: the slow test below)."""
     flags(AVX2)
     assert not _bf16_or_auto_left(_compose([f"+experiment={experiment}"], tmp_path)), f"+experiment={experiment}"
+
+
+@pytest.mark.slow
+def test_no_bf16_in_any_model_x_experiment_pair_on_an_avx2_cpu(flags, tmp_path):
+    """Every model with every experiment (about 90 compositions, a minute here): the two tests above in the quick
+    tier, this one in the full suite, for an experiment that writes a key only some models resolve to bf16."""
+    flags(AVX2)
+    left = {}
+    for experiment in group_options("experiment"):
+        for model in group_options("model"):
+            found = _bf16_or_auto_left(_compose([f"+experiment={experiment}", f"model={model}"], tmp_path))
+            if found:
+                left[f"+experiment={experiment} model={model}"] = found
+    assert not left, f"bf16 or auto left after resolution: {left}"
 
 
 def _cache_namespace(cfg) -> str:
