@@ -2,11 +2,12 @@
 
 - :class:`TerminalProgressBar`: Lightning's rich bar when standard output is a terminal, nothing otherwise
   (a redirected rich bar reaches the log file only once, at the end).
-- :class:`ProgressLog`: plain log lines every ``every_n_steps`` training steps (step / total, loss, it/s from the
-  first step on, ETA; the total of an epoch-bounded run is its epochs' steps), and every ``every_n_batches``
-  validation and test batches (images done / total, img/s from the first batch on, ETA), at the end of validation
-  and of testing. Lightning's "Test metric" table is not printed; a run's log ends with :func:`metric_summary`
-  instead. What a run will cost before it starts: :mod:`pico_lab.phase_estimate`.
+- :class:`ProgressLog`: plain log lines every ``every_n_steps`` training steps (step / total, loss, it/s over the
+  steps since the previous line with validation left out, and the ETA at that rate, so a change of load shows at the
+  next line instead of being averaged into the whole run; the total of an epoch-bounded run is its epochs' steps), and
+  every ``every_n_batches`` validation and test batches (images done / total, img/s from the first batch on, ETA), at
+  the end of validation and of testing. Lightning's "Test metric" table is not printed; a run's log ends with
+  :func:`metric_summary` instead. What a run will cost before it starts: :mod:`pico_lab.phase_estimate`.
 - :func:`quiet_third_party`: drops messages that say nothing about the run (Lightning's logger tip, its
   eval-mode module count, deprecation notices of dependencies, PyOpenGL's INFO lines); warnings about the run
   itself stay. Lightning's messages print once, through the run's own handlers (terminal and ``__main__.log``).
@@ -194,24 +195,26 @@ class ProgressLog(L.Callback):
 
     def __init__(self, every_n_steps: int = 25, every_n_batches: int = 20) -> None:
         self.every_n_steps, self.every_n_batches = max(1, int(every_n_steps)), max(1, int(every_n_batches))
-        self._start: tuple[float, int] | None = None
+        self._window: tuple[float, int] | None = None  # (time, step) the rate of the next line counts from
         self._total: int | None = None
         self._evaluation: _EvaluationProgress | None = None
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._start = None  # set at the first step: what runs before it (the phase estimate) is no part of the rate
+        self._window = None  # set at the first step: what runs before it (the phase estimate) is no part of the rate
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module, batch, batch_idx: int) -> None:
-        if self._start is None:
-            self._start, self._total = (time.perf_counter(), trainer.global_step), training_steps(trainer)
+        if self._window is None:
+            self._window, self._total = (time.perf_counter(), trainer.global_step), training_steps(trainer)
             log.info("training: step %d of %s", trainer.global_step, self._total or "?")
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx: int) -> None:
         step, total = trainer.global_step, self._total
-        if self._start is None or (step % self.every_n_steps and step != total):
+        if self._window is None or (step % self.every_n_steps and step != total):
             return
-        elapsed, done = time.perf_counter() - self._start[0], step - self._start[1]
-        rate = done / elapsed if elapsed > 0 else float("nan")
+        now = time.perf_counter()
+        elapsed, done = now - self._window[0], step - self._window[1]
+        rate = done / elapsed if elapsed > 0 and done > 0 else float("nan")
+        self._window = (now, step)
         loss = trainer.callback_metrics.get("train/loss")
         eta = f", ETA {duration((total - step) / rate)}" if total and rate > 0 else ""
         log.info("train step %d/%s, loss %s, %.2f it/s%s", step, total or "?",
@@ -235,6 +238,8 @@ class ProgressLog(L.Callback):
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module) -> None:
         if trainer.sanity_checking:
             return
+        if self._window is not None:  # the training rate leaves validation out
+            self._window = (time.perf_counter(), trainer.global_step)
         loss = trainer.callback_metrics.get("val/loss")
         log.info("validation done (step %d)%s", trainer.global_step,
                  f", val/loss {float(loss):.4f}" if loss is not None else "")

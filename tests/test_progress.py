@@ -81,3 +81,32 @@ def test_log_lines_print_above_a_live_progress_bar(root_console):
         logging.getLogger("pico_lab.test").warning("a log line")
     shown = terminal.getvalue()
     assert "a log line" in shown and shown.index("a log line") < shown.rindex("BAR")
+
+
+def test_the_training_rate_and_eta_follow_the_latest_steps_and_leave_validation_out(monkeypatch, caplog):
+    """After a slow stretch (a machine shared with another job) the rate averaged over the whole run kept the ETA
+    far off; each line now counts the steps since the previous one, and a validation pass in between is no part
+    of it."""
+    import logging
+    from types import SimpleNamespace
+
+    clock = {"now": 0.0}
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: clock["now"])
+    trainer = SimpleNamespace(global_step=0, max_steps=200, sanity_checking=False, callback_metrics={})
+    callback = progress.ProgressLog(every_n_steps=25)
+    callback.on_train_start(trainer, None)
+
+    def steps(count: int, seconds_each: float) -> None:
+        for _ in range(count):
+            callback.on_train_batch_start(trainer, None, None, 0)
+            clock["now"] += seconds_each
+            trainer.global_step += 1
+            callback.on_train_batch_end(trainer, None, None, None, 0)
+
+    with caplog.at_level(logging.INFO, logger=progress.log.name):
+        steps(50, 10.0)  # slow: 0.10 it/s
+        clock["now"] += 600.0  # a validation pass of 10 min
+        callback.on_validation_epoch_end(trainer, None)
+        steps(25, 1.0)  # fast again: 1.00 it/s
+    last = caplog.records[-1].getMessage()
+    assert last.startswith("train step 75/200, ") and ", 1.00 it/s, ETA 2 min 5 s" in last, last
