@@ -84,6 +84,20 @@ def test_an_unreachable_pose_is_reported_and_nothing_is_teleported(env):
         env.move(Pose(15.0))
 
 
+def test_the_view_at_a_pose_does_not_depend_on_the_path_that_reached_it(env):
+    """start -> 60 deg -> 180 deg shows exactly the image of start -> 180 deg (the pre-scan's move), and a failed
+    move in between changes nothing: what a policy sees at a pose is what the pre-scan scored there. Without the
+    restart from the settled start state the grasped object settles differently (edges differ by ~100 levels)."""
+    env.reset(_case())
+    _, direct = env.move(Pose(180.0))
+    env.reset(_case())
+    env.move(Pose(60.0))
+    failed, _ = env.move(FAR)
+    assert not failed.ok
+    _, via = env.move(Pose(180.0))
+    assert np.array_equal(direct.image, via.image) and np.array_equal(direct.foreground, via.foreground)
+
+
 def test_a_defective_case_is_rebuilt_identically_and_its_mask_follows_the_pose(env):
     a = env.reset(_case(Pose(270.0), "NG"))
     b = env.reset(_case(Pose(270.0), "NG"))

@@ -3,7 +3,8 @@ scored once — the images a policy would see there, so the scores bound what an
 
 For each case the environment is reset to the case (the starting view, as the loop starts) and, for every
 other candidate pose, reset again and moved there with :meth:`~pico_lab.active.env.ActiveEnv.move` — the same
-move the loop makes from the start — then the view is scored with the loop's detector and standardised by the
+move the loop makes from the start (the sim arm starts every move from the case's settled starting state, so a
+view does not depend on the path to it: ``plugins/envs/sim_arm.py``) — then the view is scored with the loop's detector and standardised by the
 run's :class:`~pico_lab.active.score_reference.ScoreReference` (per class and light), one image at a time as the
 loop scores it. A move that fails is recorded (the pose is not reachable from the start). The highest reachable
 score of a defective case and the lowest of a normal one are the ceiling of :mod:`pico_lab.active.ceiling` and

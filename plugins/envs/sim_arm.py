@@ -8,9 +8,16 @@ angles with ``mink`` (:class:`pico_lab.sim.ik.ArmIK`) and executes them with the
 actuators through physics until settled (:func:`pico_lab.sim.motion.drive_to`); its report carries
 the settle time and the final orientation / position error. Targets that IK cannot reach, that lie
 outside the actuator ranges, or that do not settle within tolerance are reported as failed moves and
-the arm returns to where it was: nothing is teleported during an episode. Only the case set-up (the
+the arm stays where it was: nothing is teleported during an episode. Only the case set-up (the
 object presented at its starting pose, as after a pick) places the arm directly, exactly as the data
 set renderer does.
+
+Every move starts from the case's settled starting state (as if the arm came back through the starting pose):
+the grasped object settles a little differently after each path (views of one pose reached start -> A -> B and
+start -> B differ by up to 140 grey levels at edges), so a path-dependent view would let a policy see images the
+pre-scan never scored. From the same state MuJoCo is deterministic, so the view at a pose is the same whatever
+the policy did before, and the pre-scan (:mod:`pico_lab.active.prescan`) scores exactly the images a policy
+sees (``tests/test_active_arm.py``).
 
 Candidate poses are the data set's capture views and the interpolations between neighbouring
 views, with tilts within three standard deviations of the training jitter.
@@ -89,6 +96,21 @@ class _Station:
     renderer: Any
     ik: Any
     sampler: Any
+
+
+def _physics_state(cell) -> np.ndarray:
+    """The cell's whole integration state (positions, velocities, actuation, warm start, time): what
+    :func:`_restore_physics` needs to continue exactly as from here."""
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.empty(mujoco.mj_stateSize(cell.model, spec))
+    mujoco.mj_getState(cell.model, cell.data, state, spec)
+    return state
+
+
+def _restore_physics(cell, state: np.ndarray) -> None:
+    """Put the cell back into ``state`` (from :func:`_physics_state`) and recompute what follows from it."""
+    mujoco.mj_setState(cell.model, cell.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+    mujoco.mj_forward(cell.model, cell.data)
 
 
 def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -174,7 +196,7 @@ class SimArmEnv(ActiveEnv):
         self._stations: dict[str, _Station] = {}
         self._poses: list[Pose] = []
         self._object = None  # the ObjectInstance of the current case
-        self._q: np.ndarray | None = None
+        self._start_state: np.ndarray | None = None  # the case's settled start: every move begins there
         self._station_now: _Station | None = None
         self._surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -571,9 +593,9 @@ class SimArmEnv(ActiveEnv):
         cell.data.ctrl[cell.index.arm_actuators] = q
         cell.data.ctrl[cell.index.gripper_actuator] = cell.cfg.gripper_ctrl
         self._station_now = station
-        self._q = q
         for _ in range(int(self.hold_seconds / cell.model.opt.timestep)):
             mujoco.mj_step(cell.model, cell.data)
+        self._start_state = _physics_state(cell)
         orientation, position = self._pose_error(case.initial_pose)
         if orientation > self.orientation_tolerance_deg or position > self.position_tolerance_mm:
             raise EnvError(
@@ -639,6 +661,8 @@ class SimArmEnv(ActiveEnv):
             return MoveReport(pose, False, f"unreachable: {err}", timings={"ik": time.perf_counter() - start})
         iterations = station.ik.iterations
         planned = time.perf_counter()
+        before = _physics_state(station.cell)
+        _restore_physics(station.cell, self._start_state)  # every move from the start: views independent of the path
         result = drive_to(station.cell, q, self.move_seconds, self.joint_tolerance, self.speed_tolerance)
         done = time.perf_counter()
         orientation, position = self._pose_error(pose)
@@ -665,9 +689,8 @@ class SimArmEnv(ActiveEnv):
             problems.append(f"position error {position:.1f} mm > {self.position_tolerance_mm:g}")
         if problems:
             report.ok, report.reason = False, "; ".join(problems)
-            drive_to(station.cell, self._q, self.move_seconds, self.joint_tolerance, self.speed_tolerance)  # go back
+            _restore_physics(station.cell, before)  # the arm stays at the pose it held
             return report
-        self._q = q
         return report
 
     @property
