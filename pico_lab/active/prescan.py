@@ -1,14 +1,14 @@
 """The pre-scan: every candidate pose of a case, reached by the loop's own move from the starting pose and
 scored once — the images a policy would see there, so the scores bound what any policy can find.
 
-For each case the environment is reset to the case (the starting view, as the loop starts) and, for every
-other candidate pose, reset again and moved there with :meth:`~pico_lab.active.env.ActiveEnv.move` — the same
-move the loop makes from the start (the sim arm starts every move from the case's settled starting state, so a
-view does not depend on the path to it: ``plugins/envs/sim_arm.py``) — then the view is scored with the loop's detector and standardised by the
-run's :class:`~pico_lab.active.score_reference.ScoreReference` (per class and light), one image at a time as the
-loop scores it. A move that fails is recorded (the pose is not reachable from the start). The highest reachable
-score of a defective case and the lowest of a normal one are the ceiling of :mod:`pico_lab.active.ceiling` and
-the score oracle's choices (``plugins/policies/oracle.py``).
+For each case the environment is reset to the case (the starting view, as the loop starts) and, for every other
+candidate pose, reset again and moved there with :meth:`~pico_lab.active.env.ActiveEnv.move` — the same move the
+loop makes from the start (the sim arm starts every move from the case's settled starting state, so a view does not
+depend on the path to it: ``plugins/envs/sim_arm.py``) — then the view is scored with the loop's detector and
+standardised by the run's :class:`~pico_lab.active.score_reference.ScoreReference` (per class and light), one image
+at a time as the loop scores it. A move that fails is recorded (the pose is not reachable from the start). The
+highest reachable score of a defective case and the lowest of a normal one are the ceiling of
+:mod:`pico_lab.active.ceiling` and the score oracle's choices (``plugins/policies/oracle.py``).
 
 Cost: one reset and one score per candidate pose per case (the start's reset serves the first move), i.e.
 ``len(candidates)`` scored images per case; :func:`prescan_cost` sums it.
