@@ -19,7 +19,7 @@ from pico_lab.bench.roofline_suite import (
     fraction_of,
     largest_linear,
 )
-from pico_lab.bench.timing import Repeats, time_until_settled, timing_columns
+from pico_lab.bench.timing import Repeats, time_interleaved, time_until_settled, timing_columns
 from pico_lab.errors import ConfigError
 
 
@@ -82,6 +82,23 @@ def test_time_until_settled_on_fake_timings(monkeypatch: pytest.MonkeyPatch) -> 
     calls: list[int] = []
     seconds = time_until_settled(lambda: calls.append(1), Repeats(3, 10, 0.05))
     assert seconds == pytest.approx([2.0, 1.0, 1.03, 1.01]) and len(calls) == 4
+
+
+def test_interleaved_rounds_alternate_the_reference_and_settle_on_the_measured_call(monkeypatch) -> None:
+    durations = iter([0.5, 2.0, 0.9, 1.0, 0.4, 1.01, 7.0])  # reference, fn, reference, fn, ...
+    clock = {"now": 0.0, "calls": 0}
+
+    def fake_clock() -> float:
+        clock["calls"] += 1
+        if clock["calls"] % 3 != 1:  # start, middle, end of a round: time passes after the first two
+            clock["now"] += next(durations)
+        return clock["now"]
+
+    order: list[str] = []
+    monkeypatch.setattr(timing.time, "perf_counter", fake_clock)
+    seconds, reference = time_interleaved(lambda: order.append("fn"), lambda: order.append("ref"), Repeats(2, 9, 0.05))
+    assert seconds == pytest.approx([2.0, 1.0, 1.01]) and reference == pytest.approx([0.5, 0.9, 0.4])
+    assert order == ["ref", "fn"] * 3
 
 
 def test_repeats_from_config_and_bad_values() -> None:

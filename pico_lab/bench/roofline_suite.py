@@ -10,8 +10,12 @@ products and convolutions, forward and backward; element-wise work counts 0), se
 (:mod:`pico_lab.bench.timing`).
 
 The reference is measured in the same run, same precision, same threads: the best of >= 5 warm ``torch.mm`` at the
-model's largest ``nn.Linear`` shape (its rows as the model calls it) and at 2048³; the higher of the two is the
-"dense GEMM rate". A fraction above 1 is an error (the count or the timing is wrong). Beside it, the theoretical peak
+model's largest ``nn.Linear`` shape (its rows as the model calls it) and at 2048³, and one 2048³ product before
+every timed round of a phase (:func:`~pico_lab.bench.timing.time_interleaved`); the best of all of them is the
+"dense GEMM rate" a phase is divided by. Interleaved because a shared host's rate wanders: on the 2-core AVX2 host
+2048³ products ran at 12–41 GFLOP/s within 40 s with nothing else of ours running, and a reference taken only at
+the start had made a training step look 1.05x faster than dense GEMM. A fraction above 1 is an error (the count or
+the timing is wrong). Beside it, the theoretical peak
 threads × FLOP/cycle × clock: FLOP/cycle from the CPU flags (fp32: AVX-512 64, AVX2 + FMA 32, AVX 16 per core;
 bf16: AMX 2048, AVX-512-BF16 128, else emulated at the fp32 figure), the clock from ``lscpu``'s max MHz where it
 says one, else ``/proc/cpuinfo``'s current "cpu MHz" — approximate (boost, throttling and a VM's reported clock
@@ -33,7 +37,7 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from pico_lab.bench import autocast, run_precision
-from pico_lab.bench.timing import Repeats, time_until_settled, timing_columns
+from pico_lab.bench.timing import Repeats, time_interleaved, time_until_settled, timing_columns
 from pico_lab.hardware import cpu_flags
 from pico_lab.registry import register
 
@@ -81,15 +85,24 @@ def largest_linear(model: nn.Module, fn: Callable[[], object]) -> tuple[int, int
     return max(shapes, key=lambda s: s[0] * s[1] * s[2])
 
 
-def gemm_rate(m: int, k: int, n: int, precision: str, rule: Repeats) -> tuple[float, list[float]]:
-    """(FLOP/s, seconds per round) of the best warm ``(m, k) @ (k, n)`` at ``precision``."""
+def gemm(m: int, k: int, n: int, precision: str) -> Callable[[], object]:
+    """One warm ``(m, k) @ (k, n)`` product at ``precision`` (its operands made once; the first call made here)."""
     dtype = torch.bfloat16 if precision == "bf16" else torch.float32
     generator = torch.Generator().manual_seed(0)
     a = torch.rand(m, k, generator=generator).to(dtype)
     b = torch.rand(k, n, generator=generator).to(dtype)
-    with torch.no_grad():
-        torch.mm(a, b)  # warm-up
-        seconds = time_until_settled(lambda: torch.mm(a, b), rule)
+
+    def product() -> object:
+        with torch.no_grad():
+            return torch.mm(a, b)
+
+    product()  # warm-up
+    return product
+
+
+def gemm_rate(m: int, k: int, n: int, precision: str, rule: Repeats) -> tuple[float, list[float]]:
+    """(FLOP/s, seconds per round) of the best warm ``(m, k) @ (k, n)`` at ``precision``."""
+    seconds = time_until_settled(gemm(m, k, n, precision), rule)
     return 2 * m * k * n / min(seconds), seconds
 
 
@@ -203,6 +216,8 @@ def roofline(cfg: DictConfig) -> list[dict]:
     mhz, clock_source = clock_mhz()
     context = {"suite": "roofline", "precision": precision, "threads": threads}
     square, square_seconds = gemm_rate(2048, 2048, 2048, precision, gemm_rule)
+    square_product, square_flops = gemm(2048, 2048, 2048, precision), 2 * 2048**3
+    best_gemm = square  # the best dense rate seen so far in this run: every phase's reference
     rows = [
         {
             **context,
@@ -229,7 +244,7 @@ def roofline(cfg: DictConfig) -> list[dict]:
         test_phase = list(phases.values())[-1][0]
         m, k, n = largest_linear(model, test_phase)
         shaped, shaped_seconds = gemm_rate(m, k, n, precision, gemm_rule)
-        reference = max(shaped, square)
+        best_gemm = max(best_gemm, shaped)
         rows.append(
             {
                 **context,
@@ -243,7 +258,8 @@ def roofline(cfg: DictConfig) -> list[dict]:
             if reads_cache:
                 fn()  # fills the feature cache: the counted call is then a cached one
             flops, operators = counted_and_profiled(fn, top)  # also the warm-up call
-            seconds = time_until_settled(fn, rule)
+            seconds, gemm_seconds = time_interleaved(fn, square_product, rule)
+            reference = best_gemm = max(best_gemm, square_flops / min(gemm_seconds))
             what = f"{name}: {phase}"
             fraction = fraction_of(flops, min(seconds), reference, what)
             row = {
@@ -260,4 +276,12 @@ def roofline(cfg: DictConfig) -> list[dict]:
                 row["top_ops"] = operators
             rows.append(row)
         model.release_feature_cache()
+    rows.append(
+        {
+            **context,
+            "name": f"dense GEMM ({precision}), best of every product of this run (the last phase's reference)",
+            "value": round(best_gemm / 1e9, 1),
+            "unit": "GFLOP/s",
+        }
+    )
     return rows

@@ -70,6 +70,24 @@ def time_until_settled(fn: Callable[[], object], rule: Repeats) -> list[float]:
     return seconds
 
 
+def time_interleaved(
+    fn: Callable[[], object], reference: Callable[[], object], rule: Repeats
+) -> tuple[list[float], list[float]]:
+    """Seconds of ``fn`` and of ``reference``, one call of each per round (``reference`` first), until ``rule``
+    settles on ``fn``'s rounds: both see the same stretch of a shared machine, so a ratio of their best rounds is
+    not skewed by a neighbour that was busy while only one of them ran."""
+    seconds: list[float] = []
+    reference_seconds: list[float] = []
+    while not seconds or not rule.settled(seconds):
+        start = time.perf_counter()
+        reference()
+        middle = time.perf_counter()
+        fn()
+        seconds.append(time.perf_counter() - middle)
+        reference_seconds.append(middle - start)
+    return seconds, reference_seconds
+
+
 def timing_columns(seconds: list[float], rule: Repeats) -> dict:
     """The context columns of a row timed by ``rule``: rounds taken and the spread of the last ones (%)."""
     return {"rounds": len(seconds), "spread_%": round(100 * spread(rule.last(seconds)), 1)}
