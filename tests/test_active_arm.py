@@ -98,6 +98,14 @@ def test_the_view_at_a_pose_does_not_depend_on_the_path_that_reached_it(env):
     assert np.array_equal(direct.image, via.image) and np.array_equal(direct.foreground, via.foreground)
 
 
+def test_capture_views_are_trained_poses_and_the_views_between_them_are_not():
+    env = SimArmEnv()  # capture views every 60 degrees, one interpolation per gap
+    env.setup(EnvContext(data={"sim": SIM}))
+    trained = sorted(p.angle_deg for p in env.candidates() if env.trained_pose(p))
+    between = sorted(p.angle_deg for p in env.candidates() if not env.trained_pose(p))
+    assert trained == sorted(float(v) for v in env.sim.views) and between == [a + 30.0 for a in trained]
+
+
 def test_a_defective_case_is_rebuilt_identically_and_its_mask_follows_the_pose(env):
     a = env.reset(_case(Pose(270.0), "NG"))
     b = env.reset(_case(Pose(270.0), "NG"))

@@ -143,6 +143,11 @@ class ActiveEnv(ABC):
     def candidates(self) -> list[Pose]:
         """Poses the loop may move to for the current case."""
 
+    def trained_pose(self, pose: Pose) -> bool:
+        """Whether training images show ``pose`` (a capture view of the data set), as opposed to a view between
+        them that no training image shows; reports split decisions by it. Default: every pose is a trained one."""
+        return True
+
     def coverage_model(self) -> CoverageModel:
         """The surface model of the current case (default: azimuth bins, no geometry)."""
         return AngularCoverage()

@@ -443,6 +443,7 @@ def run_active(cfg: DictConfig) -> dict:
     # requested cases runs the balanced part of those it made (recorded); one that makes none, or
     # cannot be set up, is recorded as failed and the run goes on with the others.
     cases, calibration_cases, env_status, notes = {}, {}, {}, []
+    trained_poses: dict[str, dict[str, bool]] = {}
     requested = int(settings.num_cases)
     calibration_settings = settings.calibration
     reference_settings(settings)  # a bad active.score_reference fails before cases or the model are made
@@ -478,6 +479,7 @@ def run_active(cfg: DictConfig) -> dict:
             )
             (out / f"calibration_cases_{name}.json").write_text(json.dumps(cal_payload, indent=1))
             cases[name] = env_cases
+            trained_poses[name] = {pose.key: env.trained_pose(pose) for pose in env.candidates()}
             (out / f"cases_{name}.json").write_text(json.dumps(payload, indent=1))
             short = payload["generator_stats"].get("short")
             env_status[name] = {"requested": requested, "cases": len(env_cases), "short": short}
@@ -539,8 +541,10 @@ def run_active(cfg: DictConfig) -> dict:
         notes=notes,
         prescans=prescans,
         ceiling_settings=ceiling,
+        trained_poses=trained_poses,
     )
     metrics["envs"] = env_status
+    metrics["trained_poses"] = trained_poses  # env -> pose key -> shown by training images (active_views.*)
     metrics["prescan"] = {name: prescan_cost(scans.values()).to_dict() for name, scans in prescans.items()}
     metrics["run"] = {
         "ckpt": _shown(ckpt, cfg),

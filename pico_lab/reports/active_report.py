@@ -4,8 +4,9 @@
 0..T moves with 95 % Wilson intervals, mean moves, mean U of the deciding view per step, failures, seconds
 per case; passive rows of other models (their threshold fixed the same way, on the calibration cases'
 starting views); notes under the table for environments that ran fewer cases than requested, or none.
-``active_kinds.{md,csv,tex}``: accuracy after 0 and T moves per hard-case kind. ``active_tests.{md,csv,tex}``:
-exact McNemar tests after T moves. ``active_long.csv``: the numbers unformatted.
+``active_kinds.{md,csv,tex}``: accuracy after 0 and T moves per hard-case kind. ``active_views.*``: accuracy after
+T moves by the deciding view, a capture view of the data set or a view between them that no training image shows.
+``active_tests.{md,csv,tex}``: exact McNemar tests after T moves. ``active_long.csv``: the numbers unformatted.
 With a pre-scan (:mod:`pico_lab.active.ceiling`): ``active_ceiling.{md,csv,tex}`` — per environment x policy
 after T moves accuracy, TPR, TNR, found / findable (efficiency), true negatives / clearable, the false-positive
 rate on the test's nuisance normals beside the calibration rate, pre-scan violations and the McNemar p-values
@@ -26,6 +27,7 @@ import pandas as pd
 
 from pico_lab.active.ceiling import CeilingSettings, EnvCeiling, GroupCeiling, Outcomes, ceilings
 from pico_lab.active.loop import CaseResult
+from pico_lab.active.poses import Pose
 from pico_lab.active.prescan import CasePrescan
 from pico_lab.metrics.closed_loop import compare, percent_with_interval, policy_summary, wilson_interval
 from pico_lab.reports.active_figures import accuracy_figure, case_strip, uncertainty_figure
@@ -105,6 +107,33 @@ def _kind_rows(results: dict[str, dict[str, list[CaseResult]]], max_moves: int) 
                     )
                 row["Moves"] = f"{summary['mean_moves']:.2f}"
                 rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _view_rows(
+    results: dict[str, dict[str, list[CaseResult]]], trained_poses: Mapping[str, Mapping[str, bool]], max_moves: int
+) -> pd.DataFrame:
+    """Accuracy after ``max_moves`` split by the deciding view: a capture view of the data set (training images show
+    it) or a view between them (no training image does). ``trained_poses``: env -> pose key -> trained."""
+    rows = []
+    for env, by_policy in results.items():
+        trained = trained_poses.get(env)
+        if not trained:
+            continue
+        for policy, cases in by_policy.items():
+            groups: dict[str, list[int]] = {"capture view": [], "in-between view": []}
+            for result in cases:
+                if len(result.decided_at) <= max_moves or not result.steps:
+                    continue
+                pose = Pose.from_dict(result.steps[result.decided_at[max_moves]].pose)
+                group = "capture view" if trained.get(pose.key, True) else "in-between view"
+                groups[group].append(result.correct()[max_moves])
+            for group, correct in groups.items():
+                n, right = len(correct), int(sum(correct))
+                low, high = wilson_interval(right, n)
+                rows.append({"Env": env, "Policy": policy, "Deciding view": group, "n": n,
+                             f"Acc@{max_moves} % [95% CI]": percent_with_interval(right / n if n else math.nan, low,
+                                                                                 high)})
     return pd.DataFrame(rows)
 
 
@@ -243,6 +272,7 @@ def write_report(
     notes: list[str] | None = None,
     prescans: Mapping[str, Mapping[str, CasePrescan]] | None = None,
     ceiling_settings: CeilingSettings | None = None,
+    trained_poses: Mapping[str, Mapping[str, bool]] | None = None,
 ) -> dict:
     """Write every table and figure into ``out``; returns the metrics dict (also ``metrics.json``).
 
@@ -250,7 +280,8 @@ def write_report(
     kind, thresholds per policy and budget). ``notes``: lines printed under the table of ``active.md``
     (environments that ran fewer cases than requested, or none), kept in ``metrics["notes"]``. ``prescans``:
     env -> case id -> :class:`~pico_lab.active.prescan.CasePrescan` (None: no pre-scan; the ceiling's
-    findable / clearable columns stay empty)."""
+    findable / clearable columns stay empty). ``trained_poses``: env -> pose key -> whether training images show
+    that pose (:meth:`~pico_lab.active.env.ActiveEnv.trained_pose`): ``active_views.*`` splits the decisions by it."""
     rows = _rows(results, extra, max_moves)
     written = write_table(_formatted(rows, max_moves), out, "active", caption)
     if notes:
@@ -259,6 +290,10 @@ def write_report(
     pd.DataFrame(rows).to_csv(out / "active_long.csv", index=False)
     kinds, tables = write_case_tables(out, results, max_moves)
     written += tables
+    views = _view_rows(results, trained_poses or {}, max_moves)
+    if not views.empty:
+        written += write_table(views, out, "active_views", f"Accuracy after {max_moves} moves by the deciding view: a "
+                               "capture view of the data set or one between them that no training image shows")
     found, tables = write_ceiling_tables(out, results, calibrations, prescans, max_moves, ceiling_settings)
     written += tables
     taus = {}
@@ -284,6 +319,7 @@ def write_report(
         "calibration": calibrations,
         "rows": [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()} for row in rows],
         "kinds": kinds.to_dict(orient="records"),
+        "views": views.to_dict(orient="records"),
         "files": sorted(str(p.relative_to(out)) for p in written),
         "notes": list(notes or []),
         "ceiling": {env: ceiling.to_dict() for env, ceiling in found.items()},

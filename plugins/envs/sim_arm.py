@@ -268,6 +268,11 @@ class SimArmEnv(ActiveEnv):
     def candidates(self) -> list[Pose]:
         return list(self._poses)
 
+    def trained_pose(self, pose: Pose) -> bool:
+        """A capture view of the data set (any tilt within the training jitter); the interpolated angles between
+        neighbouring views are shown by no training image."""
+        return any(abs((pose.angle_deg - float(v) + 180.0) % 360.0 - 180.0) < 1e-6 for v in self.sim.views)
+
     def _station(self, category: str) -> _Station:
         if category not in self._stations:
             from pico_lab.sim.cell import InspectionCell
