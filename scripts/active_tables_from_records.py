@@ -1,4 +1,5 @@
-"""Rebuild an active run's ``active_kinds.*`` and ``active_tests.*`` from its per-case records alone.
+"""Rebuild an active run's ``active_kinds.*``, ``active_tests.*`` and ``active_views.*`` from its per-case records
+(the views table also needs ``trained_poses`` of the run's ``metrics.json``; runs before it have none).
 
     python scripts/active_tables_from_records.py RUN_DIR [OUT_DIR]
 
@@ -9,6 +10,7 @@ other models come from their scores, which the records do not hold.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -24,7 +26,9 @@ def main(argv: list[str]) -> int:
     out = Path(argv[1]) if len(argv) == 2 else run
     results = read_results(run)
     max_moves = max(len(r.decisions) for cases in results.values() for rs in cases.values() for r in rs) - 1
-    _, written = write_case_tables(out, results, max_moves)
+    metrics = run / "metrics.json"
+    trained = json.loads(metrics.read_text()).get("trained_poses") if metrics.is_file() else None
+    _, written = write_case_tables(out, results, max_moves, trained)
     print("\n".join(str(path) for path in written))
     return 0
 

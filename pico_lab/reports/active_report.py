@@ -160,15 +160,22 @@ def _tests(results: dict[str, dict[str, list[CaseResult]]], max_moves: int) -> p
 
 
 def write_case_tables(
-    out: Path, results: dict[str, dict[str, list[CaseResult]]], max_moves: int
+    out: Path,
+    results: dict[str, dict[str, list[CaseResult]]],
+    max_moves: int,
+    trained_poses: Mapping[str, Mapping[str, bool]] | None = None,
 ) -> tuple[pd.DataFrame, list[Path]]:
-    """``active_kinds.*`` and ``active_tests.*``: what the per-case records alone determine (so they can be
-    rebuilt from a run's ``results.jsonl``, :func:`pico_lab.active.records.read_results`). Returns the kinds
-    table and the files written."""
+    """``active_kinds.*``, ``active_tests.*`` and (with ``trained_poses``, metrics.json's) ``active_views.*``: what the
+    per-case records determine (so they can be rebuilt from a run's ``results.jsonl``,
+    :func:`pico_lab.active.records.read_results`). Returns the kinds table and the files written."""
     written: list[Path] = []
     kinds = _kind_rows(results, max_moves)
     if not kinds.empty:
         written += write_table(kinds, out, "active_kinds", f"Accuracy per hard-case kind after 0 and {max_moves} moves")
+    views = _view_rows(results, trained_poses or {}, max_moves)
+    if not views.empty:
+        written += write_table(views, out, "active_views", f"Accuracy after {max_moves} moves by the deciding view: a "
+                               "capture view of the data set or one between them that no training image shows")
     tests = _tests(results, max_moves)
     if not tests.empty:
         written += write_table(tests, out, "active_tests", f"Paired exact McNemar tests after {max_moves} moves")
@@ -288,12 +295,9 @@ def write_report(
         with open(out / "active.md", "a") as handle:
             handle.write("\n" + "".join(f"- **Note** {note}\n" for note in notes))
     pd.DataFrame(rows).to_csv(out / "active_long.csv", index=False)
-    kinds, tables = write_case_tables(out, results, max_moves)
+    kinds, tables = write_case_tables(out, results, max_moves, trained_poses)
     written += tables
     views = _view_rows(results, trained_poses or {}, max_moves)
-    if not views.empty:
-        written += write_table(views, out, "active_views", f"Accuracy after {max_moves} moves by the deciding view: a "
-                               "capture view of the data set or one between them that no training image shows")
     found, tables = write_ceiling_tables(out, results, calibrations, prescans, max_moves, ceiling_settings)
     written += tables
     taus = {}
