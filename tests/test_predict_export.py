@@ -14,13 +14,8 @@ from pico_lab.models.loading import CheckpointError, load_module, read_checkpoin
 from pico_lab.tasks.export import export_onnx
 
 
-@pytest.fixture
-def toy_checkpoint(smoke_checkpoint):
-    return smoke_checkpoint  # one smoke run for the test session (tests/conftest.py)
-
-
 @pytest.mark.slow
-def test_predict_folder_skips_corrupt_file(cli, tmp_path, toy_checkpoint):
+def test_predict_folder_skips_corrupt_file(cli, tmp_path, smoke_checkpoint):
     images = tmp_path / "images"
     images.mkdir()
     rng = np.random.default_rng(0)
@@ -28,7 +23,7 @@ def test_predict_folder_skips_corrupt_file(cli, tmp_path, toy_checkpoint):
     cv2.imwrite(str(images / "grey.png"), (rng.random((40, 40)) * 255).astype(np.uint8))
     good = cv2.imencode(".png", (rng.random((32, 32, 3)) * 255).astype(np.uint8))[1].tobytes()
     (images / "broken.png").write_bytes(good[: len(good) // 3])
-    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
+    result = cli("task=predict", f"ckpt={smoke_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]
     assert "predicted 2 image(s) in 1 batch(es), skipped 1" in result.stdout
     (table,) = (tmp_path / "outputs").rglob("predictions.csv")
@@ -41,12 +36,14 @@ def test_predict_folder_skips_corrupt_file(cli, tmp_path, toy_checkpoint):
 
 
 @pytest.mark.slow
-def test_predict_bad_inputs_have_clear_messages(cli, tmp_path, toy_checkpoint):
+def test_predict_bad_inputs_have_clear_messages(cli, tmp_path, smoke_checkpoint):
     empty = tmp_path / "empty"
     empty.mkdir()
-    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={empty}", f"paths.root_dir={tmp_path}")
+    result = cli("task=predict", f"ckpt={smoke_checkpoint}", f"input={empty}", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0 and "no image files" in result.stderr
-    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={empty}", "model=pico", f"paths.root_dir={tmp_path}")
+    result = cli(
+        "task=predict", f"ckpt={smoke_checkpoint}", f"input={empty}", "model=pico", f"paths.root_dir={tmp_path}"
+    )
     assert result.returncode != 0 and "but the config asks for" in result.stderr
     junk = tmp_path / "junk.ckpt"
     junk.write_bytes(b"not a checkpoint")
@@ -54,8 +51,8 @@ def test_predict_bad_inputs_have_clear_messages(cli, tmp_path, toy_checkpoint):
     assert result.returncode != 0 and "is not a torch checkpoint" in result.stderr
 
 
-def test_checkpoint_cannot_instantiate_arbitrary_targets(tmp_path, toy_checkpoint):
-    checkpoint = read_checkpoint(toy_checkpoint)
+def test_checkpoint_cannot_instantiate_arbitrary_targets(tmp_path, smoke_checkpoint):
+    checkpoint = read_checkpoint(smoke_checkpoint)
     checkpoint["hyper_parameters"]["config"]["model"]["_target_"] = "os.system"
     evil = tmp_path / "evil.ckpt"
     torch.save(checkpoint, evil)
@@ -63,9 +60,9 @@ def test_checkpoint_cannot_instantiate_arbitrary_targets(tmp_path, toy_checkpoin
         load_module(evil)
 
 
-def test_onnx_export_reproduces_the_anomaly_map(tmp_path, toy_checkpoint):
+def test_onnx_export_reproduces_the_anomaly_map(tmp_path, smoke_checkpoint):
     path = tmp_path / "model.onnx"
-    wrapper, example = export_onnx(toy_checkpoint, path)
+    wrapper, example = export_onnx(smoke_checkpoint, path)
     with torch.no_grad():
         expected = wrapper(example)[0].numpy()
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
@@ -75,7 +72,7 @@ def test_onnx_export_reproduces_the_anomaly_map(tmp_path, toy_checkpoint):
 
 
 @pytest.mark.slow
-def test_predict_lists_every_skipped_file_and_never_collides_names(cli, tmp_path, toy_checkpoint):
+def test_predict_lists_every_skipped_file_and_never_collides_names(cli, tmp_path, smoke_checkpoint):
     images = tmp_path / "mixed"
     images.mkdir()
     rng = np.random.default_rng(1)
@@ -86,7 +83,7 @@ def test_predict_lists_every_skipped_file_and_never_collides_names(cli, tmp_path
     (images / "notes.txt").write_text("not an image")
     good = cv2.imencode(".png", picture)[1].tobytes()
     (images / "broken.png").write_bytes(good[: len(good) // 3])
-    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
+    result = cli("task=predict", f"ckpt={smoke_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]
     assert "predicted 3 image(s) in 1 batch(es), skipped 2" in result.stdout
     (table,) = tmp_path.rglob("predictions.csv")
@@ -98,7 +95,7 @@ def test_predict_lists_every_skipped_file_and_never_collides_names(cli, tmp_path
 
 
 @pytest.mark.slow
-def test_predict_overlay_has_colour_bar_and_caption_on_one_scale(cli, tmp_path, toy_checkpoint):
+def test_predict_overlay_has_colour_bar_and_caption_on_one_scale(cli, tmp_path, smoke_checkpoint):
     from pico_lab.tasks.predict import colour_scale
 
     low, high = colour_scale(threshold=0.4, maps=[np.array([0.1, 0.9]), np.array([0.3])])
@@ -107,7 +104,7 @@ def test_predict_overlay_has_colour_bar_and_caption_on_one_scale(cli, tmp_path, 
     images = tmp_path / "one"
     images.mkdir()
     cv2.imwrite(str(images / "a.png"), (np.random.default_rng(2).random((50, 60, 3)) * 255).astype(np.uint8))
-    result = cli("task=predict", f"ckpt={toy_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
+    result = cli("task=predict", f"ckpt={smoke_checkpoint}", f"input={images}", f"paths.root_dir={tmp_path}")
     assert result.returncode == 0, result.stderr[-3000:]
     (overlay,) = tmp_path.rglob("overlays/a.png.png")
     picture = cv2.imread(str(overlay))
@@ -116,11 +113,11 @@ def test_predict_overlay_has_colour_bar_and_caption_on_one_scale(cli, tmp_path, 
     assert caption.std() > 0, "a caption is drawn (score, threshold, decision)"
 
 
-def test_onnx_carries_threshold_input_range_and_named_dims(tmp_path, toy_checkpoint):
+def test_onnx_carries_threshold_input_range_and_named_dims(tmp_path, smoke_checkpoint):
     import onnx
 
     path = tmp_path / "model.onnx"
-    export_onnx(toy_checkpoint, path)
+    export_onnx(smoke_checkpoint, path)
     model = onnx.load(str(path))
     meta = {p.key: p.value for p in model.metadata_props}
     assert {"image_threshold", "input_range", "input_size", "map_size", "model"} <= set(meta)

@@ -8,11 +8,6 @@ import pandas as pd
 import pytest
 
 
-@pytest.fixture
-def checkpoint(smoke_checkpoint):
-    return smoke_checkpoint  # one smoke run for the test session (tests/conftest.py)
-
-
 def _test_run(cli, root, ckpt, *extra):
     result = cli("+experiment=smoke", "task=test", f"ckpt={ckpt}", f"paths.root_dir={root}", *extra)
     assert result.returncode == 0, result.stderr[-3000:]
@@ -21,9 +16,9 @@ def _test_run(cli, root, ckpt, *extra):
 
 
 @pytest.mark.slow
-def test_ddp_test_metrics_equal_single_process(cli, tmp_path, checkpoint):
-    _, single = _test_run(cli, tmp_path / "single", checkpoint)
-    result, ddp = _test_run(cli, tmp_path / "ddp", checkpoint, "trainer=ddp", "trainer.accelerator=cpu")
+def test_ddp_test_metrics_equal_single_process(cli, tmp_path, smoke_checkpoint):
+    _, single = _test_run(cli, tmp_path / "single", smoke_checkpoint)
+    result, ddp = _test_run(cli, tmp_path / "ddp", smoke_checkpoint, "trainer=ddp", "trainer.accelerator=cpu")
     assert "merged 2 prediction shards (0 duplicate images dropped)" in result.stdout + result.stderr
     a, b = (json.loads((d / "metrics.json").read_text()) for d in (single, ddp))
     assert a["mean"] == b["mean"] and a["per_class"] == b["per_class"] and a["num_images"] == b["num_images"]

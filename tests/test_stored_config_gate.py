@@ -60,14 +60,9 @@ def interpolation_payload(marker: Path) -> str:
 PAYLOADS = {"walk": walk_payload, "interpolation": interpolation_payload}
 
 
-@pytest.fixture
-def smoke_ckpt(smoke_checkpoint: Path) -> Path:
-    return smoke_checkpoint  # one smoke run for the test session (tests/conftest.py)
-
-
-def tampered(smoke_ckpt: Path, tmp_path: Path, part: str, key: str, value) -> Path:
+def tampered(smoke_checkpoint: Path, tmp_path: Path, part: str, key: str, value) -> Path:
     """A copy of the real checkpoint with ``hyper_parameters.config.<part>.<key> = value``."""
-    checkpoint = read_checkpoint(smoke_ckpt)
+    checkpoint = read_checkpoint(smoke_checkpoint)
     checkpoint["hyper_parameters"]["config"][part][key] = value
     path = tmp_path / "tampered.ckpt"
     torch.save(checkpoint, path)
@@ -93,39 +88,39 @@ def live_payloads(tmp_path_factory) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("where", ["nested", "partial_args"])
-def test_a_prefix_walk_in_the_model_is_refused(smoke_ckpt, tmp_path, where):
-    assert load_module(smoke_ckpt).model is not None  # the untampered checkpoint loads
+def test_a_prefix_walk_in_the_model_is_refused(smoke_checkpoint, tmp_path, where):
+    assert load_module(smoke_checkpoint).model is not None  # the untampered checkpoint loads
     marker = tmp_path / "marker"
     value = walk_payload(marker)
     if where == "partial_args":  # hidden in the positional arguments of a registered stage
         value = {"_target_": "pico_lab.models.stages.IdentityStage", "_partial_": True, "_args_": [value]}
-    evil = tampered(smoke_ckpt, tmp_path, "model", "photometric", value)
+    evil = tampered(smoke_checkpoint, tmp_path, "model", "photometric", value)
     with pytest.raises(CheckpointError) as info:
         load_module(evil)
     assert_refused(str(info.value), f"{WALK}torch.load", evil, marker)
 
 
-def test_an_interpolation_in_the_model_is_refused(smoke_ckpt, tmp_path):
+def test_an_interpolation_in_the_model_is_refused(smoke_checkpoint, tmp_path):
     marker = tmp_path / "marker"
-    evil = tampered(smoke_ckpt, tmp_path, "model", "photometric", interpolation_payload(marker))
+    evil = tampered(smoke_checkpoint, tmp_path, "model", "photometric", interpolation_payload(marker))
     with pytest.raises(CheckpointError) as info:
         load_module(evil)
     assert_refused(str(info.value), "torch.load", evil, marker)
 
 
-def test_a_target_that_is_not_a_string_is_refused(smoke_ckpt, tmp_path):
-    evil = tampered(smoke_ckpt, tmp_path, "model", "photometric", {"_target_": ["torch.load"]})
+def test_a_target_that_is_not_a_string_is_refused(smoke_checkpoint, tmp_path):
+    evil = tampered(smoke_checkpoint, tmp_path, "model", "photometric", {"_target_": ["torch.load"]})
     with pytest.raises(CheckpointError, match=r"photometric\._target_ is a list"):
         load_module(evil)
 
 
 @pytest.mark.parametrize("payload", sorted(PAYLOADS))
-def test_the_active_tasks_data_config_is_refused(smoke_ckpt, tmp_path, payload):
+def test_the_active_tasks_data_config_is_refused(smoke_checkpoint, tmp_path, payload):
     """``+experiment=active ckpt=...`` builds the checkpoint's data config (and its environments read it)."""
     from pico_lab.active import experiment
 
     marker = tmp_path / "marker"
-    evil = tampered(smoke_ckpt, tmp_path, "data", "augment", PAYLOADS[payload](marker))
+    evil = tampered(smoke_checkpoint, tmp_path, "data", "augment", PAYLOADS[payload](marker))
     with pytest.raises(ConfigError) as info:
         experiment.validation_records(experiment.data_config(OmegaConf.create({"ckpt": str(evil)})))
     assert_refused(str(info.value), "torch.load", evil, marker)
@@ -147,11 +142,11 @@ def test_task_report_refuses_a_tampered_sweep_file(tmp_path, payload):
 
 
 @pytest.mark.slow
-def test_task_predict_refuses_a_tampered_checkpoint_in_one_line(cli, smoke_ckpt, tmp_path):
+def test_task_predict_refuses_a_tampered_checkpoint_in_one_line(cli, smoke_checkpoint, tmp_path):
     marker, images = tmp_path / "marker", tmp_path / "images"
     images.mkdir()
     cv2.imwrite(str(images / "a.png"), np.full((32, 32, 3), 128, np.uint8))
-    evil = tampered(smoke_ckpt, tmp_path, "model", "photometric", walk_payload(marker))
+    evil = tampered(smoke_checkpoint, tmp_path, "model", "photometric", walk_payload(marker))
     result = cli("task=predict", f"ckpt={evil}", f"input={images}", f"paths.root_dir={tmp_path}")
     assert result.returncode != 0 and "Traceback" not in result.stderr
     last = result.stderr.strip().splitlines()[-1]
@@ -160,11 +155,11 @@ def test_task_predict_refuses_a_tampered_checkpoint_in_one_line(cli, smoke_ckpt,
 
 
 @pytest.mark.parametrize("payload", sorted(PAYLOADS))
-def test_task_export_refuses_a_tampered_checkpoint(smoke_ckpt, tmp_path, payload):
+def test_task_export_refuses_a_tampered_checkpoint(smoke_checkpoint, tmp_path, payload):
     from pico_lab.tasks.export import export
 
     marker, out = tmp_path / "marker", tmp_path / "out"
-    evil = tampered(smoke_ckpt, tmp_path, "model", "photometric", PAYLOADS[payload](marker))
+    evil = tampered(smoke_checkpoint, tmp_path, "model", "photometric", PAYLOADS[payload](marker))
     with pytest.raises(ConfigError) as info:
         export(OmegaConf.create({"ckpt": str(evil), "paths": {"output_dir": str(out)}}))
     assert_refused(str(info.value), "torch.load", evil, marker)
