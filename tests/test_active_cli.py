@@ -76,6 +76,7 @@ def test_one_command_writes_the_table_both_figures_and_strips(run):
         "active.tex",
         "active_tests.md",
         "active_kinds.md",
+        "active_views.md",
         "fig6a_uncertainty.png",
         "fig6b_accuracy.png",
         "calibration.json",
@@ -95,6 +96,11 @@ def test_one_command_writes_the_table_both_figures_and_strips(run):
     assert {(r["policy"], r["protocol"], r["uncertainty"]) for r in metrics["rows"] if r["env"] == "sim_arm"} >= {
         ("paper", "paper", "eq7"), ("paper_map", "paper", "map"), ("evidence_seeking", "evidence", "map")}
     assert metrics["run"]["commit"] and metrics["run"]["wall_seconds"] > 0
+    # capture views 0/120/240 are trained poses, the interpolated 60/180/300 are not; replay shows only trained ones
+    assert set(metrics["trained_poses"]["sim_arm"].values()) == {True, False}
+    assert all(metrics["trained_poses"]["replay"].values())
+    sim_arm_views = {r["Deciding view"] for r in metrics["views"] if r["Env"] == "sim_arm"}
+    assert sim_arm_views == {"capture view", "in-between view"}
     assert "no ckpt given" in result.stdout  # the default model was trained first
 
 
