@@ -28,7 +28,7 @@ def main(argv: list[str]) -> int:
     max_moves = max(len(r.decisions) for cases in results.values() for rs in cases.values() for r in rs) - 1
     metrics = run / "metrics.json"
     trained = json.loads(metrics.read_text()).get("trained_poses") if metrics.is_file() else None
-    _, written = write_case_tables(out, results, max_moves, trained)
+    _, _, written = write_case_tables(out, results, max_moves, trained)
     print("\n".join(str(path) for path in written))
     return 0
 

@@ -164,10 +164,10 @@ def write_case_tables(
     results: dict[str, dict[str, list[CaseResult]]],
     max_moves: int,
     trained_poses: Mapping[str, Mapping[str, bool]] | None = None,
-) -> tuple[pd.DataFrame, list[Path]]:
+) -> tuple[pd.DataFrame, pd.DataFrame, list[Path]]:
     """``active_kinds.*``, ``active_tests.*`` and (with ``trained_poses``, metrics.json's) ``active_views.*``: what the
     per-case records determine (so they can be rebuilt from a run's ``results.jsonl``,
-    :func:`pico_lab.active.records.read_results`). Returns the kinds table and the files written."""
+    :func:`pico_lab.active.records.read_results`). Returns the kinds and views tables and the files written."""
     written: list[Path] = []
     kinds = _kind_rows(results, max_moves)
     if not kinds.empty:
@@ -179,7 +179,7 @@ def write_case_tables(
     tests = _tests(results, max_moves)
     if not tests.empty:
         written += write_table(tests, out, "active_tests", f"Paired exact McNemar tests after {max_moves} moves")
-    return kinds, written
+    return kinds, views, written
 
 
 def _pct(value: float | None) -> str:
@@ -295,9 +295,8 @@ def write_report(
         with open(out / "active.md", "a") as handle:
             handle.write("\n" + "".join(f"- **Note** {note}\n" for note in notes))
     pd.DataFrame(rows).to_csv(out / "active_long.csv", index=False)
-    kinds, tables = write_case_tables(out, results, max_moves, trained_poses)
+    kinds, views, tables = write_case_tables(out, results, max_moves, trained_poses)
     written += tables
-    views = _view_rows(results, trained_poses or {}, max_moves)
     found, tables = write_ceiling_tables(out, results, calibrations, prescans, max_moves, ceiling_settings)
     written += tables
     taus = {}
