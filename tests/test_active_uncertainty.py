@@ -72,10 +72,12 @@ def test_the_default_reduction_is_fixed_and_committed_auto_configs_still_read(tm
 
     cfg = compose_config(["+experiment=active", f"paths.output_dir={tmp_path}"])
     assert cfg.active.uncertainty.reduction == REDUCTION_DEFAULT == "top"
-    # the committed runs (their calibration.json is tracked; their .hydra/ is not) were made with the former rule,
-    # their configs saying ``auto``: that value still resolves, to the fixed default
+    # the committed runs (their calibration.json is tracked; their .hydra/ is not): those made with the former rule
+    # say "max AUROC" and their configs ``auto``, which still resolves, to the fixed default; later ones record the
+    # configured reduction, the default
     committed = Path(__file__).resolve().parents[1] / "outputs" / "reference" / "active"
-    rules = {env["reduction"]["rule"].split(" of ")[0] for p in sorted(committed.glob("*/calibration.json"))
-             for env in json.loads(p.read_text()).values()}
-    assert rules == {"max AUROC"}, rules
+    reductions = [env["reduction"] for p in sorted(committed.glob("*/calibration.json"))
+                  for env in json.loads(p.read_text()).values()]
+    assert {r["rule"].split(" of ")[0] for r in reductions} <= {"max AUROC", "configured"}, reductions
+    assert all(r["chosen"] == REDUCTION_DEFAULT for r in reductions if r["rule"] == "configured"), reductions
     assert resolve_reduction("auto")["chosen"] == REDUCTION_DEFAULT

@@ -19,13 +19,19 @@ def _single_run_experiments() -> list[str]:
     ``active``, have their own tests with tiny overrides)."""
     options = {o: load_option("experiment", o) for o in group_options("experiment")}
 
-    def sweeps(option: str) -> bool:  # its own sweeper, or one from an experiment it extends (a defaults entry)
+    def extends(option: str) -> list[str]:  # the experiments it builds on (its defaults entries)
         path = Path(__file__).resolve().parents[1] / "conf" / "experiment" / f"{option}.yaml"
         defaults = OmegaConf.load(path).get("defaults", []) if path.is_file() else []
-        extends = [d for d in defaults if isinstance(d, str) and d in options]
-        return "sweeper" in str(options[option].get("hydra", {})) or any(sweeps(d) for d in extends)
+        return [d for d in defaults if isinstance(d, str) and d in options]
 
-    return [o for o, c in options.items() if not sweeps(o) and c.get("task", "train") == "train"]
+    def sweeps(option: str) -> bool:  # its own sweeper, or one from an experiment it extends
+        return "sweeper" in str(options[option].get("hydra", {})) or any(sweeps(d) for d in extends(option))
+
+    def task(option: str) -> str:  # its own task, else that of an experiment it extends (e.g. active_unseen_light)
+        own = options[option].get("task")
+        return own or next((task(d) for d in extends(option) if task(d) != "train"), "train")
+
+    return [o for o in options if not sweeps(o) and task(o) == "train"]
 
 
 def _run_dirs(root: Path, kind: str) -> list[Path]:
