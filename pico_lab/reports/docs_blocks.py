@@ -330,7 +330,8 @@ for _run in ACTIVE_RUNS[:2]:
     )
 
 
-# The new design's runs (the cell's own lights, pre-scan ceiling): what each policy found of what it could find.
+# The new design's runs (the cell's own lights, pre-scan ceiling): what each policy found of what it could find
+# (the per-kind, per-type and per-view tables stay in each run's folder, linked from the page).
 CELL_RUNS = ("cell_patchcore_seed0",)
 OUTCOMES = ["n", "Acc@3 %", "TPR %", "TNR %", "Found / findable", "Efficiency %", "TN / clearable"]
 
@@ -343,20 +344,6 @@ for _run in CELL_RUNS:
             keep=_sim_arm,
         )
     )
-    block(f"active/{_run}/kinds")(
-        copy_csv(f"active/{_run}/active_ceiling_kinds.csv", ["Policy", "Kind", *OUTCOMES],
-                 keep=lambda row: _sim_arm(row) and row["Policy"] in ACTIVE_KIND_POLICIES + ("oracle",))
-    )
-    block(f"active/{_run}/types")(
-        copy_csv(f"active/{_run}/active_defect_types.csv", ["Policy", "Defect type", "n", "Acc@3 %", "TPR %",
-                                                            "Found / findable", "Efficiency %"],
-                 keep=lambda row: _sim_arm(row) and row["Policy"] in ("passive", "evidence_seeking", "oracle"))
-    )
-    block(f"active/{_run}/views")(
-        copy_csv(f"active/{_run}/active_views.csv", ["Policy", "Deciding view", "n", "Acc@3 % [95% CI]"],
-                 keep=_sim_arm)
-    )
-    block(f"active/{_run}/tests")(copy_csv(f"active/{_run}/active_tests.csv", keep=_sim_arm))
 
 
 # ---------------------------------------------------------------- budget, defaults, main jobs

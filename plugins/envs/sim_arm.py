@@ -637,21 +637,13 @@ class SimArmEnv(ActiveEnv):
             q = self._solve(station, pose)
         except (IKError, ValueError) as err:
             raise EnvError(f"sim_arm: pose {pose.label()} unreachable: {err}") from err
-        saved = (
-            cell.data.qpos.copy(),
-            cell.data.qvel.copy(),
-            cell.data.ctrl.copy(),
-            cell.data.act.copy(),
-            cell.data.time,
-        )
+        saved = _physics_state(cell)
         try:
             cell.set_arm_qpos(q)
             image = station.renderer.rgb()
             defect, foreground = self._masks(station)
         finally:
-            cell.data.qpos[:], cell.data.qvel[:], cell.data.ctrl[:], cell.data.act[:] = saved[:4]
-            cell.data.time = saved[4]
-            mujoco.mj_forward(cell.model, cell.data)
+            _restore_physics(cell, saved)
         return Observation(pose, image, self.case.rig, defect if self.case.label else defect & False, foreground)
 
     def _move(self, pose: Pose) -> MoveReport:
