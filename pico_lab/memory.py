@@ -1,14 +1,39 @@
-"""Handing memory back between the phases of a run (training -> testing), so a phase's peak does not
-stack on what the previous one no longer needs."""
+"""Handing memory back to the OS: large freed tensors at once (glibc's mmap threshold pinned), and between the
+phases of a run (training -> testing), so a phase's peak does not stack on what the previous one no longer needs."""
 
 from __future__ import annotations
 
 import ctypes
 import gc
+import os
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the cache imports this module; it needs no Lightning
     import lightning as L
+
+
+#: glibc's ``mallopt`` parameter number of the mmap threshold (``malloc.h``).
+M_MMAP_THRESHOLD = -3
+#: The pinned threshold: every allocation of 1 MiB or more is its own mapping, returned to the OS when freed.
+MMAP_THRESHOLD_BYTES = 1 << 20
+
+
+def pin_mmap_threshold(size: int = MMAP_THRESHOLD_BYTES) -> bool:
+    """Fix glibc's mmap threshold at ``size`` bytes; whether it took effect (False off glibc, or where the user set
+    ``MALLOC_MMAP_THRESHOLD_``, which glibc applied at start-up and which wins).
+
+    glibc raises the threshold dynamically to the largest mapping freed so far (up to 32 MiB), after which
+    activation-sized tensors (6–24 MiB in a PiCo training step) come from the heap, whose freed holes are
+    neither reused in order nor returned: the main job's training step then held ≈ 3.1 GiB instead of the
+    ≈ 2.2 GiB it uses (8 steps, fp32), at no measurable cost in step time (page faults of the fresh mappings;
+    ``docs/performance.md``). Anomalib's coreset loop grew the heap past 24 GiB the same way.
+    """
+    if os.environ.get("MALLOC_MMAP_THRESHOLD_"):
+        return False
+    try:
+        return bool(ctypes.CDLL("libc.so.6").mallopt(M_MMAP_THRESHOLD, int(size)))
+    except (OSError, AttributeError):  # not glibc
+        return False
 
 
 def return_freed_memory() -> None:

@@ -1,7 +1,11 @@
-"""Memory handed back between phases: no predictions file stays mapped, no optimiser state into testing."""
+"""Memory handed back: large freed blocks at once (the pinned mmap threshold), and between phases: no predictions
+file stays mapped, no optimiser state into testing."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -11,7 +15,7 @@ from torch import nn
 
 from pico_lab.evaluation.evaluate import evaluate_defect_types, evaluate_predictions
 from pico_lab.evaluation.predictions import Predictions, PredictionWriter, load_predictions
-from pico_lab.memory import release_training_state
+from pico_lab.memory import pin_mmap_threshold, release_training_state
 from pico_lab.models.attention import Mlp, _linear_attention, linear_attention
 from tests.test_evaluator import _outputs
 
@@ -123,3 +127,48 @@ def test_linear_attention_keeps_only_its_inputs_for_backward() -> None:
     kept = _saved_activation_bytes(lambda: linear_attention(*fresh, eps=1e-6), nn.Module())
     kept_plain = _saved_activation_bytes(lambda: _linear_attention(*fresh, eps=1e-6), nn.Module())
     assert kept == 3 * qkv[0].numel() * 4 < kept_plain  # q, k, v (fp32 here) and nothing else
+
+
+# A child process (its allocator state is its own): raise glibc's dynamic threshold with one freed 8 MiB block,
+# allocate 80 blocks of 6 MiB (a training step's activations), each followed by a small block that stays (the
+# step's small tensors), free the large ones, print the resident MiB that stayed.
+CHILD = """
+import ctypes, sys
+libc = ctypes.CDLL("libc.so.6")
+libc.malloc.restype = ctypes.c_void_p
+libc.malloc.argtypes = [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+def rss():
+    return int(next(l for l in open("/proc/self/status") if l.startswith("VmRSS")).split()[1]) // 1024
+if sys.argv[1] == "pinned":
+    from pico_lab.memory import pin_mmap_threshold  # (imported only here: its imports leave the heap elsewhere)
+    assert pin_mmap_threshold()
+libc.free(libc.malloc(8 << 20))
+before = rss()
+blocks, small = [], []
+for _ in range(80):
+    blocks.append(libc.malloc(6 << 20))
+    ctypes.memset(blocks[-1], 1, 6 << 20)
+    small.append(libc.malloc(1024))
+for b in blocks:
+    libc.free(b)
+print(rss() - before)
+"""
+
+
+def _kept_mib(mode: str) -> int:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    out = subprocess.run([sys.executable, "-c", CHILD, mode], capture_output=True, text=True, env=env, check=True)
+    return int(out.stdout.strip())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or not os.path.exists("/proc/self/status"),
+                    reason="glibc and /proc only")
+def test_a_pinned_threshold_returns_freed_blocks_that_the_dynamic_one_keeps():
+    assert _kept_mib("dynamic") > 300  # the control: glibc's default keeps the freed heap blocks resident
+    assert _kept_mib("pinned") < 50
+
+
+def test_a_threshold_the_user_set_wins(monkeypatch):
+    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "65536")
+    assert pin_mmap_threshold() is False

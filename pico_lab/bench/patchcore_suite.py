@@ -5,13 +5,14 @@ the cost depends only on the patch and bank counts), the side-by-side configurat
 ``outputs/reference/patchcore_vs_anomalib/``: EfficientNet-Lite0 stride 8 + 16 in fp32 for both, coreset
 ratio 0.1, 9 re-weighting neighbours. Each model is fitted and run in turn (interleaved rounds: at least
 3 (a median), until every model's last fits agree within ``bench.spread``, at most ``bench.rounds``); the
-median is reported; glibc's mmap threshold is pinned first (:func:`pin_mmap_threshold`).
+median is reported; glibc's mmap threshold is pinned first (:func:`pico_lab.memory.pin_mmap_threshold`:
+without it anomalib's coreset loop, an N x d temporary per centre between small tensors, grew the heap past
+24 GiB in some runs).
 anomalib's rows need the ``bench`` extra.
 """
 
 from __future__ import annotations
 
-import ctypes
 import statistics
 import time
 
@@ -21,6 +22,7 @@ from omegaconf import DictConfig
 from baselines.anomalib.dinomaly import INSTALL_HINT, anomalib_available
 from pico_lab.bench import rate
 from pico_lab.bench.timing import Repeats, timing_columns
+from pico_lab.memory import pin_mmap_threshold
 from pico_lab.registry import register
 
 #: Our model in the side-by-side configuration (conf/model/patchcore.yaml with these overrides).
@@ -32,20 +34,6 @@ OURS = [
     "model.feature_groups=[[0],[1]]",
     "model.embed_dim=null",
 ]
-
-
-def pin_mmap_threshold(size: int = 1 << 20) -> bool:
-    """Fix glibc's mmap threshold (``mallopt(M_MMAP_THRESHOLD)``): large temporaries are then mmapped and returned.
-
-    With glibc's dynamic threshold, anomalib's coreset loop (an N x d temporary per centre, 25 MB here, between small
-    tensors) grew the heap past this machine's 24 GiB in some runs (a whole bench run and 6 of 7 two-suite runs;
-    alone it peaked at 1.4 GiB). Pinned, runs stay near 1.4 GiB; large temporaries then cost page faults in both
-    models. Returns whether it took effect (False off glibc).
-    """
-    try:
-        return bool(ctypes.CDLL("libc.so.6").mallopt(-3, int(size)))  # M_MMAP_THRESHOLD = -3
-    except (OSError, AttributeError):
-        return False
 
 
 def _images(count: int, seed: int) -> list[dict]:
