@@ -24,9 +24,10 @@ def pin_mmap_threshold(size: int = MMAP_THRESHOLD_BYTES) -> bool:
 
     glibc raises the threshold dynamically to the largest mapping freed so far (up to 32 MiB), after which
     activation-sized tensors (6–24 MiB in a PiCo training step) come from the heap, whose freed holes are
-    neither reused in order nor returned: the main job's training step then held ≈ 3.1 GiB instead of the
-    ≈ 2.2 GiB it uses (8 steps, fp32), at no measurable cost in step time (page faults of the fresh mappings;
-    ``docs/performance.md``). Anomalib's coreset loop grew the heap past 24 GiB the same way.
+    neither reused in order nor returned: 8 training steps of the main job's PiCo (fp32) peaked at 3,069–3,091 MiB
+    with the dynamic threshold and 2,197–2,204 MiB pinned, step times within this host's noise (the fresh
+    mappings' page faults; ``outputs/reference/profiles/mmap_threshold_ab.txt``). Anomalib's coreset loop grew
+    the heap past 24 GiB the same way.
     """
     if os.environ.get("MALLOC_MMAP_THRESHOLD_"):
         return False
