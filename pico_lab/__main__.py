@@ -104,7 +104,6 @@ def _in_sweep() -> bool:
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     from pico_lab.hardware import log_precision
-    from pico_lab.memory import pin_mmap_threshold
     from pico_lab.progress import log_above_progress_bars, metric_summary, quiet_third_party
     from pico_lab.provenance import machine_line
 
@@ -145,8 +144,6 @@ def main(cfg: DictConfig):
             log.info("data in %s, outputs in %s (PICO_LAB_HOME or the checkout; paths.root_dir overrides)",
                      cfg.paths.data_dir, cfg.paths.outputs_dir)
             log.info("%s", machine_line())
-            if not pin_mmap_threshold():
-                log.info("memory: glibc's mmap threshold not pinned (not glibc, or MALLOC_MMAP_THRESHOLD_ set)")
             log_precision(cfg)
         result = task(cfg)
     except runs.RunInUse as err:  # another process's folder: left as that process has it

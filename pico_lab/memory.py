@@ -1,5 +1,6 @@
-"""Handing memory back to the OS: large freed tensors at once (glibc's mmap threshold pinned), and between the
-phases of a run (training -> testing), so a phase's peak does not stack on what the previous one no longer needs."""
+"""Handing memory back to the OS: large freed tensors at once (glibc's mmap threshold pinned, where asked), and
+between the phases of a run (training -> testing), so a phase's peak does not stack on what the previous one no
+longer needs."""
 
 from __future__ import annotations
 
@@ -23,11 +24,11 @@ def pin_mmap_threshold(size: int = MMAP_THRESHOLD_BYTES) -> bool:
     ``MALLOC_MMAP_THRESHOLD_``, which glibc applied at start-up and which wins).
 
     glibc raises the threshold dynamically to the largest mapping freed so far (up to 32 MiB), after which
-    activation-sized tensors (6–24 MiB in a PiCo training step) come from the heap, whose freed holes are
-    neither reused in order nor returned: 8 training steps of the main job's PiCo (fp32) peaked at 3,069–3,091 MiB
-    with the dynamic threshold and 2,197–2,204 MiB pinned, step times within this host's noise (the fresh
-    mappings' page faults; ``outputs/reference/profiles/mmap_threshold_ab.txt``). Anomalib's coreset loop grew
-    the heap past 24 GiB the same way.
+    activation-sized tensors (6–24 MiB in a PiCo training step) come from the heap, whose freed holes stay
+    resident: 8 cached training steps of the main job's PiCo (fp32) peaked at ≈ 3.0 GiB dynamic and ≈ 2.15 GiB
+    pinned, but each step took ≈ 20 % longer pinned on a steady host (the fresh mappings' page faults;
+    ``outputs/reference/profiles/mmap_threshold_ab.txt``), so runs do not pin by default; the PatchCore bench suite
+    does, because anomalib's coreset loop grew the heap past 24 GiB the same way.
     """
     if os.environ.get("MALLOC_MMAP_THRESHOLD_"):
         return False
