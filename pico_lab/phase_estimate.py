@@ -150,6 +150,16 @@ def remaining_batches(trainer: L.Trainer) -> int | None:
     return max(0, min(limits)) if limits else None
 
 
+def _images_per_batch(loader, default: int) -> int:
+    """Images in the first batch of ``loader``, counted from its batch sampler (no image is read): the timed batch
+    may come from another loader (:func:`timing_loader`) whose batches hold fewer images (validation pairs anchors
+    with partners: 16 images where a test batch holds 32), and an evaluation batch's time is about linear in its
+    images (the main job's PiCo on this CPU: 9.0 s for 16 validation images, 18.5-19.5 s for 32 test images)."""
+    entries = _first_entries(loader, 1)
+    ids = _image_ids(entries[0]) if entries else None
+    return len(ids) if ids else default
+
+
 def _eval_batches(loader, limit) -> float:
     """Batches of an evaluation loader (its last, partial one counted whole: a batch's fixed costs stay)."""
     batches = len(loader.batch_sampler)
@@ -265,6 +275,8 @@ def measure(trainer: L.Trainer, module: L.LightningModule) -> dict:
             entries = _first_entries(sample, 1)[0]
             batch = move_data_to_device(_batch(sample, entries), work.device)
             took, count = work.eval_batch(batch, context, with_losses), _eval_batches(loader, limit)
+            if sample is not loader:  # the test batch timed on validation images: paired, it holds half as many
+                took *= _images_per_batch(loader, len(batch["image"])) / len(batch["image"])
             seconds[phase] = count * took * (1 + METRICS_SHARE if phase == "test" else 1)
             detail[phase] = {"batches": round(count, 2), "batch_s": round(took, 3)}
     finally:

@@ -108,3 +108,37 @@ def test_new_images_follow_the_samplers_epoch_by_epoch():
     assert new_images_per_step(loader, 0, 6, per_epoch=2) == expected
     assert new_images_per_step(loader, 2, 2, per_epoch=2) == [4, 4]  # a resumed run's cache starts empty
     assert new_images_per_step(loader, 0, 3, per_epoch=1)[:1] == [4]  # limit_train_batches: 1 batch an epoch
+
+
+def test_the_test_batch_timed_on_validation_images_counts_a_test_batchs_images(monkeypatch):
+    """The test phase is timed on a validation batch (no test image is read before the test pass); a paired validation
+    batch holds half the images of a test batch, and the estimate must scale by that, not by batches alone."""
+    from contextlib import nullcontext
+    from types import SimpleNamespace
+
+    from torch import nn
+
+    from pico_lab import phase_estimate
+
+    clock = [0.0]
+    monkeypatch.setattr(phase_estimate.time, "perf_counter", lambda: clock[0])
+
+    class OneSecondAnImage(nn.Module):
+        training_free, losses = True, {}
+
+        def predict(self, batch: dict) -> dict:
+            clock[0] += len(batch["image"])
+            return {}
+
+    images = [{"image": torch.zeros(3, 4, 4)} for _ in range(8)]
+    datamodule = SimpleNamespace(val_dataloader=lambda: DataLoader(images, batch_size=2),
+                                 test_dataloader=lambda: DataLoader(images, batch_size=4))
+    contexts = {f"{p}_step_context": nullcontext for p in ("train", "val", "test")}
+    trainer = SimpleNamespace(datamodule=datamodule, precision_plugin=SimpleNamespace(**contexts), global_step=0,
+                              accumulate_grad_batches=1, max_steps=0, max_epochs=0, num_training_batches=0,
+                              limit_val_batches=None, limit_test_batches=None)
+    module = SimpleNamespace(model=OneSecondAnImage(), device=torch.device("cpu"))
+    found = phase_estimate.measure(trainer, module)
+    assert found["detail"]["validation"] == {"batches": 4, "batch_s": 2.0}
+    assert found["detail"]["test"] == {"batches": 2, "batch_s": 4.0}  # was 2.0: a validation batch's time
+    assert found["seconds"]["test"] == round(2 * 4.0 * (1 + phase_estimate.METRICS_SHARE), 1)
