@@ -9,7 +9,8 @@ training steps run in) :class:`PhaseEstimate` times, on a *copy* of the model wi
   on new images (the first timed one) and on seen ones (the second: the warm-up's batch again) are both timed,
   and the run's count of new images follows from its samplers' order (which depends on seed and epoch alone);
 - validation ≈ validation batches x a batch's time (the scores and the training objective);
-- test ≈ test batches x a batch's time, plus the metrics and figures, :data:`METRICS_SHARE` of the test loop.
+- test ≈ test batches x a batch's time (timed on validation images, scaled to a test batch's count of them), plus
+  the metrics and figures, :data:`METRICS_SHARE` of the test loop.
 
 The rendering of a data set made on first use is estimated by its own progress lines, from its first objects
 (:class:`pico_lab.sim.dataset.RenderProgress`): they come before anything here can run.
