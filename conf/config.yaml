@@ -56,16 +56,22 @@ bench:
   min_repeats: 2        # 2 agreeing rounds (medians: 3; the roofline's GEMMs: 5)
   spread: 0.05
   rounds: 3            # most interleaved rounds of the side-by-side medians (training vs anomalib, patchcore)
-  calls_per_round: 2   # suite inference: calls of each compared function per interleaved round (224 px)
+  calls_per_round: 1   # suite inference: calls of each compared function per interleaved round (224 px)
+  baseline_batches: 2  # suite baselines: batches of 8 per timed pass of each model
+  baseline_repeats: 3  # ... most passes
+  train_batches: 3     # suite training: batches of 8 per timed epoch
+  active_cases: 4      # suite active: sim-arm cases timed
+  memory_steps: 8      # suite memory: a child run of the default config, this many training steps ...
+  memory_test_batches: 2   # ... and validation and test batches each (a lower bound of the main job's peak)
   roofline:            # suite roofline: FLOPs / time of each phase as a fraction of this run's dense GEMM rate
     models: [pico, dinomaly]
     profile_below: 0.6   # rows under this fraction list their top operators (self CPU time) in bench.md
     top_operators: 6
   patchcore:           # suite patchcore: fit + inference of ours and anomalib's on one class of random images
-    train_images: 32     # 32 x 784 patches: anomalib's coreset takes ~25 s per round (64: ~100 s)
-    test_images: 16
+    train_images: 16     # 16 x 784 patches (32: anomalib's coreset takes ~25-35 s per round; 64: ~100 s)
+    test_images: 8
   training_scale:      # suite training_scale: training cost vs data and vs tokens, LA3 vs softmax decoder
-    base_batches: 4    # 1x data = base_batches batches of batch_size images at data_size px
+    base_batches: 2    # 1x data = base_batches batches of batch_size images at data_size px
     batch_size: 8
     data_size: 224
     data_multiples: [1, 2, 4]

@@ -280,7 +280,28 @@ def test_bench_suite_reports_rows() -> None:
 def test_bench_rates_keep_three_significant_digits_when_slow(monkeypatch) -> None:
     assert [rate(v) for v in (1234.56, 42.34, 2.345, 0.04321, 0.0)] == [1234.6, 42.3, 2.35, 0.0432, 0.0]
     # a 30-s batch of one image (bf16 emulated on an AVX2 CPU under load, as in one CI run) is 0.0333 img/s
-    monkeypatch.setattr("pico_lab.bench.backbone_suite.batch_seconds", lambda backbone, images, repeats: [30.0])
+    monkeypatch.setattr("pico_lab.bench.backbone_suite.batch_seconds", lambda backbone, images, rule, **kw: [30.0])
     cfg = OmegaConf.create({"bench": {"repeats": 1, "backbone_batch": 1, "backbone_image_size": 64,
                                       "backbone_names": ["efficientnet_lite0"]}, "paths": {}})
     assert [row["value"] for row in backbone_throughput(cfg)] == [0.0333, 0.0333]
+
+
+def test_an_emulated_bf16_row_times_one_batch_and_says_so(monkeypatch) -> None:
+    """Without native bf16 the bf16 row takes one timed batch after a one-image warm-up; fp32 keeps the rule."""
+    calls = []
+
+    def seconds(backbone, images, rule, warm_up=None):
+        calls.append((backbone.precision, rule.max_repeats, None if warm_up is None else len(warm_up)))
+        return [1.0]
+
+    monkeypatch.setattr("pico_lab.bench.backbone_suite.batch_seconds", seconds)
+    monkeypatch.setattr("pico_lab.bench.backbone_suite.cpu_has_native_bf16", lambda: False)
+    cfg = OmegaConf.create({"bench": {"repeats": 4, "backbone_batch": 2, "backbone_image_size": 64,
+                                      "backbone_names": ["efficientnet_lite0"]}, "paths": {}})
+    rows = {row["name"].split()[-1]: row for row in backbone_throughput(cfg)}
+    assert sorted(calls) == [("bf16", 1, 1), ("fp32", 4, None)]
+    assert rows["bf16"]["bf16"] == "emulated" and "rounds" not in rows["bf16"] and rows["fp32"]["rounds"] == 1
+    monkeypatch.setattr("pico_lab.bench.backbone_suite.cpu_has_native_bf16", lambda: True)
+    calls.clear()
+    backbone_throughput(cfg)
+    assert sorted(calls) == [("bf16", 4, None), ("fp32", 4, None)]

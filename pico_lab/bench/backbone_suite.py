@@ -10,6 +10,9 @@ Options (``+bench.KEY=...``): ``backbone_batch`` (8), ``backbone_image_size`` (2
 agree within ``bench.spread``, at most ``bench.repeats`` (:mod:`pico_lab.bench.timing`).
 ``value`` is batch / median batch time, ``best`` batch / fastest batch time; ``load_avg_1m`` is the
 machine's load when the row started (other processes share the CPU cores: compare rows with low load).
+On a CPU without native bf16 (:func:`pico_lab.hardware.cpu_has_native_bf16`) a bf16 row times one batch after a
+one-image warm-up (``bf16: emulated``): emulated kernels run 5-20x slower than fp32 there, so repeating them
+would be most of the suite's time for a figure that only shows bf16 is not the path to take on that CPU.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from pico_lab.backbones.cnn import CNNPyramid
 from pico_lab.backbones.vit import DINOMALY_LAYERS, ViTTokens
 from pico_lab.bench import rate
 from pico_lab.bench.timing import Repeats, time_until_settled, timing_columns
+from pico_lab.hardware import cpu_has_native_bf16
 from pico_lab.registry import register
 
 
@@ -65,10 +69,13 @@ def _specs(cache_dir: str | None) -> dict[str, tuple[str, Callable[[str], Frozen
     }
 
 
-def batch_seconds(backbone: FrozenBackbone, images: torch.Tensor, rule: Repeats) -> list[float]:
-    """Wall-clock seconds of each timed batch of ``backbone(images)`` (until ``rule`` settles), after one warm-up."""
+def batch_seconds(
+    backbone: FrozenBackbone, images: torch.Tensor, rule: Repeats, warm_up: torch.Tensor | None = None
+) -> list[float]:
+    """Wall-clock seconds of each timed batch of ``backbone(images)`` (until ``rule`` settles), after one warm-up
+    call on ``warm_up`` (default the batch itself)."""
     with torch.inference_mode():
-        backbone(images)
+        backbone(images if warm_up is None else warm_up)
         return time_until_settled(lambda: backbone(images), rule)
 
 
@@ -84,13 +91,18 @@ def backbone_throughput(cfg: DictConfig) -> list[dict]:
     if unknown:
         raise ValueError(f"bench.backbone_names: unknown {unknown}; known: {list(specs)}")
     images = torch.rand(batch, 3, size, size, generator=torch.Generator().manual_seed(0))
+    native_bf16 = cpu_has_native_bf16()
     rows = []
     for name in wanted:
         weights, build = specs[name]
         for precision in PRECISIONS:
+            emulated = precision == "bf16" and not native_bf16
             backbone = build(precision)
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-            times = batch_seconds(backbone, images, rule)
+            if emulated:
+                times = batch_seconds(backbone, images, Repeats(1, 1), warm_up=images[:1])
+            else:
+                times = batch_seconds(backbone, images, rule)
             rows.append(
                 {
                     "suite": "backbones",
@@ -104,7 +116,7 @@ def backbone_throughput(cfg: DictConfig) -> list[dict]:
                     "weights": weights,
                     "threads": torch.get_num_threads(),
                     "load_avg_1m": round(load, 2),
-                    **timing_columns(times, rule),
+                    **({"bf16": "emulated"} if emulated else timing_columns(times, rule)),
                 }
             )
             del backbone

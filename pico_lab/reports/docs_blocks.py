@@ -591,7 +591,7 @@ for _light in ("I04", "I07"):  # the held-out lights of conf/experiment/light_sh
 
 BENCH_LATEST = ("full_2026-12-15b", "full_2026-12-19")
 BENCH_MEASUREMENTS: tuple[tuple[str, str], ...] = (
-    ("inference", "encoder full forward (12 blocks), 224 px, best of 3 interleaved rounds"),
+    ("inference", "encoder full forward (12 blocks), 224 px"),
     ("inference", "pico pipeline, 224 px"),
     ("inference", "pico / encoder"),
     ("inference", "dinomaly / encoder"),
@@ -613,7 +613,7 @@ BENCH_MEASUREMENTS: tuple[tuple[str, str], ...] = (
         "pico with softmax-attention decoder: training time per sample 448 px / 224 px (4× tokens), "
         "bottleneck + decoder alone",
     ),
-    ("memory", "peak RSS, default config, 60 training steps + test"),
+    ("memory", "peak RSS, default config"),  # a prefix: runs differ in steps (the row's name says how many)
     ("patchcore", "fit: anomalib time / ours"),
     ("patchcore", "inference: ours / anomalib img/s"),
     ("metrics", "AUPRO exact (float32) time, best of 3"),
@@ -634,20 +634,22 @@ def bench_values(root: Path, run: str) -> dict[tuple[str, str], tuple[str, str]]
     return values
 
 
+def bench_value(values: dict[tuple[str, str], tuple[str, str]], key: tuple[str, str]) -> tuple[str, str] | None:
+    """The row ``key`` names: the same name, else the first whose name begins with it and a comma."""
+    if key in values:
+        return values[key]
+    suite, name = key
+    return next((v for (s, n), v in values.items() if s == suite and n.startswith(f"{name}, ")), None)
+
+
 @block("performance/latest")
 def performance_latest(root: Path) -> str:
     runs = {run: bench_values(root, run) for run in BENCH_LATEST}
     rows = []
     for key in BENCH_MEASUREMENTS:
-        units = [runs[run][key][1] for run in BENCH_LATEST if key in runs[run]]
-        rows.append(
-            [
-                key[0],
-                key[1],
-                units[0] if units else "",
-                *(runs[run][key][0] if key in runs[run] else "–" for run in BENCH_LATEST),
-            ]
-        )
+        found = [bench_value(runs[run], key) for run in BENCH_LATEST]
+        units = [f[1] for f in found if f is not None]
+        rows.append([key[0], key[1], units[0] if units else "", *(f[0] if f else "–" for f in found)])
     return render(["suite", "measurement", "unit", *(f"`{run}`" for run in BENCH_LATEST)], rows)
 
 

@@ -2,8 +2,9 @@
 
 The cell (UR5e + Robotiq 2F-85, :mod:`pico_lab.sim.cell`) holds a *new* object — drawn with the
 data set's jitter settings but from another seed, so never a training object — under one of the
-adversarial rigs (default ``X01`` extreme glare and ``X02`` deep shadow, harder than any training rig:
-:mod:`pico_lab.sim.lights`; ``I01+I07`` switches two rigs on together). A move plans the joint
+cell's own rigs (default the data set's hard spot ``I04`` and glare ``I07``, which its detectors were trained
+under; ``X01`` / ``X02``, never trained on, are the unseen-light study's: :mod:`pico_lab.sim.lights`;
+``I01+I07`` switches two rigs on together). A move plans the joint
 angles with ``mink`` (:class:`pico_lab.sim.ik.ArmIK`) and executes them with the arm's position
 actuators through physics until settled (:func:`pico_lab.sim.motion.drive_to`); its report carries
 the settle time and the final orientation / position error. Targets that IK cannot reach, that lie
@@ -152,7 +153,7 @@ class SimArmEnv(ActiveEnv):
         per_gap: int = 1,
         tilts: list[list[float]] | tuple = ((0.0, 0.0),),
         max_tilt_deg: float | None = None,
-        rigs: list[str] | tuple[str, ...] = ("X01", "X02"),
+        rigs: list[str] | tuple[str, ...] = ("I04", "I07"),
         categories: list[str] | None = None,
         object_seed: int = 1000,
         criteria: dict | None = None,
