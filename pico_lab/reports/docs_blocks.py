@@ -240,18 +240,15 @@ block("baselines/claims")(_claims("baselines/baselines_claims.csv", full=True))
 block("ablation/claims_short")(_claims("ablation/ablation_claims.csv", full=False))
 block("ablation/claims")(_claims("ablation/ablation_claims.csv", full=True))
 
-ACTIVE_POLICIES = ("passive", "paper", "paper_map", "evidence_seeking", "random", "coverage", "oracle (upper bound)")
-
-
 @block("active/summary")
 def active_summary(root: Path) -> str:
-    """Accuracy after 3 moves on the 200 sim-arm hard cases, PiCo's and PatchCore's whole runs side by side."""
-    runs = {"PiCo": "active/pico_seed2/active.csv", "PatchCore": "active/patchcore/active.csv"}
-    tables = {
-        name: {r["Policy"]: r for r in read_csv(root, rel) if r["Env"] == "sim_arm"} for name, rel in runs.items()
-    }
-    rows = [[policy, *(tables[name][policy]["Acc@3 % [95% CI]"] for name in runs)] for policy in ACTIVE_POLICIES]
-    return render(["policy (sim arm, 200 hard cases)", *(f"{name}: accuracy after 3 moves, %" for name in runs)], rows)
+    """The new design's PatchCore run on the 200 sim-arm hard cases: accuracy and what each policy found of what it
+    could find."""
+    rows = read_csv(root, "active/cell_patchcore_seed0/active_ceiling.csv")
+    return render(
+        ["policy (sim arm, 200 hard cases)", "accuracy after 3 moves, %", "found / findable", "efficiency, %"],
+        [[r["Policy"], r["Acc@3 %"], r["Found / findable"], r["Efficiency %"]] for r in rows if r["Env"] == "sim_arm"],
+    )
 
 
 # ---------------------------------------------------------------- the comparison and the ablation
@@ -302,37 +299,15 @@ def patchcore_check(root: Path) -> str:
 
 # ---------------------------------------------------------------- active canonicalization
 
-ACTIVE_RUNS = ("pico_seed2", "patchcore", "pico_seed2_calibration_heldout")
-ACTIVE_KIND_POLICIES = ("passive", "evidence_seeking", "random", "coverage", "oracle (upper bound)")
+# The new design's runs (the cell's own lights, pre-scan ceiling): what each policy found of what it could find
+# (the per-kind, per-type and per-view tables stay in each run's folder, linked from the page).
+CELL_RUNS = ("cell_patchcore_seed0",)
 
 
 def _sim_arm(row: dict) -> bool:
     return row["Env"] == "sim_arm"
 
 
-for _run in ACTIVE_RUNS:
-    block(f"active/{_run}/accuracy")(
-        copy_csv(
-            f"active/{_run}/active.csv",
-            ["Env", "Policy", "n", "Acc@0 % [95% CI]", "Acc@3 % [95% CI]", "Moves"],
-            keep=(lambda row: True) if _run == "pico_seed2" else _sim_arm,
-        )
-    )
-for _run in ACTIVE_RUNS[:2]:
-    block(f"active/{_run}/tests")(copy_csv(f"active/{_run}/active_tests.csv", keep=_sim_arm))
-for _run in ACTIVE_RUNS[:2]:
-    block(f"active/{_run}/kinds")(
-        copy_csv(
-            f"active/{_run}/active_kinds.csv",
-            ["Policy", "Kind", "n", "Acc@0 % [95% CI]", "Acc@3 % [95% CI]"],
-            keep=lambda row: _sim_arm(row) and row["Policy"] in ACTIVE_KIND_POLICIES,
-        )
-    )
-
-
-# The new design's runs (the cell's own lights, pre-scan ceiling): what each policy found of what it could find
-# (the per-kind, per-type and per-view tables stay in each run's folder, linked from the page).
-CELL_RUNS = ("cell_patchcore_seed0",)
 OUTCOMES = ["n", "Acc@3 %", "TPR %", "TNR %", "Found / findable", "Efficiency %", "TN / clearable"]
 
 for _run in CELL_RUNS:
@@ -589,7 +564,7 @@ for _light in ("I04", "I07"):  # the held-out lights of conf/experiment/light_sh
 
 # ---------------------------------------------------------------- performance
 
-BENCH_LATEST = ("full_2026-12-15b", "full_2026-12-19")
+BENCH_LATEST = ("full_2026-12-15b", "full_2026-12-24")
 BENCH_MEASUREMENTS: tuple[tuple[str, str], ...] = (
     ("inference", "encoder full forward (12 blocks), 224 px"),
     ("inference", "pico pipeline, 224 px"),
