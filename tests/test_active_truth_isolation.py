@@ -83,7 +83,7 @@ def _test_case(env: SimArmEnv, status: str, rig: str, start: Pose) -> Case:
 
 @pytest.fixture(scope="module")
 def cell():
-    env = SimArmEnv(per_gap=0, surface_points=300)  # the capture views as poses; the rigs X01 (glare), X02 (shadow)
+    env = SimArmEnv(per_gap=0, surface_points=300, rigs=["X01", "X02"])  # the capture views as poses; glare, shadow
     env.setup(EnvContext(data={"sim": SIM}))
     cases = [_test_case(env, "NG", "X01", Pose(120.0)), _test_case(env, "Good", "X02", Pose(0.0))]
     calibration_cases, _ = env.calibration_cases(4, seed=1, rigs=CALIBRATION_RIGS)
