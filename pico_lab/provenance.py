@@ -167,11 +167,14 @@ class PhaseClock(L.Callback):
     step, ``estimate`` (:mod:`pico_lab.phase_estimate`), ``train`` (the fit loop), ``validation`` and ``test``
     (the test loop with the evaluator's metrics and figures). A phase that did not happen is absent.
 
-    It is a callback so that the fit's own hooks mark the phases; ``started`` is when the task made it.
+    It is a callback so that the fit's own hooks mark the phases; ``started`` is when the task made it, and
+    ``code`` the checkout's commit and dirty flag then: the code this run imported, not what the checkout holds
+    when it ends (files edited while a long job runs would otherwise be credited to it).
     """
 
     def __init__(self) -> None:
         self.started, self.seconds = utc_now(), {}
+        self.code = code_version()
         self.render_workers_mib: float | None = None  # set by the task after rendering in worker processes
         self._start = time.perf_counter()
         self._open: dict[str, float] = {}
@@ -235,7 +238,7 @@ def collect(cfg: DictConfig, trainer: L.Trainer | None, clock: PhaseClock, estim
     memory = peak_rss(clock.render_workers_mib)  # before git runs
     return {
         "command": command_line(),
-        "code": code_version(),
+        "code": clock.code,
         "machine": machine(),
         "precision": resolved_precision(cfg, trainer),
         "versions": versions(),

@@ -45,6 +45,21 @@ def test_code_version_of_a_checkout_and_outside_one(tmp_path, monkeypatch):
     assert code_version(repo / "pkg") == unknown  # no git at all: still no error
 
 
+def test_the_code_recorded_is_the_checkouts_state_when_the_run_began(monkeypatch):
+    """A file edited while a long job runs is not the code that job imported: ``collect`` reports the commit and
+    dirty flag read when the run's clock was made, not those at its end."""
+    from omegaconf import OmegaConf
+
+    import pico_lab.provenance as provenance
+
+    states = iter([{"commit": "a" * 40, "dirty": False}, {"commit": "b" * 40, "dirty": True}])
+    monkeypatch.setattr(provenance, "code_version", lambda *args: next(states))
+    clock = provenance.PhaseClock()
+    assert provenance.code_version() == {"commit": "b" * 40, "dirty": True}  # the checkout changed meanwhile
+    block = provenance.collect(OmegaConf.create({"model": {}}), None, clock)
+    assert block["code"] == {"commit": "a" * 40, "dirty": False}
+
+
 def test_cpu_flags_come_from_the_host_or_the_environment(monkeypatch):
     monkeypatch.setenv("PICO_LAB_CPU_FLAGS", "avx2, amx_bf16 sse4_2")
     found = machine()

@@ -57,7 +57,7 @@ def active_throughput(cfg: DictConfig) -> list[dict]:
     from plugins.envs.sim_arm import SimArmEnv
     from plugins.policies.uncertainty_greedy import UncertaintyGreedyPolicy
 
-    n_cases = int(cfg.bench.get("active_cases", max(int(cfg.bench.repeats), 2)))
+    n_cases = int(cfg.bench.active_cases)
     categories = list(cfg.bench.get("active_categories", ["Car", "Cube", "Ring"]))
     module, source = _module(cfg)
     scorer = ModelScorer(module, 224, 256, run_precision(cfg))

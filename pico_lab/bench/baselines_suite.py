@@ -71,9 +71,9 @@ def _inference(model, batches: list[dict], precision: str) -> None:
 def baselines_throughput(cfg: DictConfig) -> list[dict]:
     from pico_lab.configs import compose_config
 
-    n_batches = int(cfg.bench.get("baseline_batches", 4))
+    n_batches = int(cfg.bench.baseline_batches)
     base = Repeats.from_cfg(cfg)
-    rule = Repeats(base.min_repeats, max(base.min_repeats, int(cfg.bench.get("baseline_repeats", 3))), base.spread)
+    rule = Repeats(base.min_repeats, max(base.min_repeats, int(cfg.bench.baseline_repeats)), base.spread)
     precision = run_precision(cfg)
     rows = []
     for name in cfg.bench.get("baseline_models", list(MODELS)):

@@ -1,4 +1,4 @@
-"""Suites ``inference`` (pipeline vs encoder images/s, cost vs image size) and ``memory`` (peak RSS).
+"""Suite ``inference``: pipeline vs encoder images/s, cost vs image size.
 
 ``inference``: the same batch (8 images), size (224 px) and precision (the run's, :func:`pico_lab.bench.run_precision`:
 the encoder at it, bf16 autocast for the rest where it is bf16) for the encoder's full forward (all 12 ViT blocks)
@@ -17,9 +17,6 @@ compare like with like; rounds stop once every function's last ``bench.min_repea
 
 from __future__ import annotations
 
-import resource
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 
@@ -123,7 +120,7 @@ def anomalib_rows(label: str, speeds: dict[str, float], size: int) -> list[dict]
 
 @register("bench", "inference")
 def inference_throughput(cfg: DictConfig) -> list[dict]:
-    repeats, batch, precision = int(cfg.bench.get("calls_per_round", 2)), 8, run_precision(cfg)
+    repeats, batch, precision = int(cfg.bench.calls_per_round), 8, run_precision(cfg)
     rounds = Repeats.from_cfg(cfg)
     generator = torch.Generator().manual_seed(0)
     images = torch.rand(batch, 3, 224, 224, generator=generator)
@@ -192,41 +189,3 @@ def inference_throughput(cfg: DictConfig) -> list[dict]:
                 }
             )
     return rows
-
-
-@register("bench", "memory")
-def training_memory(cfg: DictConfig) -> list[dict]:
-    """Peak RSS of a short training + test run of the default config (a child process): ``bench.memory_steps``
-    training steps, ``bench.memory_test_batches`` test batches. A short run's peak is a lower bound of the main
-    job's (glibc's heap grows over its first ~150 steps: ``outputs/reference/first_run_avx2/rss_mib.txt``), whose
-    own peak is measured with ``/usr/bin/time -v`` in its run folder. Validation takes as many batches as the
-    test; no phase estimate."""
-    steps = int(cfg.bench.get("memory_steps", 60))
-    test_batches = int(cfg.bench.get("memory_test_batches", 10))
-    command = [
-        sys.executable,
-        "-m",
-        "pico_lab",
-        f"trainer.max_steps={steps}",
-        f"trainer.limit_val_batches={test_batches}",
-        f"trainer.limit_test_batches={test_batches}",
-        "estimate=false",  # the phase estimate's timed copy of the model: minutes, and freed before training
-        "logger=none",
-        f"paths.root_dir={cfg.paths.output_dir}/memory_run",
-        f"paths.cache_dir={cfg.paths.cache_dir}",
-        f"paths.data_dir={cfg.paths.data_dir}",
-    ]
-    start = time.perf_counter()
-    result = subprocess.run(command, capture_output=True, text=True)
-    if result.returncode != 0:
-        raise RuntimeError(f"memory run failed: {result.stderr[-2000:]}")
-    peak_gib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # KiB on Linux
-    return [
-        {
-            "suite": "memory",
-            "name": f"peak RSS, default config, {steps} training steps + {test_batches} validation and test batches",
-            "value": round(peak_gib, 2),
-            "unit": "GiB (target ≤ 2.5)",
-            "seconds": round(time.perf_counter() - start),
-        }
-    ]

@@ -63,8 +63,8 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
     from pico_lab.bench.inference_suite import _model
 
     pinned = pin_mmap_threshold()
-    settings = cfg.bench.get("patchcore") or {}
-    train, test = _images(int(settings.get("train_images", 32)), 0), _images(int(settings.get("test_images", 16)), 1)
+    settings = cfg.bench.patchcore
+    train, test = _images(int(settings.train_images), 0), _images(int(settings.test_images), 1)
     factories = {"ours": lambda: _model(cfg, [*OURS, "seed=0"])}
     if anomalib_available():
         from baselines.anomalib.patchcore import AnomalibPatchCore
@@ -72,7 +72,7 @@ def patchcore_side_by_side(cfg: DictConfig) -> list[dict]:
         factories["anomalib 2.7"] = lambda: AnomalibPatchCore(categories=["bench"], seed=0)
     timings: dict[str, list[tuple[float, float]]] = {name: [] for name in factories}
     base = Repeats.from_cfg(cfg)
-    most = max(1, int(cfg.bench.get("rounds", 3)))
+    most = max(1, int(cfg.bench.rounds))
     rule = Repeats(min(max(3, base.min_repeats), most), most, base.spread)  # a median: 3 rounds unless capped
     while not all(rule.settled([fit for fit, _ in values]) for values in timings.values()):
         for name, make in factories.items():

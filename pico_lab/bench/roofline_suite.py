@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -203,10 +203,10 @@ def roofline(cfg: DictConfig) -> list[dict]:
     from pico_lab.bench.inference_suite import _model
     from pico_lab.configs import compose_config
 
-    settings = OmegaConf.select(cfg, "bench.roofline", default=None) or {}
-    models = list(settings.get("models", ["pico", "dinomaly"]))
-    profile_below = float(settings.get("profile_below", 0.6))
-    top = int(settings.get("top_operators", 6))
+    settings = cfg.bench.roofline
+    models = list(settings.models)
+    profile_below = float(settings.profile_below)
+    top = int(settings.top_operators)
     precision = run_precision(cfg)
     rule = Repeats.from_cfg(cfg)
     gemm_rule = Repeats.from_cfg(cfg, at_least=MIN_GEMM_ROUNDS)

@@ -93,7 +93,7 @@ def _decoder_only(model, batch):
 def training_throughput(cfg: DictConfig) -> list[dict]:
     from pico_lab.bench.inference_suite import _model
 
-    n_batches, batch_size = int(cfg.bench.get("train_batches", 6)), 8
+    n_batches, batch_size = int(cfg.bench.train_batches), 8
     precision = run_precision(cfg)
     rows = []
     for name in cfg.bench.get("train_models", ["pico", "dinomaly"]):
@@ -145,7 +145,7 @@ def anomalib_training_rows(cfg: DictConfig, n_batches: int, batch_size: int) -> 
     _epoch(theirs, optimizers["anomalib"], batches[:1], _losses, precision)
     timed: dict[str, list[float]] = {"ours, no cache": [], "ours, cache": [], "anomalib": []}
     base = Repeats.from_cfg(cfg)  # a median needs 3 rounds: at least 3, at most bench.rounds
-    rule = Repeats(max(3, base.min_repeats), max(3, base.min_repeats, int(cfg.bench.get("rounds", 3))), base.spread)
+    rule = Repeats(max(3, base.min_repeats), max(3, base.min_repeats, int(cfg.bench.rounds)), base.spread)
     while not all(rule.settled([1 / v for v in values]) for values in timed.values()):
         ours.use_feature_cache = False
         timed["ours, no cache"].append(_epoch(ours, optimizers["ours"], batches, _losses, precision))
