@@ -124,6 +124,37 @@ def test_parallel_render_processes_give_the_same_bytes(reference, tmp_path):
     assert manifest["files"] == ref["files"] and len(seen) == 10
 
 
+def _crashing_worker(times: int) -> str:
+    """A render process's code that kills itself with SIGSEGV on its first ``times`` starts (counted in a file beside
+    the set), as the GL stack has done mid-render on some hosts, and renders after that."""
+    return ("import os, pathlib, signal, sys\n"
+            "count = pathlib.Path(sys.argv[2]).parent / 'crashes'\n"
+            "n = int(count.read_text()) if count.exists() else 0\n"
+            f"if n < {times}:\n"
+            "    count.write_text(str(n + 1)); os.kill(os.getpid(), signal.SIGSEGV)\n"
+            "from pico_lab.sim.dataset import _worker_main; _worker_main()")
+
+
+@pytest.mark.slow
+def test_a_crashed_render_process_is_restarted_and_the_bytes_are_the_same(reference, tmp_path, monkeypatch, caplog):
+    import pico_lab.sim.dataset as dataset
+
+    _, ref = reference
+    monkeypatch.setattr(dataset, "WORKER_CODE", _crashing_worker(1))
+    with caplog.at_level("WARNING", logger="pico_lab.sim.dataset"):
+        manifest = generate(SimDatasetConfig.from_dict(TINY), tmp_path / "set", processes=2)
+    assert manifest["files"] == ref["files"]
+    assert "killed by SIGSEGV" in caplog.text and "restarting it on its" in caplog.text
+
+
+def test_a_render_process_that_keeps_crashing_fails_in_one_line_naming_the_object(tmp_path, monkeypatch):
+    import pico_lab.sim.dataset as dataset
+
+    monkeypatch.setattr(dataset, "WORKER_CODE", _crashing_worker(100))
+    with pytest.raises(RuntimeError, match=r"failed at \[\('Holder/000', -11\).*after 2 restarts.*rerun goes on"):
+        generate(SimDatasetConfig.from_dict({**TINY, "categories": ["Holder"]}), tmp_path / "set", processes=2)
+
+
 def test_cached_set_is_reused_and_a_different_config_refused(reference):
     root, _ = reference
     before = (root / "manifest.json").stat().st_mtime_ns

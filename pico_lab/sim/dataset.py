@@ -372,6 +372,12 @@ def _exit_on_sigterm(signum: int, frame) -> None:
     raise SystemExit("error: rendering stopped by SIGTERM, its workers too; a rerun goes on from the finished objects")
 
 
+#: A render process's Python entry (``python -X faulthandler -c``: a crash prints the Python stack to stderr).
+WORKER_CODE = "from pico_lab.sim.dataset import _worker_main; _worker_main()"
+#: How often a render process killed by a signal is restarted on its unfinished objects before the render fails.
+CRASH_RESTARTS = 2
+
+
 def _render_parallel(cfg: SimDatasetConfig, root: Path, todo: list[tuple[str, str]], processes: int,
                      on_object: Callable[[dict], None] | None) -> int:
     """The unfinished objects ``todo`` (``(category, object)``, in plan order) split into ``processes`` contiguous
@@ -384,6 +390,11 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, todo: list[tuple[str, st
     ``if __name__ == "__main__"`` guard. They die with this process: killed, it takes them along
     (:func:`_die_with_parent`); interrupted (Ctrl-C, SIGTERM), it kills them before it exits. They run in
     their own process group, so a Ctrl-C reaches only this process (not one traceback per worker).
+
+    A child killed by a signal (the GL stack has segfaulted mid-render on some hosts, at no fixed object) is
+    restarted on its run's unfinished objects, up to :data:`CRASH_RESTARTS` times, with a warning; the images
+    are the same, since each object draws from its own generator. A child that exits with an error is not
+    restarted: a Python error repeats.
     """
     import signal
     import subprocess
@@ -391,23 +402,44 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, todo: list[tuple[str, st
     import threading
 
     chunks = [todo[k * len(todo) // processes : (k + 1) * len(todo) // processes] for k in range(processes)]
+    chunks = [c for c in chunks if c]
     seen = {p.name for p in (root / ".progress").glob("*.json")}
     before = len(seen)
-    code = "from pico_lab.sim.dataset import _worker_main; _worker_main()"
+
+    def report_new() -> None:
+        for path in sorted((root / ".progress").glob("*.json")):
+            if path.name not in seen:
+                seen.add(path.name)
+                if on_object is not None:
+                    on_object(json.loads(path.read_text()))
+
+    def unfinished(chunk: list[tuple[str, str]]) -> list[tuple[str, str]]:
+        return [(c, o) for c, o in chunk if not _progress_path(root, c, o).exists()]
+
+    def start(chunk: list[tuple[str, str]]) -> subprocess.Popen:
+        args = [json.dumps(cfg.to_dict()), str(root), ",".join(f"{c}/{o}" for c, o in chunk), str(os.getpid())]
+        return subprocess.Popen([sys.executable, "-X", "faulthandler", "-c", WORKER_CODE, *args], process_group=0)
+
     main_thread = threading.current_thread() is threading.main_thread()  # signal handlers: main thread only
     previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
-    children = []
+    children: list[subprocess.Popen] = []
+    restarts = [0] * len(chunks)
     try:
-        for chunk in (c for c in chunks if c):
-            args = [json.dumps(cfg.to_dict()), str(root), ",".join(f"{c}/{o}" for c, o in chunk), str(os.getpid())]
-            children.append(subprocess.Popen([sys.executable, "-c", code, *args], process_group=0))
-        while any(child.poll() is None for child in children):
+        children = [start(chunk) for chunk in chunks]
+        while True:
             time.sleep(0.5)
-            for path in sorted((root / ".progress").glob("*.json")):
-                if path.name not in seen:
-                    seen.add(path.name)
-                    if on_object is not None:
-                        on_object(json.loads(path.read_text()))
+            report_new()
+            for k, child in enumerate(children):
+                if child.poll() is None or child.returncode >= 0 or restarts[k] == CRASH_RESTARTS:
+                    continue
+                if left := unfinished(chunks[k]):
+                    restarts[k] += 1
+                    log.warning("a render process was killed by %s at %s/%s; restarting it on its %d unfinished "
+                                "objects (%d of %d restarts)", _signal_name(-child.returncode), *left[0],
+                                len(left), restarts[k], CRASH_RESTARTS)
+                    children[k] = start(left)
+            if all(child.poll() is not None for child in children):
+                break
     finally:
         for child in children:
             if child.poll() is None:
@@ -415,16 +447,25 @@ def _render_parallel(cfg: SimDatasetConfig, root: Path, todo: list[tuple[str, st
                 child.wait()
         if main_thread:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
-    failed = [(chunk, child.returncode) for chunk, child in zip(chunks, children) if child.returncode != 0]
+    report_new()
+    # a process killed after its last object is harmless; one that exited with an error is not
+    failed = [(chunk, child.returncode) for chunk, child in zip(chunks, children)
+              if child.returncode > 0 or (child.returncode < 0 and unfinished(chunk))]
     if failed:
-        failed = [(f"{chunk[0][0]}/{chunk[0][1]}..{chunk[-1][0]}/{chunk[-1][1]}", code) for chunk, code in failed]
-        raise RuntimeError(f"PiCo-Sim render process(es) failed: {failed} (objects, exit code); see their stderr")
-    for path in sorted((root / ".progress").glob("*.json")):
-        if path.name not in seen:
-            seen.add(path.name)
-            if on_object is not None:
-                on_object(json.loads(path.read_text()))
+        where = [("/".join((unfinished(chunk) or chunk[-1:])[0]), code) for chunk, code in failed]
+        raise RuntimeError(f"PiCo-Sim render process(es) failed at {where} (object, exit code; a negative code is "
+                           f"the signal that killed it, after {CRASH_RESTARTS} restarts); see their stderr; a rerun "
+                           "goes on from the finished objects")
     return len(seen) - before
+
+
+def _signal_name(number: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
 
 
 def render_processes(value: int | str) -> int:
