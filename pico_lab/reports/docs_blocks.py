@@ -169,7 +169,8 @@ def config_groups(root: Path) -> str:
 
 #: The first run's two machine classes: (row label, committed run folder, link for its row).
 FIRST_RUNS: tuple[tuple[str, str], ...] = (
-    ("CPU with native bf16 (AMX / AVX-512-BF16), 2 cores: bf16", "first_run"),
+    ("CPU with native bf16 (2026-12-15 host, flags not recorded), 2 cores: bf16", "first_run"),
+    ("AMD EPYC with AVX-512-BF16 (no AMX), 2 cores: bf16", "first_run_avx512_bf16"),
     ("CPU without (AVX2 only), 2 cores: fp32", "first_run_avx2"),
 )
 
