@@ -28,7 +28,8 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -66,8 +67,10 @@ def counted_and_profiled(fn: Callable[[], object], count: int) -> tuple[int, str
     return flops, top_operators(prof, count)
 
 
-def largest_linear(model: nn.Module, fn: Callable[[], object]) -> tuple[int, int, int]:
-    """``(m, k, n)`` of the largest matrix product an ``nn.Linear`` of ``model`` computes in one call of ``fn``."""
+@contextmanager
+def linear_shapes(model: nn.Module) -> Iterator[list[tuple[int, int, int]]]:
+    """While open, the ``(m, k, n)`` of every matrix product an ``nn.Linear`` of ``model`` computes (its rows as the
+    model calls it), in call order."""
     shapes: list[tuple[int, int, int]] = []
 
     def record(module: nn.Linear, args) -> None:
@@ -75,14 +78,24 @@ def largest_linear(model: nn.Module, fn: Callable[[], object]) -> tuple[int, int
 
     hooks = [m.register_forward_pre_hook(record) for m in model.modules() if isinstance(m, nn.Linear)]
     try:
-        with torch.no_grad():
-            fn()
+        yield shapes
     finally:
         for hook in hooks:
             hook.remove()
+
+
+def largest(shapes: list[tuple[int, int, int]], model: nn.Module) -> tuple[int, int, int]:
+    """The largest product of ``shapes`` (from :func:`linear_shapes` of ``model``)."""
     if not shapes:
         raise ValueError(f"{type(model).__name__} called no nn.Linear: no GEMM shape to compare with")
     return max(shapes, key=lambda s: s[0] * s[1] * s[2])
+
+
+def largest_linear(model: nn.Module, fn: Callable[[], object]) -> tuple[int, int, int]:
+    """``(m, k, n)`` of the largest matrix product an ``nn.Linear`` of ``model`` computes in one call of ``fn``."""
+    with linear_shapes(model) as shapes, torch.no_grad():
+        fn()
+    return largest(shapes, model)
 
 
 def gemm(m: int, k: int, n: int, precision: str) -> Callable[[], object]:
@@ -241,8 +254,11 @@ def roofline(cfg: DictConfig) -> list[dict]:
         size = int(composed.model.get("input_size") or composed.data.image_size)
         model = _model(cfg, [f"model={name}"])
         phases = _phases(model, precision, batch_size, eval_batch_size, size)
-        test_phase = list(phases.values())[-1][0]
-        m, k, n = largest_linear(model, test_phase)
+        *training, (test_label, (test_phase, _)) = phases.items()
+        # the test batch's counted call (its warm-up too) also gives the largest linear shape: no extra call
+        with linear_shapes(model) as shapes:
+            counted = {test_label: counted_and_profiled(test_phase, top)}
+        m, k, n = largest(shapes, model)
         shaped, shaped_seconds = gemm_rate(m, k, n, precision, gemm_rule)
         best_gemm = max(best_gemm, shaped)
         rows.append(
@@ -254,10 +270,10 @@ def roofline(cfg: DictConfig) -> list[dict]:
                 **timing_columns(shaped_seconds, gemm_rule),
             }
         )
-        for phase, (fn, reads_cache) in phases.items():
+        for phase, (fn, reads_cache) in [*training, (test_label, (test_phase, False))]:
             if reads_cache:
                 fn()  # fills the feature cache: the counted call is then a cached one
-            flops, operators = counted_and_profiled(fn, top)  # also the warm-up call
+            flops, operators = counted.get(phase) or counted_and_profiled(fn, top)  # also the warm-up call
             seconds, gemm_seconds = time_interleaved(fn, square_product, rule)
             reference = best_gemm = max(best_gemm, square_flops / min(gemm_seconds))
             what = f"{name}: {phase}"
