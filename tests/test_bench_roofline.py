@@ -17,7 +17,8 @@ from pico_lab.bench.roofline_suite import (
     count_flops,
     flop_per_cycle,
     fraction_of,
-    largest_linear,
+    largest,
+    linear_shapes,
 )
 from pico_lab.bench.timing import Repeats, time_interleaved, time_until_settled, timing_columns
 from pico_lab.errors import ConfigError
@@ -30,7 +31,13 @@ def test_linear_counts_two_m_n_k_flops() -> None:
     assert count_flops(lambda: linear(x)) == 2 * m * k * n
     batched = torch.rand(2, m, k)  # rows of a (2, m, k) input: 2·m of them
     assert count_flops(lambda: linear(batched)) == 2 * (2 * m) * k * n
-    assert largest_linear(linear, lambda: linear(batched)) == (2 * m, k, n)
+    with linear_shapes(linear) as shapes:
+        linear(x), linear(batched)
+    assert shapes == [(m, k, n), (2 * m, k, n)] and largest(shapes, linear) == (2 * m, k, n)
+    linear(x)  # the hooks are gone once the block ends
+    assert len(shapes) == 2
+    with pytest.raises(ValueError, match="called no nn.Linear"):
+        largest([], linear)
 
 
 def test_backward_is_counted_too() -> None:

@@ -91,13 +91,6 @@ def largest(shapes: list[tuple[int, int, int]], model: nn.Module) -> tuple[int, 
     return max(shapes, key=lambda s: s[0] * s[1] * s[2])
 
 
-def largest_linear(model: nn.Module, fn: Callable[[], object]) -> tuple[int, int, int]:
-    """``(m, k, n)`` of the largest matrix product an ``nn.Linear`` of ``model`` computes in one call of ``fn``."""
-    with linear_shapes(model) as shapes, torch.no_grad():
-        fn()
-    return largest(shapes, model)
-
-
 def gemm(m: int, k: int, n: int, precision: str) -> Callable[[], object]:
     """One warm ``(m, k) @ (k, n)`` product at ``precision`` (its operands made once; the first call made here)."""
     dtype = torch.bfloat16 if precision == "bf16" else torch.float32
@@ -254,7 +247,7 @@ def roofline(cfg: DictConfig) -> list[dict]:
         size = int(composed.model.get("input_size") or composed.data.image_size)
         model = _model(cfg, [f"model={name}"])
         phases = _phases(model, precision, batch_size, eval_batch_size, size)
-        *training, (test_label, (test_phase, _)) = phases.items()
+        test_label, (test_phase, _) = list(phases.items())[-1]
         # the test batch's counted call (its warm-up too) also gives the largest linear shape: no extra call
         with linear_shapes(model) as shapes:
             counted = {test_label: counted_and_profiled(test_phase, top)}
@@ -270,7 +263,7 @@ def roofline(cfg: DictConfig) -> list[dict]:
                 **timing_columns(shaped_seconds, gemm_rule),
             }
         )
-        for phase, (fn, reads_cache) in [*training, (test_label, (test_phase, False))]:
+        for phase, (fn, reads_cache) in phases.items():
             if reads_cache:
                 fn()  # fills the feature cache: the counted call is then a cached one
             flops, operators = counted.get(phase) or counted_and_profiled(fn, top)  # also the warm-up call
