@@ -281,5 +281,14 @@ def cli() -> None:
         sys.exit(_failed_jobs_line())
 
 
-if __name__ == "__main__":
+def run() -> None:
+    """``python -m pico_lab`` and the ``pico-lab`` script: :func:`cli` under tcmalloc where it is installed
+    (:func:`pico_lab.memory.exec_under_tcmalloc`; ``PICO_LAB_ALLOCATOR=system`` keeps the C library's malloc)."""
+    from pico_lab.memory import exec_under_tcmalloc
+
+    exec_under_tcmalloc()
     cli()
+
+
+if __name__ == "__main__":
+    run()

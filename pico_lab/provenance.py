@@ -98,8 +98,11 @@ def gpu() -> dict | None:
 
 
 def machine() -> dict:
-    """CPU model, cores, the :data:`RELEVANT_CPU_FLAGS` (``PICO_LAB_CPU_FLAGS`` replaces the host's), GPU."""
+    """CPU model, cores, the :data:`RELEVANT_CPU_FLAGS` (``PICO_LAB_CPU_FLAGS`` replaces the host's), GPU, and the
+    malloc the process runs on (:func:`pico_lab.memory.allocator`: it decides the peak RSS, not the arithmetic)."""
     import torch
+
+    from pico_lab.memory import allocator
 
     flags = cpu_flags()
     return {
@@ -109,6 +112,7 @@ def machine() -> dict:
         "torch_threads": torch.get_num_threads(),
         "cpu_flags": {flag: flag in flags for flag in RELEVANT_CPU_FLAGS},
         "gpu": gpu(),
+        "allocator": allocator(),
     }
 
 
@@ -121,7 +125,8 @@ def machine_line() -> str:
     device = found["gpu"]
     shown = f"GPU {device['name']} (compute capability {device['capability']})" if device else "no CUDA GPU"
     return (f"machine: {found['cpu']}, {found['usable_cores']} of {found['cores']} cores usable, "
-            f"{found['torch_threads']} torch threads; CPU flags {has}{f' (not {lacks})' if lacks else ''}; {shown}")
+            f"{found['torch_threads']} torch threads; CPU flags {has}{f' (not {lacks})' if lacks else ''}; {shown}; "
+            f"malloc {found['allocator']}")
 
 
 def resolved_precision(cfg: DictConfig, trainer: L.Trainer | None = None) -> dict:

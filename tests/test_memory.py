@@ -1,5 +1,5 @@
-"""Memory handed back: large freed blocks at once (the pinned mmap threshold), and between phases: no predictions
-file stays mapped, no optimiser state into testing."""
+"""Memory handed back: the command re-run under tcmalloc, large freed blocks at once (the pinned mmap threshold), and
+between phases: no predictions file stays mapped, no optimiser state into testing."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import pytest
 import torch
 from torch import nn
 
+from pico_lab import memory
 from pico_lab.evaluation.evaluate import evaluate_defect_types, evaluate_predictions
 from pico_lab.evaluation.predictions import Predictions, PredictionWriter, load_predictions
 from pico_lab.memory import pin_mmap_threshold, release_training_state
@@ -172,3 +173,58 @@ def test_a_pinned_threshold_returns_freed_blocks_that_the_dynamic_one_keeps():
 def test_a_threshold_the_user_set_wins(monkeypatch):
     monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "65536")
     assert pin_mmap_threshold() is False
+
+
+def _exec_under_tcmalloc(monkeypatch, library: str | None = memory.TCMALLOC_LIBRARY, fails: bool = False,
+                         **env: str) -> list[tuple[str, list[str], str]]:
+    """The ``execv`` calls of :func:`pico_lab.memory.exec_under_tcmalloc` on Linux with ``env``, the loader finding
+    ``library``; each (path, argv, ``LD_PRELOAD`` then). The environment is restored after the test."""
+    calls: list[tuple[str, list[str], str]] = []
+
+    def execv(path: str, argv: list[str]) -> None:
+        calls.append((path, list(argv), os.environ["LD_PRELOAD"]))
+        if fails:
+            raise OSError("exec failed")
+
+    monkeypatch.setattr(memory.os, "execv", execv)
+    monkeypatch.setattr(memory, "find_library", lambda name: library)
+    monkeypatch.setattr(memory.sys, "platform", "linux")
+    for key in ("PICO_LAB_ALLOCATOR", "LD_PRELOAD", "TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD"):
+        monkeypatch.setenv(key, "x")  # recorded, so that what the function sets is undone
+        monkeypatch.delenv(key)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    memory.exec_under_tcmalloc()
+    return calls
+
+
+def test_the_command_is_started_again_under_tcmalloc_with_the_same_arguments(monkeypatch):
+    (call,) = _exec_under_tcmalloc(monkeypatch)
+    assert call == (sys.executable, sys.orig_argv, memory.TCMALLOC_LIBRARY)
+    assert int(os.environ["TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD"]) >= 1 << 40  # no report of PatchCore's banks
+    (call,) = _exec_under_tcmalloc(monkeypatch, LD_PRELOAD="libother.so")  # a user's other preload stays
+    assert call[2] == f"{memory.TCMALLOC_LIBRARY} libother.so"
+
+
+def test_no_second_start_where_the_user_chose_or_nothing_is_installed(monkeypatch):
+    assert _exec_under_tcmalloc(monkeypatch, LD_PRELOAD="/usr/lib/libjemalloc.so.2") == []  # the user's allocator
+    assert os.environ["LD_PRELOAD"] == "/usr/lib/libjemalloc.so.2"
+    assert _exec_under_tcmalloc(monkeypatch, LD_PRELOAD=memory.TCMALLOC_LIBRARY) == []  # after its own exec
+    assert _exec_under_tcmalloc(monkeypatch, PICO_LAB_ALLOCATOR="system") == []
+    assert _exec_under_tcmalloc(monkeypatch, library=None) == []  # not installed
+    assert "LD_PRELOAD" not in os.environ
+    assert len(_exec_under_tcmalloc(monkeypatch, fails=True)) == 1  # an exec that fails: the run goes on as it was
+    assert "LD_PRELOAD" not in os.environ or os.environ["LD_PRELOAD"] == ""
+    with pytest.raises(SystemExit, match=r"^error: PICO_LAB_ALLOCATOR='tcmaloc': expected one of tcmalloc, system$"):
+        _exec_under_tcmalloc(monkeypatch, PICO_LAB_ALLOCATOR="tcmaloc")
+
+
+def test_the_allocator_is_read_from_the_processs_own_mappings():
+    """This test process runs on the C library's malloc; a child started with tcmalloc preloaded says tcmalloc."""
+    assert memory.allocator() in ("glibc", "system")
+    if memory.find_library("tcmalloc_minimal") != memory.TCMALLOC_LIBRARY:
+        pytest.skip("tcmalloc is not installed (apt-get install libtcmalloc-minimal4)")
+    code = "from pico_lab.memory import allocator, pin_mmap_threshold; print(allocator(), pin_mmap_threshold())"
+    env = {**os.environ, "LD_PRELOAD": memory.TCMALLOC_LIBRARY}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.split() == ["tcmalloc", "False"]  # glibc's mmap threshold means nothing under tcmalloc

@@ -67,6 +67,7 @@ def test_cpu_flags_come_from_the_host_or_the_environment(monkeypatch):
     assert isinstance(found["cpu"], str) and found["cores"] >= found["usable_cores"] >= 1
     line = machine_line()
     assert "CPU flags amx_bf16 avx2 (not avx512_bf16 avx512f fma)" in line and "cores usable" in line
+    assert found["allocator"] in ("glibc", "system") and line.endswith(f"; malloc {found['allocator']}")
 
 
 @pytest.mark.slow
@@ -83,6 +84,11 @@ def test_a_run_records_its_provenance_and_report_keeps_it(cli, tmp_path):
     assert isinstance(block["code"]["commit"], str) and isinstance(block["code"]["dirty"], bool)  # this checkout
     assert block["machine"]["cpu_flags"] == {f: f in ("avx512f", "fma") for f in RELEVANT_CPU_FLAGS}
     assert block["machine"]["gpu"] is None or isinstance(block["machine"]["gpu"]["capability"], str)
+    # python -m pico_lab starts again under tcmalloc where the loader finds it (pico_lab/memory.py)
+    from pico_lab.memory import TCMALLOC_LIBRARY, find_library
+
+    tcmalloc = find_library("tcmalloc_minimal") == TCMALLOC_LIBRARY
+    assert block["machine"]["allocator"] == ("tcmalloc" if tcmalloc else "glibc")
     assert block["precision"] == {"backbone": None, "trainer": "32-true"}  # the toy model has no backbone
     assert set(block["versions"]) == {"python", "torch", "lightning"}
     started, ended = (datetime.fromisoformat(block[k].replace("Z", "+00:00")) for k in ("started_utc", "ended_utc"))
