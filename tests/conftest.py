@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import atexit
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from warm_cli import WarmCli
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -25,17 +25,15 @@ if _WORKERS > 1:
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
+_WARM_CLI = WarmCli()
+atexit.register(_WARM_CLI.close)
+
+
 def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: int = 300):
-    """``python -m pico_lab ARGS`` in a subprocess; returns the CompletedProcess (text)."""
+    """``python -m pico_lab ARGS`` as a process of its own, forked from one that has already imported torch and
+    Lightning (``tests/warm_cli.py``); returns the CompletedProcess (text), as ``subprocess.run`` would."""
     full_env = {**os.environ, "WANDB_MODE": "disabled", "HYDRA_FULL_ERROR": "0", **(env or {})}
-    return subprocess.run(
-        [sys.executable, "-m", "pico_lab", *args],
-        cwd=cwd or REPO,
-        env=full_env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return _WARM_CLI.run(list(args), cwd=cwd or REPO, env=full_env, timeout=timeout)
 
 
 @pytest.fixture
