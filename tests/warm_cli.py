@@ -9,8 +9,11 @@ interpreter would (exit code, a ``SystemExit`` message on stderr, a traceback fo
 handlers and threads joined). What the command computes, writes and prints is the same; only the imports are
 shared.
 
-A real subprocess is started instead where the environment changes something read when the interpreter or
-those libraries start (:data:`READ_AT_START`: the import path, thread counts, the allocator, the GL back end).
+``PYTHONPATH`` (the tests' fault-injection modules and offline plugin installs) goes before the server's own
+path entries, after the working directory, as the interpreter puts it. A real subprocess is started instead where
+the environment changes something read when the interpreter or those libraries start (:data:`READ_AT_START`:
+thread counts, the allocator, the GL back end), or where a ``PYTHONPATH`` folder holds a module the server has
+already imported (it would shadow it in a fresh interpreter).
 The server runs under tcmalloc where ``python -m pico_lab`` would (``pico_lab.memory.exec_under_tcmalloc``),
 so its children are what such a run is after its exec.
 """
@@ -19,17 +22,19 @@ from __future__ import annotations
 
 import json
 import os
+import selectors
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 #: Environment variables read when the interpreter or the preloaded libraries start: a command that sets one
 #: to another value than the server's runs in a fresh interpreter.
 READ_AT_START = (
-    "PYTHONPATH", "PYTHONHASHSEED", "PYTHONWARNINGS", "LD_PRELOAD", "PICO_LAB_ALLOCATOR", "OMP_NUM_THREADS",
+    "PYTHONHASHSEED", "PYTHONWARNINGS", "LD_PRELOAD", "PICO_LAB_ALLOCATOR", "OMP_NUM_THREADS",
     "MKL_NUM_THREADS", "MUJOCO_GL", "PYOPENGL_PLATFORM", "CUDA_VISIBLE_DEVICES",
 )
 #: What the server imports before it forks (the bulk of a run's import time); ``pico_lab``'s own modules are
@@ -38,26 +43,37 @@ PRELOADED = ("torch", "torchvision", "lightning.pytorch", "torchmetrics", "timm"
 
 
 def _serve(address: str) -> None:
-    """Import :data:`PRELOADED`, then fork a child for each request on the socket ``address`` and answer its pid,
-    then its exit code (negative: the signal that ended it, as ``subprocess``)."""
+    """Import :data:`PRELOADED` and list the top-level modules then loaded (``address`` + ``.modules``), then fork
+    a child for each request on the socket ``address`` and answer its pid, then its exit code (negative: the signal
+    that ended it, as ``subprocess``)."""
     import importlib
 
     for name in PRELOADED:
         importlib.import_module(name)
+    loaded = sorted({name.split(".")[0] for name in sys.modules})
+    Path(address + ".modules").write_text(json.dumps(loaded))
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(address)
     listener.listen(1)
     while True:
         connection, _ = listener.accept()
+        _, outputs, _, _ = socket.recv_fds(connection, 1, 2)  # the write ends of the client's stdout / stderr pipes
         with connection, connection.makefile("rw") as stream:
-            request = json.loads(stream.readline())
+            line = stream.readline()
+            if len(outputs) != 2 or not line:  # a client that only waited for the server to listen
+                for fd in outputs:
+                    os.close(fd)
+                continue
+            request = json.loads(line)
             sys.stdout.flush()
             sys.stderr.flush()
             pid = os.fork()
             if pid == 0:
                 listener.close()
                 connection.close()
-                _become_the_command(request)  # never returns: the interpreter exits as the command's would
+                _become_the_command(request, *outputs)  # never returns: the interpreter exits as the command's
+            for fd in outputs:
+                os.close(fd)
             try:
                 stream.write(json.dumps({"pid": pid}) + "\n")
                 stream.flush()
@@ -70,21 +86,23 @@ def _serve(address: str) -> None:
                 pass
 
 
-def _become_the_command(request: dict) -> None:
-    """In the forked child: the request's directory, environment, argument list and output files, then
-    ``pico_lab.__main__`` run as the main module; its ``SystemExit`` or exception ends the interpreter."""
+def _become_the_command(request: dict, stdout: int, stderr: int) -> None:
+    """In the forked child: the request's directory, environment and argument list, ``stdout`` and ``stderr`` (the
+    client's pipes) as fds 1 and 2, then ``pico_lab.__main__`` run as the main module; its ``SystemExit`` or
+    exception ends the interpreter."""
     import importlib
     import runpy
 
+    own = [entry for entry in os.environ.get("PYTHONPATH", "").split(os.pathsep) if entry]  # the server's, if any
     os.chdir(request["cwd"])
     os.environ.clear()
     os.environ.update(request["env"])
-    for fd, name in ((0, os.devnull), (1, request["stdout"]), (2, request["stderr"])):
-        target = os.open(name, os.O_RDONLY if fd == 0 else os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    for fd, target in ((0, os.open(os.devnull, os.O_RDONLY)), (1, stdout), (2, stderr)):
         os.dup2(target, fd)
         os.close(target)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    sys.path[0] = os.getcwd()  # as `python -m` puts the working directory first
+    added = [entry for entry in request["env"].get("PYTHONPATH", "").split(os.pathsep) if entry]
+    sys.path[:] = [os.getcwd(), *added, *(entry for entry in sys.path[1:] if entry not in own)]  # as `python -m`
     importlib.invalidate_caches()  # files the test wrote since the server started (plugins, configs)
     sys.argv = ["-m", *request["args"]]
     sys.orig_argv = [sys.executable, "-m", "pico_lab", *request["args"]]
@@ -137,40 +155,73 @@ class WarmCli:
                 connection.connect(self._address)
                 return connection
             except (FileNotFoundError, ConnectionRefusedError):
-                import time
-
                 time.sleep(0.05)
         raise RuntimeError("the warm CLI server did not start listening within 60 s")
 
     def needs_fresh_interpreter(self, env: dict[str, str]) -> bool:
+        """Whether ``env`` changes what a fresh interpreter would start with (see the module's docstring)."""
         base = self._base_env or dict(os.environ)
-        return any(env.get(name) != base.get(name) for name in READ_AT_START if name not in self._added_env) or \
-            any(env.get(name, value) != value for name, value in self._added_env.items())
+        if any(env.get(name) != base.get(name) for name in READ_AT_START if name not in self._added_env) or \
+                any(env.get(name, value) != value for name, value in self._added_env.items()):
+            return True
+        folders = [Path(entry) for entry in env.get("PYTHONPATH", "").split(os.pathsep) if entry]
+        if not folders:
+            return False
+        self._connect().close()  # the server is up, so its module list is written
+        loaded = set(json.loads(Path(self._address + ".modules").read_text()))
+        return any(path.name.removesuffix(".py") in loaded for folder in folders if folder.is_dir()
+                   for path in folder.iterdir())
 
     def run(self, args: list[str], cwd: Path, env: dict[str, str], timeout: float) -> subprocess.CompletedProcess:
+        """The command's exit code and output once it has ended and every process it started has closed its
+        output (as ``subprocess.run``: a killed run's loader workers still hold its lock until then)."""
         command = [sys.executable, "-m", "pico_lab", *args]
         if self.needs_fresh_interpreter(env):
             return subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-        output = tempfile.mkdtemp(dir=self._folder)
-        stdout, stderr = Path(output, "stdout"), Path(output, "stderr")
+        deadline = time.monotonic() + timeout
+        (out_read, out_write), (err_read, err_write) = os.pipe(), os.pipe()
         with self._connect() as connection, connection.makefile("rw") as stream:
-            request = {"args": list(args), "cwd": str(cwd), "env": {**env, **self._added_env},
-                       "stdout": str(stdout), "stderr": str(stderr)}
+            socket.send_fds(connection, [b"."], [out_write, err_write])
+            os.close(out_write)
+            os.close(err_write)
+            request = {"args": list(args), "cwd": str(cwd), "env": {**env, **self._added_env}}
             stream.write(json.dumps(request) + "\n")
             stream.flush()
             pid = json.loads(stream.readline())["pid"]
-            connection.settimeout(timeout)
             try:
+                stdout, stderr = _read_until_closed(out_read, err_read, deadline)
+                connection.settimeout(max(0.0, deadline - time.monotonic()))
                 returncode = json.loads(stream.readline())["returncode"]
             except TimeoutError:
                 os.kill(pid, signal.SIGKILL)
                 raise subprocess.TimeoutExpired(command, timeout) from None
-        result = subprocess.CompletedProcess(command, returncode, stdout.read_text(errors="replace"),
-                                             stderr.read_text(errors="replace"))
-        stdout.unlink()
-        stderr.unlink()
-        os.rmdir(output)
-        return result
+        return subprocess.CompletedProcess(command, returncode, stdout, stderr)
+
+
+def _read_until_closed(out: int, err: int, deadline: float) -> tuple[str, str]:
+    """Everything written to the pipes ``out`` and ``err`` until no process holds their write ends, decoded as
+    ``text=True`` would (universal newlines); both read ends are closed. ``TimeoutError`` after ``deadline``
+    (``time.monotonic``)."""
+    chunks: dict[int, list[bytes]] = {out: [], err: []}
+    with selectors.DefaultSelector() as selector:
+        for fd in chunks:
+            selector.register(fd, selectors.EVENT_READ)
+        try:
+            while selector.get_map():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError
+                for key, _ in selector.select(left):
+                    data = os.read(key.fd, 1 << 16)
+                    if data:
+                        chunks[key.fd].append(data)
+                    else:
+                        selector.unregister(key.fd)
+        finally:
+            os.close(out)
+            os.close(err)
+    text = [b"".join(chunks[fd]).decode(errors="replace") for fd in (out, err)]
+    return tuple(part.replace("\r\n", "\n").replace("\r", "\n") for part in text)
 
 
 if __name__ == "__main__":
