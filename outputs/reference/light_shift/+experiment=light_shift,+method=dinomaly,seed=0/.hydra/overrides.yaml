@@ -1,0 +1,4 @@
+- seed=0
+- +method=dinomaly
+- +experiment=light_shift
+- resume=True
