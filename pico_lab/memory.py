@@ -33,27 +33,37 @@ def allocator() -> str:
     return found[0] if found else "glibc"
 
 
+def tcmalloc_environment() -> dict[str, str]:
+    """The variables that start a process under tcmalloc (``LD_PRELOAD`` and, unless the user set it, tcmalloc's
+    report of single allocations over 1 GiB switched off: PatchCore's feature banks); empty off Linux, where the
+    library is not installed, where ``LD_PRELOAD`` already names an allocator (the user's choice, or this process
+    after its exec), or with ``PICO_LAB_ALLOCATOR=system``. An unknown value is a one-line error."""
+    choice = os.environ.get("PICO_LAB_ALLOCATOR", "tcmalloc")
+    if choice not in ALLOCATORS:
+        sys.exit(f"error: PICO_LAB_ALLOCATOR={choice!r}: expected one of {', '.join(ALLOCATORS)}")
+    preload = os.environ.get("LD_PRELOAD", "")
+    if choice != "tcmalloc" or not sys.platform.startswith("linux") or "malloc" in preload:
+        return {}
+    if find_library("tcmalloc_minimal") != TCMALLOC_LIBRARY:  # the loader's cache (ldconfig), nothing loaded here
+        return {}
+    threshold = os.environ.get("TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD", str(1 << 40))
+    return {"LD_PRELOAD": f"{TCMALLOC_LIBRARY} {preload}".strip(), "TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD": threshold}
+
+
 def exec_under_tcmalloc() -> None:
     """Start this command again under tcmalloc (``LD_PRELOAD``), once, before anything is allocated in earnest.
 
     glibc's heap keeps the holes that freed activations leave: the main job's PiCo at fp32 grew from 2.7 to 3.2 GiB
     over its first 150 training steps; under tcmalloc the same steps held 2.3 GiB, flat after step 25, at the same
     step time (``outputs/reference/profiles/allocator_ab.txt``). Pinning glibc's mmap threshold also keeps the RSS
-    down but costs ~20 % a step in page faults (:func:`pin_mmap_threshold`). Nothing is done off Linux, where the
-    library is not installed, where ``LD_PRELOAD`` already names an allocator (the user's choice, or this process
-    after its exec), or with ``PICO_LAB_ALLOCATOR=system``; an unknown value is a one-line error. tcmalloc's report
-    of single allocations over 1 GiB (PatchCore's feature banks) is switched off, unless the user set it.
+    down but costs ~20 % a step in page faults (:func:`pin_mmap_threshold`). Nothing is done where
+    :func:`tcmalloc_environment` is empty.
     """
-    choice = os.environ.get("PICO_LAB_ALLOCATOR", "tcmalloc")
-    if choice not in ALLOCATORS:
-        sys.exit(f"error: PICO_LAB_ALLOCATOR={choice!r}: expected one of {', '.join(ALLOCATORS)}")
+    environment = tcmalloc_environment()
+    if not environment:
+        return
     preload = os.environ.get("LD_PRELOAD", "")
-    if choice != "tcmalloc" or not sys.platform.startswith("linux") or "malloc" in preload:
-        return
-    if find_library("tcmalloc_minimal") != TCMALLOC_LIBRARY:  # the loader's cache (ldconfig), nothing loaded here
-        return
-    os.environ["LD_PRELOAD"] = f"{TCMALLOC_LIBRARY} {preload}".strip()
-    os.environ.setdefault("TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD", str(1 << 40))
+    os.environ.update(environment)
     try:
         os.execv(sys.executable, sys.orig_argv)
     except OSError:  # the command goes on under glibc

@@ -2,9 +2,9 @@
 
 A fresh interpreter spends 5-7 s of a 2-core machine importing torch, Lightning, torchvision and timm before
 the command does anything, and the tests start about a hundred of them. Each xdist worker therefore keeps one
-server process that imports those libraries once (and nothing of ``pico_lab`` beyond its package root) and
-forks a child per command: the child takes the test's working directory, environment and argument list, sends
-its output to files, and runs ``pico_lab/__main__.py`` as ``python -m`` does (``runpy``), ending as that
+server process that imports those libraries once (nothing of ``pico_lab``) and
+forks a child per command: the child takes the test's working directory, environment, argument list and output
+pipes, and runs ``pico_lab/__main__.py`` as ``python -m`` does (``runpy``), ending as that
 interpreter would (exit code, a ``SystemExit`` message on stderr, a traceback for an uncaught exception, atexit
 handlers and threads joined). What the command computes, writes and prints is the same; only the imports are
 shared.
@@ -122,15 +122,10 @@ class WarmCli:
         self._added_env: dict[str, str] = {}
 
     def _start(self) -> None:
-        from pico_lab.memory import TCMALLOC_LIBRARY, find_library
+        from pico_lab.memory import tcmalloc_environment
 
         self._base_env = dict(os.environ)
-        self._added_env = {}
-        tcmalloc = find_library("tcmalloc_minimal") == TCMALLOC_LIBRARY and sys.platform.startswith("linux")
-        if tcmalloc and os.environ.get("PICO_LAB_ALLOCATOR", "tcmalloc") == "tcmalloc" and "malloc" not in \
-                os.environ.get("LD_PRELOAD", ""):
-            preload = f"{TCMALLOC_LIBRARY} {os.environ.get('LD_PRELOAD', '')}".strip()
-            self._added_env = {"LD_PRELOAD": preload, "TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD": str(1 << 40)}
+        self._added_env = tcmalloc_environment()
         Path(self._address).unlink(missing_ok=True)
         self._server = subprocess.Popen(
             [sys.executable, __file__, self._address],
