@@ -1,0 +1,4 @@
+- seed=2
+- +method=patchcore
+- +experiment=light_shift
+- resume=True
