@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import selectors
+import shutil
 import signal
 import socket
 import subprocess
@@ -137,7 +138,7 @@ class WarmCli:
         if self._server is not None and self._server.poll() is None:
             self._server.kill()
             self._server.wait()
-        Path(self._address).unlink(missing_ok=True)
+        shutil.rmtree(self._folder, ignore_errors=True)  # the socket and the module list
 
     def _connect(self) -> socket.socket:
         if self._server is None or self._server.poll() is not None:
