@@ -97,3 +97,4 @@ hydra:
       image_lights: [I01, I04, I07]
       map_lights: null             # null: every light of the split
       max_bytes: 300000
+      panel_pixels: 64             # the panels kept in light_shift_maps.npz, so the figure outlives predictions/

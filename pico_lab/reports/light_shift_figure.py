@@ -1,8 +1,12 @@
 """``light_shift_maps.png``: fixed defective views under every light, and each method's anomaly map of them.
 
 The figure of the illumination-shift sweep (``conf/experiment/light_shift.yaml``), drawn from the jobs whose folder
-still holds ``predictions/`` (one job per method: its lowest seed). The examples are chosen by a rule fixed before
-any map is looked at, from the test set alone (the ground-truth masks and the table, never a score), so every method
+still holds ``predictions/`` (per method: its lowest seed) and from the panels they left in ``light_shift_maps.npz``
+beside the PNG. That file holds what the figure shows and nothing more (per method: its seed, each panel's map and
+ground truth at ``panel_pixels``, the maps as 8-bit steps of that method's colour scale; the image panels), so the
+figure can be rebuilt from committed files after the 575-MB ``predictions/`` of a job are deleted; a method whose
+predictions of a lower seed appear later is redrawn from them. The examples are chosen by a rule fixed before any
+map is looked at, from the test set alone (the ground-truth masks and the table, never a score), so every method
 and every rebuild shows the same views:
 
     per class (sorted by name), the anomalous image (label 1) under ``example_light`` (I01) with the most
@@ -10,8 +14,8 @@ and every rebuild shows the same views:
 
 Rows are the examples; columns the image with its ground-truth outline under each of ``image_lights``, then per
 method its map under each of ``map_lights`` (all lights of the split by default), outline in cyan. Each method has
-one colour scale for all its panels (from the smallest to the largest value it shows), labelled under its columns.
-The PNG is a 256-colour palette image, downscaled until it is at most ``max_bytes``.
+one colour scale for all its panels (from the smallest to the largest value it shows), labelled under its columns
+with the seed shown. The PNG is a 256-colour palette image, downscaled until it is at most ``max_bytes``.
 
 Built by :class:`LightShiftFigure`, a Hydra ``on_multirun_end`` callback of the sweep (``hydra.callbacks`` in
 ``conf/experiment/light_shift.yaml``), which ``task=report run=SWEEP`` rebuilds like the sweep's tables; or by
@@ -21,15 +25,17 @@ Built by :class:`LightShiftFigure`, a Hydra ``on_multirun_end`` callback of the 
 from __future__ import annotations
 
 import io
+import json
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
+import cv2  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from hydra.experimental.callback import Callback  # noqa: E402
@@ -74,7 +80,7 @@ def choose_examples(pred: Predictions, light: str = "I01") -> list[Example]:
 
 
 def sweep_predictions(sweep: Path, method_group: str = "method", method_order: Sequence[str] = ()) -> dict:
-    """Method -> the :class:`Predictions` of its lowest-seed job that still holds a complete ``predictions/``,
+    """Method -> (seed, :class:`Predictions`) of its lowest-seed job that still holds a complete ``predictions/``,
     in ``method_order`` (the others after it, by name)."""
     found: dict[str, tuple[Any, Predictions]] = {}
     for record in read_sweep(sweep):
@@ -88,8 +94,39 @@ def sweep_predictions(sweep: Path, method_group: str = "method", method_order: S
         method, seed = record.choice(method_group), record.value("seed", 0)
         if method not in found or seed < found[method][0]:
             found[method] = (seed, pred)
-    order = [m for m in method_order if m in found] + sorted(m for m in found if m not in method_order)
-    return {m: found[m][1] for m in order}
+    return {m: found[m] for m in _ordered(found, method_order)}
+
+
+def _ordered(methods, method_order: Sequence[str]) -> list[str]:
+    return [m for m in method_order if m in methods] + sorted(m for m in methods if m not in method_order)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What the panels show: a cache of another layout is not used."""
+
+    examples: tuple[Example, ...]
+    example_light: str
+    image_lights: tuple[str, ...]
+    map_lights: tuple[str, ...]
+    split: dict[str, list[str]]
+    panel_pixels: int
+
+
+@dataclass(frozen=True)
+class Panels:
+    """One method's columns: the job and seed they come from, its maps as 8-bit steps of its colour scale
+    ``[low, high]`` and the ground truth as 8-bit area shares, both (examples, lights, pixels, pixels) uint8."""
+
+    job: str
+    seed: int
+    low: float
+    high: float
+    steps: np.ndarray
+    truth: np.ndarray
+
+    def maps(self) -> np.ndarray:
+        return self.low + self.steps.astype(np.float32) * np.float32((self.high - self.low) / 255)
 
 
 def _rows(pred: Predictions) -> dict[tuple[str, str, str, str], int]:
@@ -98,74 +135,130 @@ def _rows(pred: Predictions) -> dict[tuple[str, str, str, str], int]:
     return {key: int(i) for key, i in zip(keys, table["index"])}
 
 
-def _row(rows: dict, example: Example, light: str, where: str) -> int:
-    key = (example.category, example.object, example.view, light)
-    if key not in rows:
-        raise FigureError(f"{where}: no test image of {example.category} object {example.object} {example.view} "
-                          f"under {light}; the light-shift figure shows every example under every light")
-    return rows[key]
+def _indices(pred: Predictions, layout: Layout, lights: Sequence[str]) -> np.ndarray:
+    """Row index of every (example, light), shape (examples, lights)."""
+    rows = _rows(pred)
+    missing = [(e, light) for e in layout.examples for light in lights
+               if (e.category, e.object, e.view, light) not in rows]
+    if missing:
+        (e, light), where = missing[0], pred.directory
+        raise FigureError(f"{where}: no test image of {e.category} object {e.object} {e.view} under {light}; the "
+                          "light-shift figure shows every example under every light")
+    return np.array([[rows[(e.category, e.object, e.view, light)] for light in lights] for e in layout.examples])
 
 
-def light_shift_figure(
-    methods: dict[str, Predictions],
-    labels: dict[str, str] | None = None,
-    example_light: str = "I01",
-    image_lights: Sequence[str] = ("I01", "I04", "I07"),
-    map_lights: Sequence[str] | None = None,
-    panel_inches: float = 1.0,
-):
-    """The figure (a matplotlib Figure, layout in the module docstring); None when no method or example."""
-    if not methods:
-        return None
+def _shrink(stack: np.ndarray, pixels: int) -> np.ndarray:
+    """(..., h, w[, 3]) -> (..., pixels, pixels[, 3]), area-averaged (float32)."""
+    lead = stack.shape[:2]
+    flat = stack.reshape(-1, *stack.shape[2:]).astype(np.float32)
+    small = [cv2.resize(a, (pixels, pixels), interpolation=cv2.INTER_AREA) for a in flat]
+    return np.stack(small).reshape(*lead, *small[0].shape)
+
+
+def _steps(values: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(values), 0, 255).astype(np.uint8)
+
+
+def method_panels(pred: Predictions, layout: Layout, job: str, seed: int) -> Panels:
+    """The panels of one method's predictions."""
+    index = _indices(pred, layout, layout.map_lights)
+    maps = _shrink(np.asarray(pred.maps[index.reshape(-1)], np.float32).reshape(*index.shape, *pred.map_shape),
+                   layout.panel_pixels)
+    low, high = float(maps.min()), float(maps.max())
+    high = max(high, low + 1e-6)
+    truth = _shrink(pred.masks(index.reshape(-1)).reshape(*index.shape, *pred.map_shape), layout.panel_pixels)
+    return Panels(job, int(seed), low, high, _steps((maps - low) * (255 / (high - low))), _steps(truth * 255))
+
+
+def image_panels(pred: Predictions, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """The test images of the examples under ``image_lights`` (examples, lights, pixels, pixels, 3) and their
+    ground truth as 8-bit area shares, read from the files the predictions name."""
+    index = _indices(pred, layout, layout.image_lights)
+    paths = pred.table.set_index("index")["path"].astype(str)
+    size = pred.map_shape
+    read = [_image(paths[i], size) for i in index.reshape(-1)]  # None: in-memory data, shown blank
+    images = np.stack([np.zeros((*size, 3), np.uint8) if r is None else r for r in read])
+    images = images.reshape(*index.shape, *size, 3)
+    truth = pred.masks(index.reshape(-1)).reshape(*index.shape, *size)
+    pixels = layout.panel_pixels
+    return _steps(_shrink(images, pixels)), _steps(_shrink(truth, pixels) * 255)
+
+
+def save_panels(path: Path, layout: Layout, images: np.ndarray, image_truth: np.ndarray,
+                panels: dict[str, Panels]) -> Path:
+    """Write the figure's panels to ``path`` (``.npz``, compressed, no pickles)."""
+    head = {"layout": {**asdict(layout), "examples": [asdict(e) for e in layout.examples]},
+            "methods": {m: {"job": p.job, "seed": p.seed, "low": p.low, "high": p.high} for m, p in panels.items()}}
+    arrays = {"head": np.array(json.dumps(head)), "images": images, "image_truth": image_truth}
+    for number, p in enumerate(panels.values()):
+        arrays[f"steps_{number}"], arrays[f"truth_{number}"] = p.steps, p.truth
+    with open(path, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
+    return Path(path)
+
+
+def load_panels(path: Path) -> tuple[Layout, np.ndarray, np.ndarray, dict[str, Panels]]:
+    """What :func:`save_panels` wrote; a damaged or foreign file is one line naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            head = json.loads(str(data["head"]))
+            raw = dict(head["layout"])
+            raw["examples"] = tuple(Example(**e) for e in raw["examples"])
+            raw["image_lights"], raw["map_lights"] = tuple(raw["image_lights"]), tuple(raw["map_lights"])
+            layout = Layout(**raw)
+            panels = {m: Panels(str(v["job"]), int(v["seed"]), float(v["low"]), float(v["high"]),
+                                data[f"steps_{n}"], data[f"truth_{n}"])
+                      for n, (m, v) in enumerate(head["methods"].items())}
+            images, image_truth = data["images"], data["image_truth"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise FigureError(f"{path}: not the light-shift figure's panels ({type(err).__name__}: {err}); delete it "
+                          "to redraw from the jobs' predictions") from None
+    shape = (len(layout.examples), len(layout.map_lights), layout.panel_pixels, layout.panel_pixels)
+    bad = [m for m, p in panels.items() if p.steps.shape != shape or p.truth.shape != shape]
+    if bad or images.shape[:2] != (len(layout.examples), len(layout.image_lights)):
+        raise FigureError(f"{path}: panels of {bad or 'the images'} do not match its layout; delete it to redraw "
+                          "from the jobs' predictions")
+    return layout, images, image_truth, panels
+
+
+def light_shift_figure(layout: Layout, images: np.ndarray, image_truth: np.ndarray, panels: dict[str, Panels],
+                       labels: dict[str, str] | None = None, panel_inches: float = 1.0):
+    """The figure (a matplotlib Figure, layout in the module docstring) of the panels."""
     labels = {**DEFAULT_LABELS, **(labels or {})}
-    first = next(iter(methods.values()))
-    split = illumination_split(first) or {}
-    role = {light: ROLES[part] for part in ROLES for light in split.get(part, [])}
-    lights = list(map_lights) if map_lights else sorted(role) or sorted(first.table["illumination"].unique())
-    examples = choose_examples(first, example_light)
-    if not examples:
-        log.warning("light-shift figure: no anomalous test image under %s; no figure", example_light)
-        return None
-    names = {m: labels.get(m, m) for m in methods}
-    n_rows, n_cols = len(examples), len(image_lights) + len(methods) * len(lights)
+    role = {light: ROLES[part] for part in ROLES for light in layout.split.get(part, [])}
+    lights = layout.map_lights
+    n_rows, n_cols = len(layout.examples), len(layout.image_lights) + len(panels) * len(lights)
     fig = plt.figure(figsize=(panel_inches * n_cols + 0.6, panel_inches * n_rows + 1.3))
     grid = fig.add_gridspec(n_rows + 1, n_cols, height_ratios=[1] * n_rows + [0.07], wspace=0.04, hspace=0.06,
                             left=0.6 / (panel_inches * n_cols + 0.6), right=0.995, top=1 - 0.85 / fig.get_figheight(),
                             bottom=0.45 / fig.get_figheight())
-    first_rows = _rows(first)
-    for r, example in enumerate(examples):
-        for c, light in enumerate(image_lights):
-            i = _row(first_rows, example, light, str(first.directory))
+    for r, example in enumerate(layout.examples):
+        for c, light in enumerate(layout.image_lights):
             ax = fig.add_subplot(grid[r, c])
-            h, w = first.map_shape
-            picture = _image(str(first.table.loc[first.table["index"] == i, "path"].iloc[0]), (h, w))
-            ax.imshow(picture if picture is not None else np.zeros((h, w, 3), np.uint8))
-            ax.contour(first.masks(np.array([i]))[0], levels=[0.5], colors="red", linewidths=0.6)
+            ax.imshow(images[r, c])
+            ax.contour(image_truth[r, c], levels=[127.5], colors="red", linewidths=0.6)
             _frame(ax, f"image {light}\n({role.get(light, 'test')})" if r == 0 else None)
             if c == 0:
                 ax.set_ylabel(f"{example.category}\n{example.object} {example.view}", fontsize=6)
-    column = len(image_lights)
-    for method, pred in methods.items():
-        rows = _rows(pred)
-        index = [[_row(rows, e, light, str(pred.directory)) for light in lights] for e in examples]
-        shown = np.asarray(pred.maps[np.array(index).reshape(-1)], dtype=np.float32)
-        vmin, vmax = float(shown.min()), float(shown.max())
-        picture = None
+    column = len(layout.image_lights)
+    for method, p in panels.items():
+        name, maps, picture = labels.get(method, method), p.maps(), None
         for r in range(n_rows):
             for j, light in enumerate(lights):
                 ax = fig.add_subplot(grid[r, column + j])
-                picture = ax.imshow(shown[r * len(lights) + j], cmap="inferno", vmin=vmin, vmax=max(vmax, vmin + 1e-6))
-                ax.contour(pred.masks(np.array([index[r][j]]))[0], levels=[0.5], colors="cyan", linewidths=0.5)
-                _frame(ax, f"{names[method]} map\n{light} ({role.get(light, 'test')})" if r == 0 else None)
+                picture = ax.imshow(maps[r, j], cmap="inferno", vmin=p.low, vmax=p.high)
+                ax.contour(p.truth[r, j], levels=[127.5], colors="cyan", linewidths=0.5)
+                _frame(ax, f"{name} map\n{light} ({role.get(light, 'test')})" if r == 0 else None)
         bar = fig.colorbar(picture, cax=fig.add_subplot(grid[n_rows, column : column + len(lights)]),
                            orientation="horizontal")
-        bar.set_label(f"{names[method]}: anomaly map, one scale for its {n_rows * len(lights)} panels", fontsize=6)
+        bar.set_label(f"{name}, seed {p.seed}: anomaly map, one scale for its {n_rows * len(lights)} panels",
+                      fontsize=6)
         bar.ax.tick_params(labelsize=5)
         column += len(lights)
-    train = ", ".join(split.get("train", [])) or "?"
-    heldout = ", ".join(split.get("heldout", [])) or "?"
+    train = ", ".join(layout.split.get("train", [])) or "?"
+    heldout = ", ".join(layout.split.get("heldout", [])) or "?"
     fig.suptitle(f"Illumination shift: trained under {train}, also tested under the held-out {heldout}\n"
-                 f"one fixed defective view per class (largest ground truth under {example_light}); "
+                 f"one fixed defective view per class (largest ground truth under {layout.example_light}); "
                  "outline: ground truth", fontsize=7)
     return fig
 
@@ -196,17 +289,54 @@ def save_small_png(fig, path: Path, max_bytes: int = 300_000, dpi: int = 110) ->
     raise FigureError(f"{path}: cannot fit the figure into {max_bytes} bytes")
 
 
+def _layout(pred: Predictions, example_light: str, image_lights: Sequence[str], map_lights: Sequence[str] | None,
+            panel_pixels: int) -> Layout | None:
+    split = illumination_split(pred) or {}
+    role = [light for part in ROLES for light in split.get(part, [])]
+    lights = list(map_lights) if map_lights else sorted(role) or sorted(pred.table["illumination"].unique())
+    examples = choose_examples(pred, example_light)
+    if not examples:
+        return None
+    return Layout(tuple(examples), example_light, tuple(image_lights), tuple(lights), dict(split), panel_pixels)
+
+
 def write_light_shift_figure(sweep: Path, path: Path | None = None, *, method_group: str = "method",
-                             method_order: Sequence[str] = (), max_bytes: int = 300_000, **options: Any
-                             ) -> Path | None:
-    """Draw the figure of the sweep folder ``sweep`` into ``path`` (default ``sweep/light_shift_maps.png``);
-    None, and nothing written, when no job has predictions. ``options`` go to :func:`light_shift_figure`."""
-    methods = sweep_predictions(Path(sweep), method_group, method_order)
-    fig = light_shift_figure(methods, **options)
-    if fig is None:
+                             method_order: Sequence[str] = (), max_bytes: int = 300_000,
+                             labels: dict[str, str] | None = None, example_light: str = "I01",
+                             image_lights: Sequence[str] = ("I01", "I04", "I07"),
+                             map_lights: Sequence[str] | None = None, panel_pixels: int = 64) -> Path | None:
+    """Draw the figure of the sweep folder ``sweep`` into ``path`` (default ``sweep/light_shift_maps.png``) from
+    the jobs' predictions and the panels beside it (``.npz``, rewritten); None, and nothing written, when neither
+    has a method to show."""
+    path = Path(path) if path else Path(sweep) / "light_shift_maps.png"
+    store = path.with_suffix(".npz")
+    fresh = sweep_predictions(Path(sweep), method_group, method_order)
+    layout = None
+    if fresh:
+        layout = _layout(next(iter(fresh.values()))[1], example_light, image_lights, map_lights, panel_pixels)
+    cached: dict[str, Panels] = {}
+    images = image_truth = None
+    if store.is_file():
+        stored, stored_images, stored_truth, stored_panels = load_panels(store)
+        wanted = (example_light, tuple(image_lights), panel_pixels)
+        if (stored.example_light, stored.image_lights, stored.panel_pixels) != wanted or \
+                (map_lights and stored.map_lights != tuple(map_lights)) or (layout and stored != layout):
+            log.warning("light-shift figure: %s shows another layout; not used", store)
+        else:
+            layout, images, image_truth, cached = stored, stored_images, stored_truth, stored_panels
+    if layout is None:
         log.info("light-shift figure: no job in %s holds predictions with an anomalous image; none drawn", sweep)
         return None
-    return save_small_png(fig, Path(path) if path else Path(sweep) / "light_shift_maps.png", max_bytes)
+    panels = dict(cached)
+    for method, (seed, pred) in fresh.items():
+        if method not in cached or seed <= cached[method].seed:
+            panels[method] = method_panels(pred, layout, pred.directory.parent.name, seed)
+    if images is None:
+        images, image_truth = image_panels(next(iter(fresh.values()))[1], layout)
+    panels = {m: panels[m] for m in _ordered(panels, method_order)}
+    save_panels(store, layout, images, image_truth, panels)
+    fig = light_shift_figure(layout, images, image_truth, panels, labels)
+    return save_small_png(fig, path, max_bytes)
 
 
 class LightShiftFigure(Callback):
@@ -222,14 +352,17 @@ class LightShiftFigure(Callback):
         image_lights: list[str] | None = None,
         map_lights: list[str] | None = None,
         max_bytes: int = 300_000,
+        panel_pixels: int = 64,
     ) -> None:
         if not isinstance(max_bytes, int) or max_bytes < 10_000:
             raise ConfigError(f"LightShiftFigure max_bytes={max_bytes!r}; expected an integer of at least 10000")
+        if not isinstance(panel_pixels, int) or not 8 <= panel_pixels <= 256:
+            raise ConfigError(f"LightShiftFigure panel_pixels={panel_pixels!r}; expected an integer in [8, 256]")
         self.name, self.method_group, self.max_bytes = name, method_group, max_bytes
         self.method_order = list(method_order or [])
         self.options = {"labels": dict(labels or {}), "example_light": example_light,
                         "image_lights": list(image_lights or ["I01", "I04", "I07"]),
-                        "map_lights": list(map_lights) if map_lights else None}
+                        "map_lights": list(map_lights) if map_lights else None, "panel_pixels": panel_pixels}
 
     def build(self, sweep_dir: Path) -> list[Path]:
         path = write_light_shift_figure(Path(sweep_dir), Path(sweep_dir) / f"{self.name}.png",
