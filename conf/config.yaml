@@ -35,7 +35,8 @@ seed: 0
 ckpt: null             # checkpoint path (task=test | predict | export | active; resume for task=train)
 optimized_metric: null # a metric name: sweeps (Optuna) optimise its class mean from metrics.json
 resume: false          # task=train: continue the newest unfinished run of this experiment
-estimate: true         # task=train: first log each phase's expected time (pico_lab/phase_estimate.py)
+estimate: auto         # task=train: first log each phase's expected time (pico_lab/phase_estimate.py); auto: not
+                       # where measuring would run over a tenth of the run's batches; true: always; false: never
 reuse:                 # sweep jobs: copy a finished job of these sweep dirs whose config equals this job's
   from: []             # e.g. [outputs/reference/baselines] (ablation (d) = the comparison's PiCo job); see pico_lab/reuse.py
   ignore: [experiment_name, ablation_variant]   # label keys, compared neither way

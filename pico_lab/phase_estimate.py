@@ -19,7 +19,9 @@ Nothing the run computes changes: the steps run on a copy (the frozen parameters
 shared rather than copied, which keeps the copy small), the batches come from loaders of their own (the run's
 loaders and samplers are not touched) built with the data-loading in this process, and every random state
 (torch CPU and CUDA, numpy, Python) is put back afterwards (``torch.random.fork_rng`` and
-:func:`pico_lab.models.module.rng_states`). ``estimate=false`` switches it off.
+:func:`pico_lab.models.module.rng_states`). ``estimate=false`` switches it off; ``estimate=auto`` (the default)
+leaves it out where the measurement's batches would be more than :data:`MAX_SHARE` of the run's (a run of a few
+steps: the estimate would cost as much as the run), ``estimate=true`` measures whatever the run.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ TIMED_STEPS = 2
 METRICS_SHARE = 0.14
 #: The phases estimated, in the order of a run.
 PHASES = ("train", "validation", "test")
+#: ``estimate=auto`` measures only where the measurement's batches are at most this share of the run's.
+MAX_SHARE = 0.1
 
 
 def _duration(seconds: float) -> str:
@@ -231,6 +235,20 @@ def timing_loader(datamodule, phase: str, loader, validation):
     return None if callable(split) and split() else loader
 
 
+def measured_and_run_batches(trainer: L.Trainer, module: L.LightningModule) -> tuple[int, float]:
+    """Batches :func:`measure` runs (the training steps, one validation and one test batch) and the batches of the
+    run (training steps left, one validation pass, the test pass), counted from the loaders' samplers."""
+    datamodule = trainer.datamodule
+    training = 0 if module.model.training_free else remaining_batches(trainer) or 0
+    measured = (WARMUP_STEPS + TIMED_STEPS if training else 0) + 2
+    run = float(training)
+    for loader, limit in ((datamodule.val_dataloader(), trainer.limit_val_batches),
+                          (datamodule.test_dataloader(), trainer.limit_test_batches)):
+        if loader and len(loader.dataset):
+            run += _eval_batches(loader, limit)
+    return measured, run
+
+
 def measure(trainer: L.Trainer, module: L.LightningModule) -> dict:
     """``{"seconds": {phase: estimate}, "detail": {...}}`` from a few steps and batches on a copy (module docstring)."""
     datamodule = trainer.datamodule
@@ -318,14 +336,22 @@ class PhaseEstimate(L.Callback):
     restarts after measuring (the estimate is a phase of its own). One process only: under DDP the other ranks
     would wait at their first step's collective meanwhile."""
 
-    def __init__(self, clock: PhaseClock | None = None) -> None:
+    def __init__(self, clock: PhaseClock | None = None, always: bool = False) -> None:
         self.clock = clock
+        self.always = always  # estimate=true: measure even a run shorter than the measurement is worth
         self.seconds: dict[str, float] | None = None
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.world_size > 1:
             log.info("estimate: not measured under DDP (%d processes)", trainer.world_size)
             return
+        if not self.always:
+            with preserved_rng(pl_module.device):  # building loaders may draw seeds
+                measured, run = measured_and_run_batches(trainer, pl_module)
+            if measured > MAX_SHARE * run:
+                log.info("estimate: not measured, it would run %d of this run's %g batches (estimate=true measures "
+                         "anyway)", measured, run)
+                return
         if self.clock is not None:
             self.clock.start("estimate")
         begun = time.perf_counter()

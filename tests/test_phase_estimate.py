@@ -45,7 +45,7 @@ def _same_run(on: Path, off: Path) -> None:
 
 @pytest.mark.slow
 def test_estimate_is_logged_changes_nothing_and_switches_off(cli, tmp_path):
-    run = ["+experiment=smoke", "seed=3", "trainer.max_epochs=3"]
+    run = ["+experiment=smoke", "seed=3", "trainer.max_epochs=3", "estimate=true"]  # true: a run this short too
     on, on_log = _run(cli, tmp_path / "on", *run)
     off, off_log = _run(cli, tmp_path / "off", *run, "estimate=false")
     _same_run(on, off)
@@ -61,16 +61,16 @@ def test_estimate_is_logged_changes_nothing_and_switches_off(cli, tmp_path):
 
 
 @pytest.mark.slow
-def test_estimate_must_be_a_boolean(cli, tmp_path):
+def test_estimate_must_be_auto_or_a_boolean(cli, tmp_path):
     done = cli("+experiment=smoke", "estimate=often", f"paths.root_dir={tmp_path}")
     assert done.returncode == 1
-    assert done.stderr.strip().splitlines()[-1] == "error: estimate='often' is a str; expected true or false"
+    assert done.stderr.strip().splitlines()[-1] == "error: estimate='often'; expected auto, true or false"
 
 
 @pytest.mark.slow
 def test_estimate_changes_nothing_on_a_paired_pico_sim_run(cli, tmp_path):
     """Paired batches (anchors and partners drawn from generators of the run's samplers), a rendered set, workers."""
-    on, on_log = _run(cli, tmp_path / "on", *PAIRED)
+    on, on_log = _run(cli, tmp_path / "on", *PAIRED, "estimate=true")
     off, _ = _run(cli, tmp_path / "off", *PAIRED, "estimate=false")
     _same_run(on, off)
     assert "estimate: train" in on_log
@@ -142,3 +142,37 @@ def test_the_test_batch_timed_on_validation_images_counts_a_test_batchs_images(m
     assert found["detail"]["validation"] == {"batches": 4, "batch_s": 2.0}
     assert found["detail"]["test"] == {"batches": 2, "batch_s": 4.0}  # was 2.0: a validation batch's time
     assert found["seconds"]["test"] == round(2 * 4.0 * (1 + phase_estimate.METRICS_SHARE), 1)
+
+
+def test_auto_measures_only_where_the_measurement_is_a_small_share_of_the_run(monkeypatch, caplog):
+    """estimate=auto: 3 training steps + 1 validation + 1 test batch measured against the run's training steps, one
+    validation pass and the test pass; a training-free model measures its 2 evaluation batches only."""
+    import logging
+    from types import SimpleNamespace
+
+    from pico_lab import phase_estimate
+
+    images = list(range(40))
+    datamodule = SimpleNamespace(val_dataloader=lambda: DataLoader(images, batch_size=10),   # 4 batches
+                                 test_dataloader=lambda: DataLoader(images, batch_size=20))  # 2 batches
+    calls = []
+    monkeypatch.setattr(phase_estimate, "measure", lambda trainer, module: calls.append(1) or {
+        "seconds": {}, "detail": {}})
+
+    def trainer(max_steps: int) -> SimpleNamespace:
+        return SimpleNamespace(datamodule=datamodule, world_size=1, global_step=0, accumulate_grad_batches=1,
+                               max_steps=max_steps, max_epochs=-1, num_training_batches=8, limit_val_batches=1.0,
+                               limit_test_batches=1.0)
+
+    trained = SimpleNamespace(model=SimpleNamespace(training_free=False), device=torch.device("cpu"))
+    fitted = SimpleNamespace(model=SimpleNamespace(training_free=True), device=torch.device("cpu"))
+    assert phase_estimate.measured_and_run_batches(trainer(20), trained) == (5, 26.0)
+    assert phase_estimate.measured_and_run_batches(trainer(200), trained) == (5, 206.0)
+    assert phase_estimate.measured_and_run_batches(trainer(20), fitted) == (2, 6.0)
+    with caplog.at_level(logging.INFO, logger="pico_lab.phase_estimate"):
+        phase_estimate.PhaseEstimate().on_train_start(trainer(20), trained)  # 5 > 2.6
+        assert not calls and "estimate: not measured, it would run 5 of this run's 26 batches" in caplog.text
+        phase_estimate.PhaseEstimate().on_train_start(trainer(200), trained)  # 5 <= 20.6
+        assert len(calls) == 1
+        phase_estimate.PhaseEstimate(always=True).on_train_start(trainer(20), trained)  # estimate=true
+        assert len(calls) == 2

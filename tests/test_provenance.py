@@ -72,7 +72,7 @@ def test_cpu_flags_come_from_the_host_or_the_environment(monkeypatch):
 
 @pytest.mark.slow
 def test_a_run_records_its_provenance_and_report_keeps_it(cli, tmp_path):
-    overrides = ["+experiment=smoke", "experiment_name=with space", f"paths.root_dir={tmp_path}"]
+    overrides = ["+experiment=smoke", "experiment_name=with space", "estimate=true", f"paths.root_dir={tmp_path}"]
     done = cli(*overrides, env={"PICO_LAB_CPU_FLAGS": "avx512f fma"})
     assert done.returncode == 0, done.stderr[-3000:]
     (run,) = (tmp_path / "outputs" / "runs").rglob("metrics.json")

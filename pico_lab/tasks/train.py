@@ -63,10 +63,10 @@ def prepare_data(datamodule: L.LightningDataModule, clock: PhaseClock) -> None:
 
 
 def _estimator(cfg: DictConfig, clock: PhaseClock) -> PhaseEstimate | None:
-    enabled = cfg.get("estimate", True)
-    if not isinstance(enabled, bool):
-        raise ConfigError(f"estimate={enabled!r} is a {type(enabled).__name__}; expected true or false")
-    return PhaseEstimate(clock) if enabled else None
+    enabled = cfg.get("estimate", "auto")
+    if not (isinstance(enabled, bool) or enabled == "auto"):
+        raise ConfigError(f"estimate={enabled!r}; expected auto, true or false")
+    return PhaseEstimate(clock, always=enabled is True) if enabled else None
 
 
 def unfinished_run_checkpoint(cfg: DictConfig) -> Path | None:
