@@ -113,6 +113,9 @@ def test_the_panels_file_redraws_the_same_figure_once_predictions_are_deleted(sw
     p = panels["dinomaly"]
     assert p.low >= float(np.min(pred.maps)) and p.high <= float(np.max(pred.maps))
     assert np.ptp(p.steps) == 255
+    kept = store.stat().st_mtime_ns
+    assert write_light_shift_figure(copy, method_order=["patchcore", "dinomaly"]).read_bytes() == first
+    assert store.stat().st_mtime_ns == kept  # the same panels again: the file is not rewritten (no new zip times)
     for job in copy.iterdir():
         shutil.rmtree(job / "predictions", ignore_errors=True)
     assert write_light_shift_figure(copy, method_order=["patchcore", "dinomaly"]).read_bytes() == first

@@ -289,6 +289,14 @@ def save_small_png(fig, path: Path, max_bytes: int = 300_000, dpi: int = 110) ->
     raise FigureError(f"{path}: cannot fit the figure into {max_bytes} bytes")
 
 
+def _same(panels: dict[str, Panels], other: dict[str, Panels]) -> bool:
+    """Whether two sets of panels show the same methods, jobs and pixels, in the same order."""
+    if list(panels) != list(other):
+        return False
+    return all((p.job, p.seed, p.low, p.high) == (q.job, q.seed, q.low, q.high) and np.array_equal(p.steps, q.steps)
+               and np.array_equal(p.truth, q.truth) for p, q in ((panels[m], other[m]) for m in panels))
+
+
 def _layout(pred: Predictions, example_light: str, image_lights: Sequence[str], map_lights: Sequence[str] | None,
             panel_pixels: int) -> Layout | None:
     split = illumination_split(pred) or {}
@@ -334,7 +342,8 @@ def write_light_shift_figure(sweep: Path, path: Path | None = None, *, method_gr
     if images is None:
         images, image_truth = image_panels(next(iter(fresh.values()))[1], layout)
     panels = {m: panels[m] for m in _ordered(panels, method_order)}
-    save_panels(store, layout, images, image_truth, panels)
+    if not (cached and images is not None and _same(panels, cached)):  # a rebuild leaves an unchanged file alone
+        save_panels(store, layout, images, image_truth, panels)
     fig = light_shift_figure(layout, images, image_truth, panels, labels)
     return save_small_png(fig, path, max_bytes)
 
