@@ -19,6 +19,7 @@ about a second. ``--help``: :func:`pico_lab.tasks.listing.project_help`; Hydra's
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import os
@@ -114,6 +115,11 @@ def main(cfg: DictConfig):
     except registry.RegistryError as err:
         _remove_unstarted_run(cfg)
         sys.exit(f"error: task={cfg.task}: {err}")
+    if not gc.get_freeze_count():
+        # Once per process: what start-up made (modules, plugins, configs: ~600k objects, alive until exit) leaves the
+        # collector's view, so a full collection (pico_lab.memory.return_freed_memory, Python's own) scans only what
+        # the run makes: ~0 s instead of 1.0-1.5 s on a 2-core host. A sweep's later jobs are collected as usual.
+        gc.freeze()
     out = Path(cfg.paths.output_dir)
     sweep = _in_sweep()
     if sweep:
