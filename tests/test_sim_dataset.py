@@ -126,12 +126,14 @@ def test_parallel_render_processes_give_the_same_bytes(reference, tmp_path):
 
 def _crashing_worker(times: int) -> str:
     """A render process's code that kills itself with SIGSEGV on its first ``times`` starts (counted in a file beside
-    the set), as the GL stack has done mid-render on some hosts, and renders after that."""
+    the set, replaced whole: the two render processes read it while the other writes), as the GL stack has done
+    mid-render on some hosts, and renders after that."""
     return ("import os, pathlib, signal, sys\n"
             "count = pathlib.Path(sys.argv[2]).parent / 'crashes'\n"
             "n = int(count.read_text()) if count.exists() else 0\n"
             f"if n < {times}:\n"
-            "    count.write_text(str(n + 1)); os.kill(os.getpid(), signal.SIGSEGV)\n"
+            "    mine = count.with_name(f'crashes.{os.getpid()}'); mine.write_text(str(n + 1))\n"
+            "    os.replace(mine, count); os.kill(os.getpid(), signal.SIGSEGV)\n"
             "from pico_lab.sim.dataset import _worker_main; _worker_main()")
 
 
