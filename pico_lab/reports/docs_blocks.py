@@ -238,7 +238,6 @@ def _claims(rel: str, full: bool) -> Renderer:
 
 block("baselines/claims_short")(_claims("baselines/baselines_claims.csv", full=False))
 block("baselines/claims")(_claims("baselines/baselines_claims.csv", full=True))
-block("ablation/claims_short")(_claims("ablation/ablation_claims.csv", full=False))
 block("ablation/claims")(_claims("ablation/ablation_claims.csv", full=True))
 
 @block("active/summary")

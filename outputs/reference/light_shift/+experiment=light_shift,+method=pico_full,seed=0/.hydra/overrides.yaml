@@ -1,0 +1,4 @@
+- seed=0
+- +method=pico_full
+- +experiment=light_shift
+- resume=True
