@@ -495,12 +495,15 @@ def _map_region_files(root: Path) -> dict[str, dict[int, list[dict[str, str]]]]:
     return {m: dict(sorted(seeds.items())) for m, seeds in files.items()}
 
 
-def _class_means(seeds: dict[int, list[dict[str, str]]], light: str, column: str) -> dict[str, float]:
-    """Class -> the mean over seeds of ``column`` of the NG-image row under ``light`` (empty cells left out)."""
+def _class_means(seeds: dict[int, list[dict[str, str]]], light: str | tuple[str, ...], column: str
+                 ) -> dict[str, float]:
+    """Class -> the mean over seeds (and over the lights, given several) of ``column`` of the NG-image rows under
+    ``light`` (empty cells left out)."""
+    lights = (light,) if isinstance(light, str) else light
     values: dict[str, list[float]] = {}
     for table in seeds.values():
         for r in table:
-            if r["illumination"] == light and r["images"] == "anomalous" and r[column] != "":
+            if r["illumination"] in lights and r["images"] == "anomalous" and r[column] != "":
                 values.setdefault(r["category"], []).append(float(r[column]))
     return {c: sum(v) / len(v) for c, v in sorted(values.items())}
 
@@ -514,16 +517,19 @@ MAP_REGION_COLUMNS = {
 
 @block("light_shift/map_regions")
 def light_shift_map_regions(root: Path) -> str:
-    """Per method and light, NG images, from the finished jobs' ``map_regions.csv``
-    (pico_lab/reports/map_regions.py): the range over classes (each averaged over the seeds) of each column."""
+    """Per method, NG images, from the finished jobs' ``map_regions.csv`` (pico_lab/reports/map_regions.py): the
+    range over classes (each averaged over the seeds) of each column, the training lights pooled in one row (their
+    mean per class), each held-out light in a row of its own."""
     jobs, labels = _light_shift_jobs(root)
     files = _map_region_files(root)
     rows = []
     for method in [m for m in jobs if m in files]:
         lights = sorted({(r["illumination"], r["role"]) for table in files[method].values() for r in table})
-        for light, role in lights:
-            cells = [_class_means(files[method], light, column) for column, _, _ in MAP_REGION_COLUMNS.values()]
-            rows.append([labels[method], f"{light} ({role})", *(
+        train = tuple(light for light, role in lights if role == "train")
+        groups = ([(train, "train")] if train else []) + [((light,), role) for light, role in lights if role != "train"]
+        for group, role in groups:
+            cells = [_class_means(files[method], group, column) for column, _, _ in MAP_REGION_COLUMNS.values()]
+            rows.append([labels[method], f"{', '.join(group)} ({role})", *(
                 _range(list(c.values()), scale, digits) if c else "–"
                 for c, (_, scale, digits) in zip(cells, MAP_REGION_COLUMNS.values()))])
     return render(["method", "light", *MAP_REGION_COLUMNS], rows)
