@@ -342,7 +342,7 @@ def write_light_shift_figure(sweep: Path, path: Path | None = None, *, method_gr
     if images is None:
         images, image_truth = image_panels(next(iter(fresh.values()))[1], layout)
     panels = {m: panels[m] for m in _ordered(panels, method_order)}
-    if not (cached and images is not None and _same(panels, cached)):  # a rebuild leaves an unchanged file alone
+    if not (cached and _same(panels, cached)):  # a rebuild that finds the same panels leaves the file alone
         save_panels(store, layout, images, image_truth, panels)
     fig = light_shift_figure(layout, images, image_truth, panels, labels)
     return save_small_png(fig, path, max_bytes)
