@@ -60,7 +60,7 @@ bench:
   calls_per_round: 1   # suite inference: calls of each compared function per interleaved round (224 px)
   baseline_batches: 2  # suite baselines: batches of 8 per timed pass of each model
   baseline_repeats: 3  # ... most passes
-  train_batches: 3     # suite training: batches of 8 per timed epoch
+  train_batches: 2     # suite training: batches of 8 per timed epoch
   active_cases: 4      # suite active: sim-arm cases timed
   memory_steps: 8      # suite memory: a child run of the default config, this many training steps ...
   memory_test_batches: 2   # ... and validation and test batches each (a lower bound of the main job's peak)
@@ -72,10 +72,10 @@ bench:
     train_images: 16     # 16 x 784 patches (32: anomalib's coreset takes ~25-35 s per round; 64: ~100 s)
     test_images: 8
   training_scale:      # suite training_scale: training cost vs data and vs tokens, LA3 vs softmax decoder
-    base_batches: 2    # 1x data = base_batches batches of batch_size images at data_size px
+    base_batches: 1    # 1x data = base_batches batches of batch_size images at data_size px
     batch_size: 8
     data_size: 224
     data_multiples: [1, 2, 4]
     sizes: [224, 448]  # training step per image at these sizes (448 px: 4x the tokens of 224)
-    token_batches: 2
-    token_batch_size: 4
+    token_batches: 1
+    token_batch_size: 2

@@ -286,21 +286,22 @@ def test_bench_rates_keep_three_significant_digits_when_slow(monkeypatch) -> Non
     assert [row["value"] for row in backbone_throughput(cfg)] == [0.0333, 0.0333]
 
 
-def test_an_emulated_bf16_row_times_one_batch_and_says_so(monkeypatch) -> None:
-    """Without native bf16 the bf16 row takes one timed batch after a one-image warm-up; fp32 keeps the rule."""
+def test_an_emulated_bf16_row_times_one_small_batch_and_says_so(monkeypatch) -> None:
+    """Without native bf16 the bf16 row takes one timed batch of 2 after a one-image warm-up; fp32 keeps the rule."""
     calls = []
 
     def seconds(backbone, images, rule, warm_up=None):
         calls.append((backbone.precision, rule.max_repeats, None if warm_up is None else len(warm_up)))
-        return [1.0]
+        return [float(len(images))]  # one second per image
 
     monkeypatch.setattr("pico_lab.bench.backbone_suite.batch_seconds", seconds)
     monkeypatch.setattr("pico_lab.bench.backbone_suite.cpu_has_native_bf16", lambda: False)
-    cfg = OmegaConf.create({"bench": {"repeats": 4, "backbone_batch": 2, "backbone_image_size": 64,
+    cfg = OmegaConf.create({"bench": {"repeats": 4, "backbone_batch": 4, "backbone_image_size": 64,
                                       "backbone_names": ["efficientnet_lite0"]}, "paths": {}})
     rows = {row["name"].split()[-1]: row for row in backbone_throughput(cfg)}
     assert sorted(calls) == [("bf16", 1, 1), ("fp32", 4, None)]
     assert rows["bf16"]["bf16"] == "emulated" and "rounds" not in rows["bf16"] and rows["fp32"]["rounds"] == 1
+    assert (rows["bf16"]["batch"], rows["fp32"]["batch"]) == (2, 4) and rows["bf16"]["value"] == rows["fp32"]["value"]
     monkeypatch.setattr("pico_lab.bench.backbone_suite.cpu_has_native_bf16", lambda: True)
     calls.clear()
     backbone_throughput(cfg)

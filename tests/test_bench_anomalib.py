@@ -8,6 +8,7 @@ import torch
 from baselines.anomalib import dinomaly as anomalib_dinomaly
 from pico_lab.backbones.imgfocus import Dinov2ViTS14ImgFocus, build_imgfocus_vit
 from pico_lab.bench import inference_suite
+from pico_lab.bench.timing import Repeats
 
 
 @pytest.fixture(scope="module")
@@ -134,3 +135,23 @@ def test_training_rows_compare_ours_and_anomalib_in_one_run(tmp_path) -> None:
     # the ratio is of the unrounded medians; the samples/s rows are rounded to 0.1 (± 0.05 each), which at a
     # few samples/s (two workers, one thread each) moves their quotient by several per cent
     assert (ours - 0.05) / (theirs + 0.05) - 1e-3 <= ratio <= (ours + 0.05) / (theirs - 0.05) + 1e-3
+
+
+
+def test_best_throughputs_stops_timing_a_settled_function(monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = [0.0]
+    durations = {"steady": [0.0] + [1.0] * 9, "noisy": [0.0, 1.0, 2.0, 1.0, 1.5, 1.5]}  # warm-up call first
+
+    def timed(name: str):
+        def call(x) -> None:
+            clock[0] += durations[name].pop(0)
+
+        return call
+
+    monkeypatch.setattr(inference_suite.time, "perf_counter", lambda: clock[0])
+    speeds = inference_suite.best_throughputs(
+        {name: timed(name) for name in durations}, torch.zeros(1, 1), 1, Repeats(2, 5, 0.05)
+    )
+    # steady agrees after its 2 rounds and leaves; noisy goes on until its last 2 rounds agree (1.5, 1.5)
+    assert len(durations["steady"]) == 10 - 3 and durations["noisy"] == []
+    assert speeds == {"steady": 1.0, "noisy": 1.0}

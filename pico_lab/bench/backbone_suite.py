@@ -10,9 +10,11 @@ Options (``+bench.KEY=...``): ``backbone_batch`` (8), ``backbone_image_size`` (2
 agree within ``bench.spread``, at most ``bench.repeats`` (:mod:`pico_lab.bench.timing`).
 ``value`` is batch / median batch time, ``best`` batch / fastest batch time; ``load_avg_1m`` is the
 machine's load when the row started (other processes share the CPU cores: compare rows with low load).
-On a CPU without native bf16 (:func:`pico_lab.hardware.cpu_has_native_bf16`) a bf16 row times one batch after a
-one-image warm-up (``bf16: emulated``): emulated kernels run 5-20x slower than fp32 there, so repeating them
-would be most of the suite's time for a figure that only shows bf16 is not the path to take on that CPU.
+On a CPU without native bf16 (:func:`pico_lab.hardware.cpu_has_native_bf16`) a bf16 row times one batch of
+:data:`EMULATED_BATCH` images after a one-image warm-up (``bf16: emulated``, its ``batch`` column says so): emulated
+kernels run 5-20x slower than fp32 there (a batch of 8 of the ViT-B took 38 s on the 2-core AVX2 host), so a full
+batch, or repeating it, would be most of the suite's time for a figure that only shows bf16 is not the path to take
+on that CPU.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ from pico_lab.bench import rate
 from pico_lab.bench.timing import Repeats, time_until_settled, timing_columns
 from pico_lab.hardware import cpu_has_native_bf16
 from pico_lab.registry import register
+
+#: Images of the one timed batch of an emulated bf16 row.
+EMULATED_BATCH = 2
 
 
 def _random_timm(arch: str, layers: list[int]) -> Callable[[str], FrozenBackbone]:
@@ -99,18 +104,19 @@ def backbone_throughput(cfg: DictConfig) -> list[dict]:
             emulated = precision == "bf16" and not native_bf16
             backbone = build(precision)
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            timed = images[:EMULATED_BATCH] if emulated else images
             if emulated:
-                times = batch_seconds(backbone, images, Repeats(1, 1), warm_up=images[:1])
+                times = batch_seconds(backbone, timed, Repeats(1, 1), warm_up=images[:1])
             else:
-                times = batch_seconds(backbone, images, rule)
+                times = batch_seconds(backbone, timed, rule)
             rows.append(
                 {
                     "suite": "backbones",
                     "name": f"{name} {precision}",
-                    "value": rate(batch / statistics.median(times)),
+                    "value": rate(len(timed) / statistics.median(times)),
                     "unit": "img/s",
-                    "best": rate(batch / min(times)),
-                    "batch": batch,
+                    "best": rate(len(timed) / min(times)),
+                    "batch": len(timed),
                     "image_size": size,
                     "layers": str(backbone.layers),
                     "weights": weights,

@@ -11,8 +11,8 @@ score) on the same weights, its encoder alone, their ratio and ours / anomalib's
 Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3,
 Dinomaly) and softmax decoders. Every figure is the best of interleaved rounds that time the compared functions in
 turn (:func:`best_throughputs`; ``bench.calls_per_round`` calls each at 224 px, one at the other sizes), so the ratios
-compare like with like; rounds stop once every function's last ``bench.min_repeats`` agree within ``bench.spread``
-(:mod:`pico_lab.bench.timing`).
+compare like with like; a function leaves the rounds once its last ``bench.min_repeats`` agree within
+``bench.spread`` (:mod:`pico_lab.bench.timing`).
 """
 
 from __future__ import annotations
@@ -33,12 +33,13 @@ from pico_lab.registry import register
 def best_throughputs(
     fns: dict[str, Callable], images: torch.Tensor, repeats: int, rounds: int | Repeats, precision: str = "fp32"
 ) -> dict[str, float]:
-    """Images/s of each function: the best of the rounds, each timing every function in turn (``repeats`` calls).
+    """Images/s of each function: the best of the rounds, each timing the functions in turn (``repeats`` calls).
 
-    ``rounds``: a fixed count, or a :class:`~pico_lab.bench.timing.Repeats` rule that stops once every function's
-    last rounds agree. Interleaving makes the ratios robust on a shared machine: a slow spell of the host hits the
-    numerator and the denominator of a ratio alike instead of one of them (measured one after the other, the
-    encoder alone once ran at 19 img/s against 33-37 img/s in the same process minutes later).
+    ``rounds``: a fixed count, or a :class:`~pico_lab.bench.timing.Repeats` rule under which a function leaves the
+    rounds once its last rounds agree (a noisy one does not make the settled ones run again). Interleaving makes
+    the ratios robust on a shared machine: a slow spell of the host hits the numerator and the denominator of a
+    ratio alike instead of one of them (measured one after the other, the encoder alone once ran at 19 img/s
+    against 33-37 img/s in the same process minutes later).
     """
     rule = rounds if isinstance(rounds, Repeats) else Repeats(int(rounds), int(rounds), 0.0)
     seconds: dict[str, list[float]] = {name: [] for name in fns}
@@ -47,6 +48,8 @@ def best_throughputs(
             fn(images)  # warm-up
         while not all(rule.settled(s) for s in seconds.values()):
             for name, fn in fns.items():
+                if seconds[name] and rule.settled(seconds[name]):
+                    continue  # settled: its best round stays, the others go on
                 start = time.perf_counter()
                 for _ in range(repeats):
                     fn(images)

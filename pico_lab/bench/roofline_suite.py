@@ -171,9 +171,11 @@ def fraction_of(flops: int, seconds: float, reference: float, what: str) -> floa
 
 def _phases(
     model, precision: str, batch_size: int, eval_batch_size: int, size: int
-) -> dict[str, tuple[Callable[[], None], bool]]:
-    """The timed phases of ``model`` (a pipeline from the configs): label -> (function of no arguments, whether it
-    reads the feature cache, which a first call must fill)."""
+) -> dict[str, tuple[Callable[[], None], Callable[[], None]]]:
+    """The timed phases of ``model`` (a pipeline from the configs), in this order: label -> (the timed function of no
+    arguments, the call that is counted, profiled and warms it up). The uncached step's counted call runs with the
+    feature cache on and empty: the encoder runs as in an uncached step (the same FLOPs; its features are stored on
+    the way), so the cached step that follows reads a filled cache without a call of its own to fill it."""
     from pico_lab.bench.training_suite import _batches, _for_training
 
     train_batch = _batches(1, batch_size, size)[0]
@@ -197,10 +199,11 @@ def _phases(
         with torch.no_grad(), autocast(precision):
             model.predict(test_batch)
 
+    uncached, cached = train_step(False), train_step(True)
     return {
-        f"training step, uncached features ({batch_size} images, {size} px)": (train_step(False), False),
-        f"training step, cached features ({batch_size} images, {size} px)": (train_step(True), True),
-        f"test batch ({eval_batch_size} images, {size} px)": (test, False),
+        f"training step, uncached features ({batch_size} images, {size} px)": (uncached, cached),  # fills the cache
+        f"training step, cached features ({batch_size} images, {size} px)": (cached, cached),
+        f"test batch ({eval_batch_size} images, {size} px)": (test, test),
     }
 
 
@@ -263,10 +266,8 @@ def roofline(cfg: DictConfig) -> list[dict]:
                 **timing_columns(shaped_seconds, gemm_rule),
             }
         )
-        for phase, (fn, reads_cache) in phases.items():
-            if reads_cache:
-                fn()  # fills the feature cache: the counted call is then a cached one
-            flops, operators = counted.get(phase) or counted_and_profiled(fn, top)  # also the warm-up call
+        for phase, (fn, counted_call) in phases.items():
+            flops, operators = counted.get(phase) or counted_and_profiled(counted_call, top)  # also the warm-up
             seconds, gemm_seconds = time_interleaved(fn, square_product, rule)
             reference = best_gemm = max(best_gemm, square_flops / min(gemm_seconds))
             what = f"{name}: {phase}"

@@ -4,9 +4,11 @@ The PiCo pipeline with its LA3 decoder and the same pipeline with the softmax-at
 (``stage/decoder@model.decoder=softmax_attention``), trained as in the ``training`` suite (the run's
 precision, one AdamW step per batch, Stage I frozen), on synthetic batches:
 
-- more data: one training pass over 1×, 2×, 4× a base number of batches (``base_batches`` of
-  ``batch_size`` images at ``data_size`` px) without the feature cache, so every pass runs the frozen encoder
-  too. Seconds, ms/sample and time(4×) / time(1×): ≈ 4 is linear in the amount of data.
+- more data: training over 1×, 2×, 4× a base number of batches (``base_batches`` of ``batch_size`` images at
+  ``data_size`` px) without the feature cache, so every batch runs the frozen encoder too. One pass over the
+  largest multiple is timed batch by batch; the time of k× data is that of its first k × ``base_batches``
+  batches (a shorter pass is the same batches cut earlier, so timing it again would only repeat them).
+  Seconds, ms/sample and time(4×) / time(1×): ≈ 4 is linear in the amount of data.
 - more tokens: one training step per image at ``sizes`` px (224 → 448: 256 → 1024 tokens, 4× per
   image), the whole step and the bottleneck + decoder alone (encoder features precomputed), with
   the time ratio per sample. Linear attention is O(N) in tokens (≈ 4×); softmax attention's
@@ -17,6 +19,8 @@ Settings under ``bench.training_scale`` (config.yaml).
 """
 
 from __future__ import annotations
+
+import time
 
 from omegaconf import DictConfig
 
@@ -42,16 +46,27 @@ def _row(name: str, value: float, unit: str, digits: int = 1) -> dict:
     return {"suite": "training_scale", "name": name, "value": round(value, digits), "unit": unit}
 
 
+def _batch_seconds(model, optimizer, batches: list[dict], precision: str) -> list[float]:
+    """Seconds of each training step of one pass over ``batches`` (one AdamW step per batch, in order)."""
+    seconds = []
+    for batch in batches:
+        start = time.perf_counter()
+        _epoch(model, optimizer, [batch], _losses, precision)
+        seconds.append(time.perf_counter() - start)
+    return seconds
+
+
 def _data_rows(model, optimizer, settings, label: str, precision: str) -> list[dict]:
     base, batch_size, size = int(settings.base_batches), int(settings.batch_size), int(settings.data_size)
     multiples = [int(k) for k in settings.data_multiples]
     model.input_size = size
     batches = _batches(base * max(multiples), batch_size, size)
     _epoch(model, optimizer, batches[:1], _losses, precision)  # warm-up
+    steps = _batch_seconds(model, optimizer, batches, precision)
     rows, seconds = [], {}
     for k in multiples:
         n = base * k * batch_size
-        seconds[k] = n / _epoch(model, optimizer, batches[: base * k], _losses, precision)
+        seconds[k] = sum(steps[: base * k])
         what = f"{label}: training pass over {k}× data ({base * k} batches of {batch_size}, {size} px)"
         rows += [_row(f"{what}, time", seconds[k], "s", 2), _row(f"{what}, per sample", 1000 * seconds[k] / n, "ms")]
     lo, hi = min(multiples), max(multiples)

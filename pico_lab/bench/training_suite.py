@@ -95,10 +95,11 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
 
     n_batches, batch_size = int(cfg.bench.train_batches), 8
     precision = run_precision(cfg)
-    rows = []
+    rows, trained = [], {}
     for name in cfg.bench.get("train_models", ["pico", "dinomaly"]):
         model = _model(cfg, [f"model={name}"])
         optimizer = _for_training(model)
+        trained[name] = model, optimizer
         batches = _batches(n_batches, batch_size, 224)
         _epoch(model, optimizer, batches[:1], _losses, precision)  # warm-up
         model.use_feature_cache = False
@@ -125,23 +126,29 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
                 "unit": "ratio (target ≤ 1.10)",
             }
         )
-    return rows + anomalib_training_rows(cfg, n_batches, batch_size)
+    return rows + anomalib_training_rows(cfg, n_batches, batch_size, trained.get("dinomaly"))
 
 
-def anomalib_training_rows(cfg: DictConfig, n_batches: int, batch_size: int) -> list[dict]:
-    """Ours (Dinomaly, without and with the feature cache) against anomalib's Dinomaly, interleaved rounds."""
+def anomalib_training_rows(cfg: DictConfig, n_batches: int, batch_size: int, trained=None) -> list[dict]:
+    """Ours (Dinomaly, without and with the feature cache) against anomalib's Dinomaly, interleaved rounds.
+
+    ``trained``: (model, optimiser) of our Dinomaly as the rows above left them (stepped on the same batches, its
+    feature cache filled), so it is neither built nor warmed up again; ``None`` builds one and fills its cache."""
     from baselines.anomalib.dinomaly import AnomalibDinomaly, anomalib_available
     from pico_lab.bench.inference_suite import _model
 
     if not anomalib_available():
         return []
     precision = run_precision(cfg)
-    ours = _model(cfg, ["model=dinomaly"])
-    theirs = AnomalibDinomaly(input_size=224, cache_dir=cfg.paths.cache_dir)
-    optimizers = {"ours": _for_training(ours), "anomalib": _for_training(theirs)}
     batches = _batches(n_batches, batch_size, 224)
-    ours.use_feature_cache = True
-    _epoch(ours, optimizers["ours"], batches, _losses, precision)  # fills the cache (and warms up)
+    if trained is None:
+        ours = _model(cfg, ["model=dinomaly"])
+        trained = ours, _for_training(ours)
+        ours.use_feature_cache = True
+        _epoch(*trained, batches, _losses, precision)  # fills the cache (and warms up)
+    ours, optimizer = trained
+    theirs = AnomalibDinomaly(input_size=224, cache_dir=cfg.paths.cache_dir)
+    optimizers = {"ours": optimizer, "anomalib": _for_training(theirs)}
     _epoch(theirs, optimizers["anomalib"], batches[:1], _losses, precision)
     timed: dict[str, list[float]] = {"ours, no cache": [], "ours, cache": [], "anomalib": []}
     base = Repeats.from_cfg(cfg)  # a median needs 3 rounds: at least 3, at most bench.rounds
