@@ -143,11 +143,17 @@ class _EluPlusOne(torch.autograd.Function):
     """ELU(x) + 1 that keeps only its output for backward: d phi / dx = min(phi(x), 1) (1 for x > 0, exp(x) = phi(x)
     below). Input and incoming gradient are made contiguous: q and k are head-split views of the qkv projection,
     and ``aten::elu_backward`` on mixed memory layouts ran ~10x slower than on contiguous ones (3-6 ms instead of
-    0.5 ms per call, 12 % of a Dinomaly training step on this CPU)."""
+    0.5 ms per call, 12 % of a Dinomaly training step on this CPU).
+
+    Forward as exp(min(x, 0)) + max(x, 0), the same function (1 + x above 0, exp(x) below; within one ulp of
+    ``elu(x) + 1`` in fp32): with torch 2.14 on a 2-core AVX-512 host ``aten::elu`` took 13-18 ms against 1.3-2.4 ms
+    for this on a (16, 8, 257, 48) head-split q (bf16 / fp32), and was 12-26 % of a PiCo or Dinomaly step's self
+    CPU time at bf16 (the roofline suite's profile)."""
 
     @staticmethod
     def forward(ctx, x: Tensor) -> Tensor:
-        phi = torch.nn.functional.elu(x.contiguous()).add_(1.0)
+        x = x.contiguous()
+        phi = torch.exp(x.clamp(max=0.0)).add_(x.clamp(min=0.0))
         ctx.save_for_backward(phi)
         return phi
 
