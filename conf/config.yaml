@@ -51,7 +51,7 @@ module:                # arguments of pico_lab.models.module.AnomalyModule besid
 bench:
   suites: []           # empty: every registered suite
   # Adaptive repeats (pico_lab/bench/timing.py): a measurement takes at least min_repeats timed rounds and stops
-  # once its last min_repeats agree within `spread` (slowest/fastest - 1), after `repeats` rounds at the latest;
+  # once its fastest min_repeats agree within `spread` (slowest/fastest - 1), after `repeats` rounds at the latest;
   # rows report `rounds` and `spread_%`.
   repeats: 5           # most timed rounds per measurement
   min_repeats: 2        # 2 agreeing rounds (medians: 3; the roofline's GEMMs: 5)

@@ -140,7 +140,7 @@ def test_training_rows_compare_ours_and_anomalib_in_one_run(tmp_path) -> None:
 
 def test_best_throughputs_stops_timing_a_settled_function(monkeypatch: pytest.MonkeyPatch) -> None:
     clock = [0.0]
-    durations = {"steady": [0.0] + [1.0] * 9, "noisy": [0.0, 1.0, 2.0, 1.0, 1.5, 1.5]}  # warm-up call first
+    durations = {"steady": [0.0] + [1.0] * 9, "noisy": [0.0, 1.0, 2.0, 1.3, 1.02]}  # warm-up call first
 
     def timed(name: str):
         def call(x) -> None:
@@ -152,6 +152,6 @@ def test_best_throughputs_stops_timing_a_settled_function(monkeypatch: pytest.Mo
     speeds = inference_suite.best_throughputs(
         {name: timed(name) for name in durations}, torch.zeros(1, 1), 1, Repeats(2, 5, 0.05)
     )
-    # steady agrees after its 2 rounds and leaves; noisy goes on until its last 2 rounds agree (1.5, 1.5)
+    # steady agrees after its 2 rounds and leaves; noisy goes on until a second round confirms its best (1.02)
     assert len(durations["steady"]) == 10 - 3 and durations["noisy"] == []
     assert speeds == {"steady": 1.0, "noisy": 1.0}

@@ -65,14 +65,16 @@ def test_flop_per_cycle_from_the_flags() -> None:
     assert flop_per_cycle(avx2 | {"avx512f", "amx_bf16"}, "bf16")[0] == 2048
 
 
-def test_repeats_stop_when_the_last_rounds_agree() -> None:
+def test_repeats_stop_when_the_fastest_rounds_agree() -> None:
     rule = Repeats(min_repeats=3, max_repeats=6, spread=0.05)
     seconds = [1.0, 1.2, 1.0, 1.02, 1.01, 1.0]
     stops = [n for n in range(1, len(seconds) + 1) if rule.settled(seconds[:n])]
-    assert stops[0] == 5  # [1.0, 1.02, 1.01]: 2 % apart; [1.2, 1.0, 1.02] at 4 rounds are 20 % apart
+    assert stops[0] == 4  # fastest three 1.0, 1.0, 1.02: 2 % apart (the slow 1.2 among them does not count)
+    assert not rule.settled([1.0, 1.2, 1.0])  # the three fastest of three are 20 % apart
     assert not rule.settled([1.0, 1.0])  # the minimum holds even when two rounds agree
-    assert rule.settled([1.0, 2.0, 1.0, 2.0, 1.0, 2.0])  # never agreeing: stops at the most rounds
-    assert timing_columns([1.0, 1.2, 1.0, 1.02, 1.01], rule) == {"rounds": 5, "spread_%": 2.0}
+    assert not rule.settled([1.0, 1.3, 1.3, 1.3, 1.3])  # the best round is not confirmed yet
+    assert rule.settled([1.0, 2.0, 1.0, 2.0, 1.3, 2.0])  # never agreeing: stops at the most rounds
+    assert timing_columns([1.0, 1.2, 1.0, 1.02, 1.01], rule) == {"rounds": 5, "spread_%": 1.0}
 
 
 def test_time_until_settled_on_fake_timings(monkeypatch: pytest.MonkeyPatch) -> None:

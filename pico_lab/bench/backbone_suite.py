@@ -6,7 +6,7 @@ the ``timm_file`` architectures the baselines publish with (DINOv2 ViT-B/14-reg4
 WideResNet50-2 for RD++/MSFlow), the same wrapper around a randomly initialised timm model —
 their weight files are not on this machine and speed does not depend on weight values.
 Options (``+bench.KEY=...``): ``backbone_batch`` (8), ``backbone_image_size`` (224),
-``backbone_names`` (all rows' names); timed batches after one warm-up batch until the last ``bench.min_repeats``
+``backbone_names`` (all rows' names); timed batches after one warm-up batch until the fastest ``bench.min_repeats``
 agree within ``bench.spread``, at most ``bench.repeats`` (:mod:`pico_lab.bench.timing`).
 ``value`` is batch / median batch time, ``best`` batch / fastest batch time; ``load_avg_1m`` is the
 machine's load when the row started (other processes share the CPU cores: compare rows with low load).

@@ -11,7 +11,7 @@ its YAML config with its real weights and run on ``bench.baseline_batches`` (4) 
 - inference: ``predict`` (maps at 256 x 256, scores, uncertainty) at the same precision, no grad, the
   best of several passes.
 
-Passes repeat until the last ``bench.min_repeats`` agree within ``bench.spread``, at most
+Passes repeat until the fastest ``bench.min_repeats`` agree within ``bench.spread``, at most
 ``bench.baseline_repeats`` (:mod:`pico_lab.bench.timing`); ``rounds`` and ``spread_%`` say how it went.
 
 "Best of" (the highest throughput, like ``timeit``'s minimum time) because other processes on a

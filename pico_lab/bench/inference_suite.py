@@ -11,7 +11,7 @@ score) on the same weights, its encoder alone, their ratio and ours / anomalib's
 Then inference ms/image at 224, 322 (320 rounded to the patch) and 448 px for linear (LA3,
 Dinomaly) and softmax decoders. Every figure is the best of interleaved rounds that time the compared functions in
 turn (:func:`best_throughputs`; ``bench.calls_per_round`` calls each at 224 px, one at the other sizes), so the ratios
-compare like with like; a function leaves the rounds once its last ``bench.min_repeats`` agree within
+compare like with like; a function leaves the rounds once its fastest ``bench.min_repeats`` agree within
 ``bench.spread`` (:mod:`pico_lab.bench.timing`).
 """
 
@@ -36,7 +36,7 @@ def best_throughputs(
     """Images/s of each function: the best of the rounds, each timing the functions in turn (``repeats`` calls).
 
     ``rounds``: a fixed count, or a :class:`~pico_lab.bench.timing.Repeats` rule under which a function leaves the
-    rounds once its last rounds agree (a noisy one does not make the settled ones run again). Interleaving makes
+    rounds once its fastest rounds agree (a noisy one does not make the settled ones run again). Interleaving makes
     the ratios robust on a shared machine: a slow spell of the host hits the numerator and the denominator of a
     ratio alike instead of one of them (measured one after the other, the encoder alone once ran at 19 img/s
     against 33-37 img/s in the same process minutes later).

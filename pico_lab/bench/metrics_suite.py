@@ -4,7 +4,8 @@ The maps are smooth noise plus a blurred bump of random strength on elliptical d
 cover about 1.5 % of all pixels (about 60 % of the maps have 1–3 blobs), the regime of M2AD.
 Settings under ``bench.metrics`` (all optional): ``num_maps`` (2000), ``size`` (256),
 ``seed`` (0), ``legacy`` (true), ``dtypes`` ([float32, float16]), ``repeats`` (bench.repeats, at most 3;
-exact timings report the best run; runs stop early once the last ``bench.min_repeats`` agree within ``bench.spread``).
+exact timings report the best run; runs stop early once the fastest ``bench.min_repeats`` agree within
+``bench.spread``).
 """
 
 from __future__ import annotations

@@ -1,10 +1,12 @@
-"""Adaptive repeats: time a measurement until its last rounds agree, so a quiet machine needs few rounds.
+"""Adaptive repeats: time a measurement until its best rounds agree, so a quiet machine needs few rounds.
 
-Rule (:class:`Repeats`): at least ``min_repeats`` rounds; stop as soon as the last ``min_repeats`` rounds
+Rule (:class:`Repeats`): at least ``min_repeats`` rounds; stop as soon as the ``min_repeats`` fastest rounds so far
 agree within ``spread`` (slowest / fastest - 1 <= spread), and after ``max_repeats`` rounds at the latest.
 The reported figure is the best round (other processes on a shared machine only ever slow a round down,
-as ``timeit`` takes its minimum) and the spread of the last rounds goes beside it, so a row that stopped
-at ``max_repeats`` without agreeing shows a spread above ``spread``.
+as ``timeit`` takes its minimum): the rule stops once ``min_repeats - 1`` other rounds confirm it, however many
+rounds a busy neighbour slowed in between (asking the *last* rounds to agree let one slow round among them
+restart the wait). The spread of the compared rounds goes beside it, so a row that stopped at ``max_repeats``
+without agreeing shows a spread above ``spread``.
 Settings: ``bench.min_repeats``, ``bench.repeats`` (the most rounds) and ``bench.spread`` in config.yaml.
 """
 
@@ -45,14 +47,14 @@ class Repeats:
         return cls(low, high, float(OmegaConf.select(cfg, "bench.spread", default=0.05)))
 
     def settled(self, seconds: list[float]) -> bool:
-        """Whether ``seconds`` (the rounds so far, in order) may stop: enough rounds and the last ones agree."""
+        """Whether ``seconds`` (the rounds so far) may stop: enough rounds and the fastest ones agree."""
         if len(seconds) >= self.max_repeats:
             return True
-        return len(seconds) >= self.min_repeats and spread(seconds[-self.min_repeats :]) <= self.spread
+        return len(seconds) >= self.min_repeats and spread(self.compared(seconds)) <= self.spread
 
-    def last(self, seconds: list[float]) -> list[float]:
-        """The rounds the stopping rule compared (the last ``min_repeats``)."""
-        return seconds[-self.min_repeats :]
+    def compared(self, seconds: list[float]) -> list[float]:
+        """The rounds the stopping rule compares (the ``min_repeats`` fastest)."""
+        return sorted(seconds)[: self.min_repeats]
 
 
 def spread(seconds: list[float]) -> float:
@@ -89,5 +91,5 @@ def time_interleaved(
 
 
 def timing_columns(seconds: list[float], rule: Repeats) -> dict:
-    """The context columns of a row timed by ``rule``: rounds taken and the spread of the last ones (%)."""
-    return {"rounds": len(seconds), "spread_%": round(100 * spread(rule.last(seconds)), 1)}
+    """The context columns of a row timed by ``rule``: rounds taken and the spread of the compared ones (%)."""
+    return {"rounds": len(seconds), "spread_%": round(100 * spread(rule.compared(seconds)), 1)}
