@@ -226,9 +226,9 @@ block("baselines/summary")(_summary("baselines/baselines.csv", lambda name: name
 block("ablation/summary")(_summary("ablation/ablation.csv", lambda name: name))
 
 
-def _claims(rel: str, full: bool) -> Renderer:
-    """A sweep's claims table; ``full`` adds each seed's paired difference."""
-    names = ["claim", "source", *(["paired differences (points)"] if full else []), "mean [95 % t-interval]", "verdict"]
+def _claims(rel: str) -> Renderer:
+    """A sweep's claims table with each seed's paired difference."""
+    names = ["claim", "source", "paired differences (points)", "mean [95 % t-interval]", "verdict"]
 
     def render_claims(root: Path) -> str:
         return render(names, ([row[name] for name in names] for row in read_csv(root, rel)))
@@ -236,9 +236,8 @@ def _claims(rel: str, full: bool) -> Renderer:
     return render_claims
 
 
-block("baselines/claims_short")(_claims("baselines/baselines_claims.csv", full=False))
-block("baselines/claims")(_claims("baselines/baselines_claims.csv", full=True))
-block("ablation/claims")(_claims("ablation/ablation_claims.csv", full=True))
+block("baselines/claims")(_claims("baselines/baselines_claims.csv"))
+block("ablation/claims")(_claims("ablation/ablation_claims.csv"))
 
 @block("active/summary")
 def active_summary(root: Path) -> str:
