@@ -20,8 +20,6 @@ Settings under ``bench.training_scale`` (config.yaml).
 
 from __future__ import annotations
 
-import time
-
 from omegaconf import DictConfig
 
 from pico_lab.bench import run_precision
@@ -48,12 +46,7 @@ def _row(name: str, value: float, unit: str, digits: int = 1) -> dict:
 
 def _batch_seconds(model, optimizer, batches: list[dict], precision: str) -> list[float]:
     """Seconds of each training step of one pass over ``batches`` (one AdamW step per batch, in order)."""
-    seconds = []
-    for batch in batches:
-        start = time.perf_counter()
-        _epoch(model, optimizer, [batch], _losses, precision)
-        seconds.append(time.perf_counter() - start)
-    return seconds
+    return [len(batch["path"]) / _epoch(model, optimizer, [batch], _losses, precision) for batch in batches]
 
 
 def _data_rows(model, optimizer, settings, label: str, precision: str) -> list[dict]:

@@ -129,7 +129,9 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
     return rows + anomalib_training_rows(cfg, n_batches, batch_size, trained.get("dinomaly"))
 
 
-def anomalib_training_rows(cfg: DictConfig, n_batches: int, batch_size: int, trained=None) -> list[dict]:
+def anomalib_training_rows(
+    cfg: DictConfig, n_batches: int, batch_size: int, trained: tuple | None = None
+) -> list[dict]:
     """Ours (Dinomaly, without and with the feature cache) against anomalib's Dinomaly, interleaved rounds.
 
     ``trained``: (model, optimiser) of our Dinomaly as the rows above left them (stepped on the same batches, its
