@@ -135,3 +135,37 @@ def test_bench_json_has_the_cpu_flags_and_the_resolved_precision(tmp_path, monke
     markdown = (tmp_path / "bench.md").read_text()
     assert "- fake: slow row: aten::mm 90 %" in markdown
     assert "top_ops" not in markdown.split("\n\n")[1].splitlines()[0]  # a list under the table, not a column
+
+
+@pytest.mark.slow
+def test_the_suite_on_a_tiny_pico_counts_the_uncached_step_with_its_encoder(tmp_path, monkeypatch) -> None:
+    """The whole suite on PiCo at 28 px, batches of 2: the uncached step's counted call (which fills the feature
+    cache for the cached step) counts what a plain uncached step counts; the cached step counts less (no encoder)."""
+    from pico_lab import configs
+    from pico_lab.bench import roofline_suite
+    from pico_lab.bench.training_suite import _batches, _for_training
+
+    tiny = ["data.batch_size=2", "data.eval_batch_size=2", "model.input_size=28"]
+    compose = configs.compose_config
+    monkeypatch.setattr(configs, "compose_config", lambda overrides=(), **kw: compose([*overrides, *tiny], **kw))
+    cfg = compose(["task=bench", f"paths.output_dir={tmp_path}", "precision=fp32", "bench.roofline.models=[pico]",
+                   "bench.repeats=2", "bench.min_repeats=1"])
+    rows = {r["name"].split(", of the")[0]: r for r in roofline_suite.roofline(cfg)}
+    uncached = rows["pico: training step, uncached features (2 images, 28 px)"]
+    cached = rows["pico: training step, cached features (2 images, 28 px)"]
+    assert 0 < cached["gflop"] < uncached["gflop"] and 0 < uncached["value"] <= 1 and 0 < cached["value"] <= 1
+    assert rows["pico: test batch (2 images, 28 px)"]["gflop"] > 0
+
+    from pico_lab.bench.inference_suite import _model
+
+    model = _model(cfg, ["model=pico"])
+    optimizer, batch = _for_training(model), _batches(1, 2, 28)[0]
+    model.use_feature_cache = False
+
+    def plain_uncached_step() -> None:
+        loss = sum(model.compute_losses(batch, 0).values())
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    assert round(roofline_suite.count_flops(plain_uncached_step) / 1e9, 2) == uncached["gflop"]
