@@ -1,0 +1,4 @@
+- seed=0
+- +method=msflow
+- +experiment=light_shift
+- resume=True
