@@ -95,11 +95,12 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
 
     n_batches, batch_size = int(cfg.bench.train_batches), 8
     precision = run_precision(cfg)
-    rows, trained = [], {}
+    rows, dinomaly = [], None
     for name in cfg.bench.get("train_models", ["pico", "dinomaly"]):
         model = _model(cfg, [f"model={name}"])
         optimizer = _for_training(model)
-        trained[name] = model, optimizer
+        if name == "dinomaly":
+            dinomaly = model, optimizer  # the anomalib comparison goes on with it
         batches = _batches(n_batches, batch_size, 224)
         _epoch(model, optimizer, batches[:1], _losses, precision)  # warm-up
         model.use_feature_cache = False
@@ -126,7 +127,7 @@ def training_throughput(cfg: DictConfig) -> list[dict]:
                 "unit": "ratio (target ≤ 1.10)",
             }
         )
-    return rows + anomalib_training_rows(cfg, n_batches, batch_size, trained.get("dinomaly"))
+    return rows + anomalib_training_rows(cfg, n_batches, batch_size, dinomaly)
 
 
 def anomalib_training_rows(
