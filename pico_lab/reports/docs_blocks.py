@@ -494,11 +494,9 @@ def _map_region_files(root: Path) -> dict[str, dict[int, list[dict[str, str]]]]:
     return {m: dict(sorted(seeds.items())) for m, seeds in files.items()}
 
 
-def _class_means(seeds: dict[int, list[dict[str, str]]], light: str | tuple[str, ...], column: str
-                 ) -> dict[str, float]:
-    """Class -> the mean over seeds (and over the lights, given several) of ``column`` of the NG-image rows under
-    ``light`` (empty cells left out)."""
-    lights = (light,) if isinstance(light, str) else light
+def _class_means(seeds: dict[int, list[dict[str, str]]], lights: tuple[str, ...], column: str) -> dict[str, float]:
+    """Class -> the mean over seeds and ``lights`` of ``column`` of the NG-image rows under them (empty cells left
+    out)."""
     values: dict[str, list[float]] = {}
     for table in seeds.values():
         for r in table:
@@ -541,7 +539,7 @@ def _map_regions_per_class(light: str) -> Renderer:
         jobs, labels = _light_shift_jobs(root)
         files = _map_region_files(root)
         methods = [m for m in jobs if m in files]
-        cells = {m: (_class_means(files[m], light, "map_defect"), _class_means(files[m], light, "map_dark"))
+        cells = {m: (_class_means(files[m], (light,), "map_defect"), _class_means(files[m], (light,), "map_dark"))
                  for m in methods}
         p_auroc = {m: {} for m in methods}
         for m in methods:
