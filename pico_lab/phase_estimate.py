@@ -9,8 +9,16 @@ training steps run in) :class:`PhaseEstimate` times, on a *copy* of the model wi
   on new images (the first timed one) and on seen ones (the second: the warm-up's batch again) are both timed,
   and the run's count of new images follows from its samplers' order (which depends on seed and epoch alone);
 - validation ≈ validation batches x a batch's time (the scores and the training objective);
-- test ≈ test batches x a batch's time (timed on validation images, scaled to a test batch's count of them), plus
-  the metrics and figures, :data:`METRICS_SHARE` of the test loop.
+- test ≈ test batches x the time of a batch of as many images as a test batch holds, on validation images (a
+  batch's time per image grows with its size: the main job's PiCo at bf16 on the 2-core AVX-512 host, 43-46 ms an
+  image in 16-image batches, 58-59 ms in the test's 32), plus the metrics and figures,
+  :data:`METRICS_SECONDS_PER_IMAGE` a test image.
+
+Each batch's loading (reading and decoding its images, timed as the batch is built here) adds to its time where it
+shares the compute's cores (:func:`loading_adds`): in this process, or in loader workers on a CPU with no core to
+spare besides the compute's threads. On a GPU, or with spare cores, the workers load while the model computes.
+The evaluator's streaming of the predictions to disk is left out (0.6 % of the test phase in a profile of the main
+job, ``outputs/reference/profiles/test_phase_pyspy_summary.txt``).
 
 The rendering of a data set made on first use is estimated by its own progress lines, from its first objects
 (:class:`pico_lab.sim.dataset.RenderProgress`): they come before anything here can run.
@@ -40,7 +48,7 @@ from lightning.pytorch.utilities import move_data_to_device
 
 from pico_lab.memory import return_freed_memory
 from pico_lab.models.module import rng_states, set_rng_states
-from pico_lab.provenance import PhaseClock
+from pico_lab.provenance import PhaseClock, usable_cores
 
 log = logging.getLogger(__name__)
 
@@ -48,10 +56,11 @@ log = logging.getLogger(__name__)
 WARMUP_STEPS = 1
 #: Timed training steps: one on new images, one on the warm-up's images (seen: cached features where cached).
 TIMED_STEPS = 2
-#: Metrics and figures after the test loop, as a share of the test loop: 23 s after a 160 s loop in the main
-#: job's reference run (``outputs/reference/first_run/__main__.log``: the last test batches at 27 img/s, then the
-#: metrics); both are CPU work that scales with the number of test images, so their ratio carries across hosts.
-METRICS_SHARE = 0.14
+#: Seconds per test image of the metrics and figures after the test loop (reading the stored maps back, every
+#: metric per class, the figures): 14 s for 4,320 images in the main job (``outputs/reference/
+#: first_run_avx512_bf16/__main__.log``), 19 s for a light-shift job's four blocks of them. Not a share of the
+#: loop: it does not depend on the model (a light MSFlow test loop of 3 min is followed by as much as PiCo's 6 min).
+METRICS_SECONDS_PER_IMAGE = 0.004
 #: The phases estimated, in the order of a run.
 PHASES = ("train", "validation", "test")
 #: ``estimate=auto`` measures only where the measurement's batches are at most this share of the run's.
@@ -99,9 +108,32 @@ def _image_ids(entries) -> list[int] | None:
     return ids
 
 
-def _batch(loader, entries) -> dict:
-    """The batch a loader makes of one entry list of its batch sampler, built here (no worker processes)."""
-    return loader.collate_fn([loader.dataset[entry] for entry in entries])
+def _batch(loader, entries) -> tuple[dict, float]:
+    """The batch a loader makes of one entry list of its batch sampler, built here (no worker processes), and the
+    seconds its loading took."""
+    begun = time.perf_counter()
+    return loader.collate_fn([loader.dataset[entry] for entry in entries]), time.perf_counter() - begun
+
+
+def _images_batch(sample, loader, images: int) -> tuple[dict, float]:
+    """A batch of ``images`` of ``sample``'s images (fewer where it holds fewer; partners count as images, a paired
+    loader's anchors and partners alike, in the order its batches read them), collated as ``loader`` collates, and
+    the seconds its loading took."""
+    base = getattr(sample.dataset, "base", sample.dataset)  # a paired data set's images
+    ids: list[int] = []
+    for entries in sample.batch_sampler:
+        ids.extend(i for i in _image_ids(entries) or [] if i not in ids)
+        if len(ids) >= images:
+            break
+    begun = time.perf_counter()
+    return loader.collate_fn([base[i] for i in ids[:images]]), time.perf_counter() - begun
+
+
+def loading_adds(loader, device: torch.device) -> bool:
+    """Whether a batch's loading adds to its compute time (module docstring): loaded in this process, or by worker
+    processes on a CPU without a core for each of them besides the compute's threads."""
+    workers = int(getattr(loader, "num_workers", 0) or 0)
+    return workers == 0 or (device.type == "cpu" and usable_cores() < torch.get_num_threads() + workers)
 
 
 def _first_entries(loader, count: int) -> list[list]:
@@ -156,10 +188,8 @@ def remaining_batches(trainer: L.Trainer) -> int | None:
 
 
 def _images_per_batch(loader, default: int) -> int:
-    """Images in the first batch of ``loader``, counted from its batch sampler (no image is read): the timed batch
-    may come from another loader (:func:`timing_loader`) whose batches hold fewer images (validation pairs anchors
-    with partners: 16 images where a test batch holds 32), and an evaluation batch's time is about linear in its
-    images (the main job's PiCo on this CPU: 9.0 s for 16 validation images, 18.5-19.5 s for 32 test images)."""
+    """Images in the first batch of ``loader``, counted from its batch sampler (no image is read): the test batch is
+    timed on another loader's images (:func:`timing_loader`), whose batches hold another count of them."""
     entries = _first_entries(loader, 1)
     ids = _image_ids(entries[0]) if entries else None
     return len(ids) if ids else default
@@ -260,8 +290,12 @@ def measure(trainer: L.Trainer, module: L.LightningModule) -> dict:
         if work.optimizer is not None and batches:
             loader = datamodule.train_dataloader()
             first, second = (_first_entries(loader, 2) + [None, None])[:2]
-            warm = move_data_to_device(_batch(loader, first), work.device)
-            fresh = move_data_to_device(_batch(loader, second), work.device) if second else warm
+            warm, load = _batch(loader, first)
+            if second:
+                fresh, load = _batch(loader, second)
+            warm = move_data_to_device(warm, work.device)
+            fresh = move_data_to_device(fresh, work.device) if second else warm
+            load = load if loading_adds(loader, work.device) else 0.0
             warmup = sum(work.train_step(warm) for _ in range(WARMUP_STEPS))
             new_step = work.train_step(fresh)  # images the copy has not seen
             seen_step = work.train_step(warm)  # the warm-up's images again
@@ -272,13 +306,13 @@ def measure(trainer: L.Trainer, module: L.LightningModule) -> dict:
             counts = new_images_per_step(datamodule.train_dataloader(), done, batches, per_epoch)
             per_new_image = max(0.0, new_step - seen_step) / new_in_fresh if new_in_fresh else 0.0
             if counts is None or not per_new_image:
-                train = batches * new_step
+                train = batches * (new_step + load)
             else:
-                train = batches * seen_step + sum(counts) * per_new_image
+                train = batches * (seen_step + load) + sum(counts) * per_new_image
             seconds["train"] = train + max(0.0, warmup - new_step)  # the run's first step costs what the warm-up did
             detail["train"] = {"batches": batches, "step_new_images_s": round(new_step, 3),
                                "step_seen_images_s": round(seen_step, 3), "images_per_step": images,
-                               "new_images": sum(counts) if counts is not None else None}
+                               "new_images": sum(counts) if counts is not None else None, "load_s": round(load, 3)}
         validation = datamodule.val_dataloader()
         for phase, loader, limit, with_losses in (
             ("validation", validation, trainer.limit_val_batches,
@@ -291,13 +325,20 @@ def measure(trainer: L.Trainer, module: L.LightningModule) -> dict:
             if sample is None:
                 continue
             context = work.precision.val_step_context if phase == "validation" else work.precision.test_step_context
-            entries = _first_entries(sample, 1)[0]
-            batch = move_data_to_device(_batch(sample, entries), work.device)
+            if phase == "test":  # as many images as a test batch: a batch's time per image depends on its size
+                wanted = _images_per_batch(loader, 1)
+                batch, load = _images_batch(sample, loader, wanted)
+            else:
+                batch, load = _batch(sample, _first_entries(sample, 1)[0])
+            batch = move_data_to_device(batch, work.device)
             took, count = work.eval_batch(batch, context, with_losses), _eval_batches(loader, limit)
-            if sample is not loader:  # the test batch timed on validation images: paired, it holds half as many
-                took *= _images_per_batch(loader, len(batch["image"])) / len(batch["image"])
-            seconds[phase] = count * took * (1 + METRICS_SHARE if phase == "test" else 1)
-            detail[phase] = {"batches": round(count, 2), "batch_s": round(took, 3)}
+            if phase == "test" and len(batch["image"]) < wanted:  # fewer validation images than a test batch holds
+                took, load = (t * wanted / len(batch["image"]) for t in (took, load))
+            took += load if loading_adds(loader, work.device) else 0.0
+            seconds[phase] = count * took
+            if phase == "test":
+                seconds[phase] += METRICS_SECONDS_PER_IMAGE * min(len(loader.dataset), count * wanted)
+            detail[phase] = {"batches": round(count, 2), "batch_s": round(took, 3), "load_s": round(load, 3)}
     finally:
         work.close()
     return {"seconds": {k: round(v, 1) for k, v in seconds.items()}, "detail": detail}

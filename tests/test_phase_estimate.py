@@ -139,9 +139,34 @@ def test_the_test_batch_timed_on_validation_images_counts_a_test_batchs_images(m
                               limit_val_batches=None, limit_test_batches=None)
     module = SimpleNamespace(model=OneSecondAnImage(), device=torch.device("cpu"))
     found = phase_estimate.measure(trainer, module)
-    assert found["detail"]["validation"] == {"batches": 4, "batch_s": 2.0}
-    assert found["detail"]["test"] == {"batches": 2, "batch_s": 4.0}  # was 2.0: a validation batch's time
-    assert found["seconds"]["test"] == round(2 * 4.0 * (1 + phase_estimate.METRICS_SHARE), 1)
+    assert found["detail"]["validation"] == {"batches": 4, "batch_s": 2.0, "load_s": 0.0}
+    assert found["detail"]["test"] == {"batches": 2, "batch_s": 4.0, "load_s": 0.0}  # 4 images, not a val batch's 2
+    assert found["seconds"]["test"] == round(2 * 4.0 + 8 * phase_estimate.METRICS_SECONDS_PER_IMAGE, 1)
+
+    class HalfSecondToLoad(list):  # loading in this process (no workers): it adds to every batch's time
+        def __getitem__(self, index):
+            clock[0] += 0.5
+            return super().__getitem__(index)
+
+    datamodule.val_dataloader = lambda: DataLoader(HalfSecondToLoad(images), batch_size=2)
+    found = phase_estimate.measure(trainer, module)
+    assert found["detail"]["validation"] == {"batches": 4, "batch_s": 3.0, "load_s": 1.0}
+    assert found["detail"]["test"] == {"batches": 2, "batch_s": 6.0, "load_s": 2.0}
+
+
+def test_loading_adds_where_it_shares_the_computes_cores(monkeypatch):
+    """In this process always; worker processes on a CPU only where there is no core for each beside the compute's
+    threads; on a GPU the workers load while it computes."""
+    from types import SimpleNamespace
+
+    from pico_lab import phase_estimate
+
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    cpu, gpu = torch.device("cpu"), torch.device("cuda")
+    for cores, workers, device, adds in ((2, 0, cpu, True), (2, 2, cpu, True), (16, 2, cpu, False),
+                                          (2, 2, gpu, False), (2, 0, gpu, True)):
+        monkeypatch.setattr(phase_estimate, "usable_cores", lambda cores=cores: cores)
+        assert phase_estimate.loading_adds(SimpleNamespace(num_workers=workers), device) is adds, (cores, workers)
 
 
 def test_auto_measures_only_where_the_measurement_is_a_small_share_of_the_run(monkeypatch, caplog):
