@@ -75,3 +75,23 @@ def test_report_from_another_directory_rebuilds_identical_figures(cli, tmp_path)
     refused = cli("task=report", f"run={run}", f"paths.root_dir={tmp_path}", cwd=elsewhere)
     assert refused.returncode != 0 and refused.stderr.strip().splitlines()[-1].startswith("error: cannot read image")
     assert (run / "qualitative.png").read_bytes() == figure
+
+
+@pytest.mark.slow
+def test_report_rebuilds_a_committed_sweeps_tables_from_its_jobs_alone(cli, tmp_path):
+    """A committed sweep keeps its jobs' configs and metrics, not multirun.yaml (which holds the paths of the machine
+    it ran on): task=report composes the experiment the jobs name and rebuilds the light-shift tables byte for byte."""
+    import shutil
+    from pathlib import Path
+
+    committed = Path(__file__).resolve().parents[1] / "outputs" / "reference" / "light_shift"
+    sweep = tmp_path / "light_shift"
+    shutil.copytree(committed, sweep, ignore=shutil.ignore_patterns("multirun.yaml", "predictions", "checkpoints"))
+    tables = {p.name: p.read_bytes() for p in sweep.glob("light_shift*") if p.suffix in (".md", ".csv")}
+    assert {"light_shift.md", "light_shift_claims.csv", "light_shift_per_illumination.md"} <= set(tables)
+    for name in tables:
+        (sweep / name).unlink()
+    result = cli("task=report", f"run={sweep}", f"paths.root_dir={tmp_path}")
+    assert result.returncode == 0, result.stderr[-2000:]
+    for name, content in tables.items():
+        assert (sweep / name).read_bytes() == content, name

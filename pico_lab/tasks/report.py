@@ -3,8 +3,11 @@
 A run dir (one with ``predictions/``) gets ``metrics.json``, ``metrics_per_class.{csv,md}``,
 ``qualitative.png``, ``roc.png`` and, where it has an illumination split, ``map_regions.csv``
 (:mod:`pico_lab.reports.map_regions`) recomputed — no model, no retraining. A sweep dir (one with
-``multirun.yaml``) gets that for every job, then the sweep's own tables, rebuilt by the table
-callbacks named in its ``multirun.yaml``.
+``multirun.yaml``, or job folders with ``.hydra/overrides.yaml``) gets that for every job that kept its
+predictions, then the sweep's own tables, rebuilt by the table callbacks named in its ``multirun.yaml`` — or,
+where there is none, in the experiment its jobs name. A committed sweep (``outputs/reference/<experiment>/``) is
+the second kind: its jobs' configs and metrics, not ``multirun.yaml``, which holds the paths of the machine it ran
+on; its tables rebuild from the jobs' ``metrics.json`` alone.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import logging
 from pathlib import Path
 
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from pico_lab.evaluation.evaluate import EvaluationSettings, evaluate_predictions
 from pico_lab.evaluation.predictions import PredictionsError, load_predictions
@@ -26,7 +29,8 @@ from pico_lab.safe_config import stored_config
 from pico_lab.tasks.common import ConfigError
 
 log = logging.getLogger(__name__)
-EXPECTED = "predictions/{predictions.csv,maps.npy,masks.npy,meta.json} (a run) or multirun.yaml (a sweep)"
+EXPECTED = ("predictions/{predictions.csv,maps.npy,masks.npy,meta.json} (a run), or multirun.yaml or job folders "
+            "with .hydra/overrides.yaml (a sweep)")
 
 
 def report_run(run: Path) -> list[Path]:
@@ -51,12 +55,32 @@ def _stored_settings(meta: dict, path: Path) -> EvaluationSettings:
     return EvaluationSettings.from_mapping(meta.get("settings") or {}, f"{path}: settings", PredictionsError)
 
 
+def _job_overrides(sweep: Path) -> list[Path]:
+    return sorted(sweep.glob("*/.hydra/overrides.yaml"))
+
+
+def sweep_callbacks(sweep: Path) -> tuple[dict, str]:
+    """The sweep's ``hydra.callbacks`` and where they were read: its ``multirun.yaml``, else the config its first
+    job's ``.hydra/overrides.yaml`` composes (the experiment those overrides name)."""
+    multirun = sweep / "multirun.yaml"
+    if multirun.is_file():
+        stored = OmegaConf.to_container(OmegaConf.load(multirun), resolve=False)
+        return (stored.get("hydra") or {}).get("callbacks") or {}, str(multirun)
+    from pico_lab.configs import compose_config
+
+    first = _job_overrides(sweep)[0]
+    overrides = OmegaConf.load(first)
+    if not isinstance(overrides, ListConfig) or not all(isinstance(o, str) for o in overrides):
+        raise ConfigError(f"{first}: expected a list of override strings (Hydra's overrides.yaml)")
+    composed = compose_config(list(overrides))
+    return OmegaConf.to_container(composed.hydra.callbacks, resolve=False) or {}, f"the config of {first}"
+
+
 def report_sweep(sweep: Path) -> list[Path]:
     written = []
     for job in sorted(p for p in sweep.iterdir() if (p / "predictions").is_dir()):
         written += report_run(job)
-    callbacks = OmegaConf.to_container(OmegaConf.load(sweep / "multirun.yaml"), resolve=False)
-    callbacks = (callbacks.get("hydra") or {}).get("callbacks") or {}
+    callbacks, source = sweep_callbacks(sweep)
     for name, spec in callbacks.items():
         # Only our own table callbacks are rebuilt. A sweep file could still name any code (a name under
         # pico_lab.reports. walks to any object, an argument nests any _target_), so what is built passes the gate.
@@ -64,7 +88,7 @@ def report_sweep(sweep: Path) -> list[Path]:
         if not str(target or "").startswith("pico_lab.reports."):
             log.warning("skipping hydra.callbacks.%s (%s): not a pico_lab.reports table", name, target)
             continue
-        spec = stored_config(spec, str(sweep / "multirun.yaml"), f"hydra.callbacks.{name}", ConfigError)
+        spec = stored_config(spec, source, f"hydra.callbacks.{name}", ConfigError)
         callback = instantiate(spec)
         if hasattr(callback, "build"):
             written += callback.build(sweep)
@@ -78,7 +102,7 @@ def report(cfg: DictConfig) -> list[str]:
     target = Path(cfg.run)
     if (target / "predictions").is_dir():
         written = report_run(target)
-    elif (target / "multirun.yaml").is_file():
+    elif (target / "multirun.yaml").is_file() or _job_overrides(target):
         written = report_sweep(target)
     else:
         raise ConfigError(f"run={target}: found neither {EXPECTED}")
