@@ -1,0 +1,4 @@
+- seed=1
+- +method=pico_no_stage1
+- +experiment=light_shift
+- resume=True
