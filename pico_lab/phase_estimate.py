@@ -12,7 +12,7 @@ training steps run in) :class:`PhaseEstimate` times, on a *copy* of the model wi
 - test ≈ test batches x the time of a batch of as many images as a test batch holds, on validation images (a
   batch's time per image grows with its size: the main job's PiCo at bf16 on the 2-core AVX-512 host, 43-46 ms an
   image in 16-image batches, 58-59 ms in the test's 32), plus the metrics and figures,
-  :data:`METRICS_SECONDS_PER_IMAGE` a test image.
+  :data:`METRICS_SECONDS_PER_ROW` a row each metrics block reads (:func:`evaluated_rows`).
 
 Each batch's loading (reading and decoding its images, timed as the batch is built here) adds to its time where it
 shares the compute's cores (:func:`loading_adds`): in this process, or in loader workers on a CPU with no core to
@@ -56,11 +56,12 @@ log = logging.getLogger(__name__)
 WARMUP_STEPS = 1
 #: Timed training steps: one on new images, one on the warm-up's images (seen: cached features where cached).
 TIMED_STEPS = 2
-#: Seconds per test image of the metrics and figures after the test loop (reading the stored maps back, every
-#: metric per class, the figures): 14 s for 4,320 images in the main job (``outputs/reference/
-#: first_run_avx512_bf16/__main__.log``), 19 s for a light-shift job's four blocks of them. Not a share of the
-#: loop: it does not depend on the model (a light MSFlow test loop of 3 min is followed by as much as PiCo's 6 min).
-METRICS_SECONDS_PER_IMAGE = 0.004
+#: Seconds per evaluated test row (:func:`evaluated_rows`) of the metrics and figures after the test loop (reading
+#: the stored maps back, every metric per class and defect type, the figures). The main job: 39 s for its 4,320
+#: rows (the evaluator's 25 s end the loop's last progress interval in ``outputs/reference/first_run_avx512_bf16/
+#: __main__.log``, the figures take 13.5 s after it); light-shift jobs, whose blocks read 12,960 rows: 112-200 s.
+#: Not a share of the loop: it does not depend on the model.
+METRICS_SECONDS_PER_ROW = 0.010
 #: The phases estimated, in the order of a run.
 PHASES = ("train", "validation", "test")
 #: ``estimate=auto`` measures only where the measurement's batches are at most this share of the run's.
@@ -265,6 +266,14 @@ def timing_loader(datamodule, phase: str, loader, validation):
     return None if callable(split) and split() else loader
 
 
+def evaluated_rows(datamodule, images: int) -> int:
+    """Test rows the evaluator's metrics read: every image once at the top level; under a light-shift split
+    (``illumination_split``) twice more, in the ``in_distribution`` + ``shifted`` blocks and in the per-light ones
+    (:func:`pico_lab.evaluation.evaluate.illumination_blocks`)."""
+    split = getattr(datamodule, "illumination_split", None)
+    return images * (3 if callable(split) and split() else 1)
+
+
 def measured_and_run_batches(trainer: L.Trainer, module: L.LightningModule) -> tuple[int, float]:
     """Batches :func:`measure` runs (the training steps, one validation and one test batch) and the batches of the
     run (training steps left, one validation pass, the test pass), counted from the loaders' samplers."""
@@ -337,7 +346,8 @@ def measure(trainer: L.Trainer, module: L.LightningModule) -> dict:
             took += load if loading_adds(loader, work.device) else 0.0
             seconds[phase] = count * took
             if phase == "test":
-                seconds[phase] += METRICS_SECONDS_PER_IMAGE * min(len(loader.dataset), count * wanted)
+                rows = evaluated_rows(datamodule, min(len(loader.dataset), count * wanted))
+                seconds[phase] += METRICS_SECONDS_PER_ROW * rows
             detail[phase] = {"batches": round(count, 2), "batch_s": round(took, 3), "load_s": round(load, 3)}
     finally:
         work.close()

@@ -171,8 +171,8 @@ class _EvaluationProgress:
     """Images done of one validation or test pass; the rate counts from its first batch."""
 
     def __init__(self, stage: str, total: int | None) -> None:
-        self.stage, self.total, self.images = stage, total, 0
-        self.started, self.first_batch = time.perf_counter(), None
+        self.stage, self.total, self.images, self.batches = stage, total, 0, 0
+        self.started, self.first_batch, self.loop_end = time.perf_counter(), None, None
 
     def begin_batch(self) -> None:
         if self.first_batch is None:
@@ -180,6 +180,7 @@ class _EvaluationProgress:
 
     def add(self, batch) -> None:
         self.images += len(batch["image"]) if isinstance(batch, dict) and "image" in batch else 0
+        self.batches += 1
 
     def line(self) -> str:
         """``test: 640/4320 images, 7.2 img/s, ETA 8 min 30 s``."""
@@ -254,6 +255,13 @@ class ProgressLog(L.Callback):
     def on_test_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx: int,
                           dataloader_idx: int = 0) -> None:
         self._evaluation_batch(trainer, batch, batch_idx)
+        batches = trainer.num_test_batches
+        if self._evaluation is not None and batches and sum(batches) == self._evaluation.batches:
+            # the loop's end, logged at its last batch: the evaluator computes the metrics in on_test_epoch_end,
+            # before any callback's on_test_end, so a line there would count them as the loop's time
+            self._evaluation.loop_end = time.perf_counter()
+            log.info("test: %d image(s) in %s; computing metrics and figures", self._evaluation.images,
+                     duration(self._evaluation.loop_end - self._evaluation.started))
 
     def _evaluation_batch(self, trainer: L.Trainer, batch, batch_idx: int) -> None:
         if self._evaluation is None or trainer.sanity_checking:
@@ -264,5 +272,8 @@ class ProgressLog(L.Callback):
 
     def on_test_end(self, trainer: L.Trainer, pl_module) -> None:
         progress = self._evaluation or _EvaluationProgress("test", None)
-        log.info("test: %d image(s) in %s; computing metrics and figures", progress.images,
-                 duration(time.perf_counter() - progress.started))
+        if progress.loop_end is None:  # a loop that ended early (limit_test_batches=0.0, no batches counted)
+            log.info("test: %d image(s) in %s; computing metrics and figures", progress.images,
+                     duration(time.perf_counter() - progress.started))
+        else:  # the figures (RunFigures, later callbacks' on_test_end) follow
+            log.info("test: metrics in %s", duration(time.perf_counter() - progress.loop_end))

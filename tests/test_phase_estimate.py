@@ -14,7 +14,7 @@ from test_resume import PAIRED
 from torch.utils.data import DataLoader
 
 from pico_lab.data.sampling import EpochShuffleSampler
-from pico_lab.phase_estimate import new_images_per_step, preserved_rng
+from pico_lab.phase_estimate import evaluated_rows, new_images_per_step, preserved_rng
 
 
 def _run(cli, root: Path, *overrides: str) -> tuple[Path, str]:
@@ -141,7 +141,7 @@ def test_the_test_batch_timed_on_validation_images_counts_a_test_batchs_images(m
     found = phase_estimate.measure(trainer, module)
     assert found["detail"]["validation"] == {"batches": 4, "batch_s": 2.0, "load_s": 0.0}
     assert found["detail"]["test"] == {"batches": 2, "batch_s": 4.0, "load_s": 0.0}  # 4 images, not a val batch's 2
-    assert found["seconds"]["test"] == round(2 * 4.0 + 8 * phase_estimate.METRICS_SECONDS_PER_IMAGE, 1)
+    assert found["seconds"]["test"] == round(2 * 4.0 + 8 * phase_estimate.METRICS_SECONDS_PER_ROW, 1)
 
     class HalfSecondToLoad(list):  # loading in this process (no workers): it adds to every batch's time
         def __getitem__(self, index):
@@ -201,3 +201,13 @@ def test_auto_measures_only_where_the_measurement_is_a_small_share_of_the_run(mo
         assert len(calls) == 1
         phase_estimate.PhaseEstimate(always=True).on_train_start(trainer(20), trained)  # estimate=true
         assert len(calls) == 2
+
+
+def test_a_light_shift_split_triples_the_rows_the_metrics_read():
+    """The top-level block, in_distribution + shifted, and the per-light blocks each read every test row once."""
+    from types import SimpleNamespace
+
+    split = SimpleNamespace(illumination_split=lambda: {"train": ["I01"], "heldout": ["I04"]})
+    assert evaluated_rows(split, 4320) == 12960
+    assert evaluated_rows(SimpleNamespace(illumination_split=lambda: None), 4320) == 4320
+    assert evaluated_rows(SimpleNamespace(), 4320) == 4320

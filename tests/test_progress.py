@@ -15,6 +15,7 @@ def test_log_file_follows_training_and_testing_without_noise(cli, tmp_path):
     text = log_file.read_text()
     assert "train step 2/" in text and "it/s" in text and "loss" in text
     assert "validation done" in text and "testing: " in text and "computing metrics and figures" in text
+    assert "test: metrics in " in text  # the loop's line at its last batch, then the metrics' own
     everything = text + result.stdout + result.stderr
     assert "💡 Tip" not in everything and "module(s) in eval mode" not in everything
     assert "weights_only` was not set" not in everything
@@ -110,3 +111,28 @@ def test_the_training_rate_and_eta_follow_the_latest_steps_and_leave_validation_
         steps(25, 1.0)  # fast again: 1.00 it/s
     last = caplog.records[-1].getMessage()
     assert last.startswith("train step 75/200, ") and ", 1.00 it/s, ETA 2 min 5 s" in last, last
+
+
+def test_the_test_loop_ends_at_its_last_batch_and_the_metrics_are_timed_apart(monkeypatch, caplog):
+    """The evaluator computes the metrics in ``on_test_epoch_end``, before any callback's ``on_test_end``: the
+    loop's line comes at its last batch, and the metrics' seconds have a line of their own."""
+    import logging
+    from types import SimpleNamespace
+
+    clock = {"now": 0.0}
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: clock["now"])
+    monkeypatch.setattr(progress, "evaluation_images", lambda trainer, stage: 6)
+    trainer = SimpleNamespace(num_test_batches=[3], sanity_checking=False, test_loop=SimpleNamespace(verbose=True))
+    callback = progress.ProgressLog(every_n_batches=100)
+    batch = {"image": [0, 0]}
+    with caplog.at_level(logging.INFO, logger=progress.log.name):
+        callback.on_test_start(trainer, None)
+        for index in range(3):
+            callback.on_test_batch_start(trainer, None, batch, index)
+            clock["now"] += 10.0
+            callback.on_test_batch_end(trainer, None, {}, batch, index)
+        clock["now"] += 125.0  # the evaluator's on_test_epoch_end
+        callback.on_test_end(trainer, None)
+    lines = [record.getMessage() for record in caplog.records]
+    assert lines[-2] == "test: 6 image(s) in 30 s; computing metrics and figures", lines
+    assert lines[-1] == "test: metrics in 2 min 5 s", lines
