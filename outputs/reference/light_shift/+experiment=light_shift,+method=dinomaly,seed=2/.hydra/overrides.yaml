@@ -1,0 +1,4 @@
+- seed=2
+- +method=dinomaly
+- +experiment=light_shift
+- resume=True
