@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +23,8 @@ from pico_lab.active.loop import CaseResult, StepRecord
 from pico_lab.active.poses import Pose
 from pico_lab.active.prescan import CasePrescan, PoseScore
 from pico_lab.active.scorer import Scored
+
+REPO = Path(__file__).resolve().parents[1]
 
 # ------------------------------------------------------------------ hand-made records
 
@@ -271,3 +274,20 @@ def test_a_committed_run_without_a_prescan_still_gives_its_ceiling_table(tmp_pat
     assert (tmp_path / "active_ceiling.md").is_file() and all(r.defect_type == "unknown"
                                                                for r in results["sim_arm"]["passive"])
     assert found["sim_arm"].policies["oracle"].upper_bound  # the former pixel oracle's rows are read as recorded
+
+
+@pytest.mark.parametrize("run", sorted(p.name for p in (REPO / "outputs" / "reference" / "active").glob("cell_*")))
+def test_the_score_oracle_bounds_every_policy_in_the_committed_runs(run):
+    """On each committed run of the new design: the oracle's threshold is at or below every policy's at every move
+    budget, its TPR at or above theirs, the run valid, its metrics.json holding what the results page reads."""
+    metrics = json.loads((REPO / "outputs" / "reference" / "active" / run / "metrics.json").read_text())
+    assert not metrics["invalid"], run
+    for env, ceiling in metrics["ceiling"].items():
+        thresholds, policies = metrics["calibration"][env]["thresholds"], ceiling["policies"]
+        assert policies["oracle"]["upper_bound"] and ceiling["violation_rate"] <= ceiling["max_violation_rate"]
+        for name, row in policies.items():
+            for key in ("accuracy", "tpr", "tnr", "findable", "efficiency", "clearable"):
+                assert key in row, (run, name, key)
+            for k, budget in enumerate(row["budgets"]):
+                assert thresholds["oracle"][k] <= thresholds[name][k] + 1e-9, (run, env, name, k)
+                assert policies["oracle"]["budgets"][k]["tpr"] >= budget["tpr"], (run, env, name, k)

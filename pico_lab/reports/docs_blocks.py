@@ -239,17 +239,6 @@ def _claims(rel: str) -> Renderer:
 block("baselines/claims")(_claims("baselines/baselines_claims.csv"))
 block("ablation/claims")(_claims("ablation/ablation_claims.csv"))
 
-@block("active/summary")
-def active_summary(root: Path) -> str:
-    """The new design's PatchCore run on the 200 sim-arm hard cases: accuracy and what each policy found of what it
-    could find."""
-    rows = read_csv(root, "active/cell_patchcore_seed0/active_ceiling.csv")
-    return render(
-        ["policy (sim arm, 200 hard cases)", "accuracy after 3 moves, %", "found / findable", "efficiency, %"],
-        [[r["Policy"], r["Acc@3 %"], r["Found / findable"], r["Efficiency %"]] for r in rows if r["Env"] == "sim_arm"],
-    )
-
-
 # ---------------------------------------------------------------- the comparison and the ablation
 
 block("baselines/per_class")(copy_csv("baselines/baselines.csv"))
@@ -298,26 +287,33 @@ def patchcore_check(root: Path) -> str:
 
 # ---------------------------------------------------------------- active canonicalization
 
-# The new design's runs (the cell's own lights, pre-scan ceiling): what each policy found of what it could find
-# (the per-kind, per-type and per-view tables stay in each run's folder, linked from the page).
-CELL_RUNS = ("cell_patchcore_seed0",)
+#: The new design's runs (the cell's own lights, pre-scan ceiling) by the loop's detector: what each policy found of
+#: what it could find (the full per-policy, per-kind, per-type and per-view tables stay in each run's folder).
+CELL_RUNS = {"PatchCore": "cell_patchcore_seed0", "PiCo": "cell_pico_seed0"}
 
 
 def _sim_arm(row: dict) -> bool:
     return row["Env"] == "sim_arm"
 
 
-OUTCOMES = ["n", "Acc@3 %", "TPR %", "TNR %", "Found / findable", "Efficiency %", "TN / clearable"]
-
-for _run in CELL_RUNS:
-    block(f"active/{_run}/ceiling")(
-        copy_csv(
-            f"active/{_run}/active_ceiling.csv",
-            ["Policy", "Protocol", *OUTCOMES, "FPR nuisance % (calibration %)", "Violations",
-             "McNemar p vs passive", "McNemar p vs random", "McNemar p vs coverage"],
-            keep=_sim_arm,
-        )
-    )
+@block("active/summary")
+def active_summary(root: Path) -> str:
+    """Each detector's run of the new design on the 200 sim-arm hard cases (:data:`CELL_RUNS`): accuracy after
+    three moves and what each policy found of what it could find."""
+    runs = {name: {r["Policy"]: r for r in read_csv(root, f"active/{run}/active_ceiling.csv") if _sim_arm(r)}
+            for name, run in CELL_RUNS.items()}
+    policies = list(next(iter(runs.values())))
+    header = ["policy (sim arm, 200 hard cases)"]
+    for name in runs:
+        header += [f"{name}: accuracy after 3 moves, %", f"{name}: found / findable (efficiency, %)"]
+    rows = []
+    for policy in policies:
+        row = [policy]
+        for by_policy in runs.values():
+            r = by_policy.get(policy)
+            row += [r["Acc@3 %"], f"{r['Found / findable']} ({r['Efficiency %']})"] if r else ["–", "–"]
+        rows.append(row)
+    return render(header, rows)
 
 
 # ---------------------------------------------------------------- budget, defaults, main jobs
